@@ -1,0 +1,96 @@
+"""Super-twisting observer: convergence on a known constant disturbance."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from wslip_drake.control.observers import (
+    SuperTwistingGains,
+    SuperTwistingObserver,
+    super_twisting_step,
+)
+
+
+def _run_offline(d, f_of_t, gains, t_end=3.0):
+    """Exact plant y' = f + d integrated in closed form, observer stepped at h."""
+    h = gains.period
+    n = len(d)
+    xi, z = np.zeros(n), np.zeros(n)
+    y = np.zeros(n)
+    Ds = []
+    for k in range(int(t_end / h)):
+        t = k * h
+        f = f_of_t(t)
+        xi, z, D = super_twisting_step(xi, z, y, f, gains.k1, gains.k2, h)
+        Ds.append(D)
+        y = y + h * (f + d)  # exact for f, d constant over the step
+    return np.array(Ds)
+
+
+def test_converges_to_constant_disturbance():
+    gains = SuperTwistingGains(k1=15.0, k2=150.0, period=0.002)
+    d = np.array([3.0, -1.5])
+    Ds = _run_offline(d, lambda t: np.array([np.sin(t), 0.5]), gains)
+    tail = Ds[-500:]
+    np.testing.assert_allclose(tail.mean(axis=0), d, atol=0.05)
+    # Chattering bounded by the discretisation: about k2 h.
+    assert np.max(np.abs(tail - d)) < 3 * gains.k2 * gains.period
+
+
+def test_leaf_system_matches_offline_steps_and_freezes():
+    gains = SuperTwistingGains(k1=10.0, k2=100.0, period=0.002)
+    obs = SuperTwistingObserver(2, gains)
+    context = obs.CreateDefaultContext()
+    y = np.array([0.2, -0.1])
+    f = np.array([1.0, 0.0])
+    obs.get_measured_input_port().FixValue(context, y)
+    obs.get_model_rate_input_port().FixValue(context, f)
+    obs.get_freeze_input_port().FixValue(context, [0.0])
+    sim = Simulator(obs, context)
+    sim.AdvanceTo(0.0)  # the t = 0 tick initialises xi = y, z = 0
+    np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), y)
+    sim.AdvanceTo(0.0021)  # one more tick: xi = y + h (f + 0), D = 0 (s = 0)
+    xi_ref, z_ref, D_ref = super_twisting_step(y, np.zeros(2), y, f, gains.k1, gains.k2,
+                                               gains.period)
+    np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), xi_ref)
+    sim.AdvanceTo(0.0041)  # s = h f now: a nonzero estimate
+    _, _, D2 = super_twisting_step(xi_ref, z_ref, y, f, gains.k1, gains.k2, gains.period)
+    D_now = obs.get_disturbance_output_port().Eval(context)
+    np.testing.assert_allclose(D_now, D2)
+    assert np.linalg.norm(D_now) > 0
+    # Freeze: the estimate is held.
+    obs.get_freeze_input_port().FixValue(context, [1.0])
+    sim.AdvanceTo(0.05)
+    np.testing.assert_allclose(obs.get_disturbance_output_port().Eval(context), D_now)
+    # Unfreeze: restart from the measurement with a zero estimate.
+    y2 = np.array([1.0, 2.0])
+    obs.get_measured_input_port().FixValue(context, y2)
+    obs.get_freeze_input_port().FixValue(context, [0.0])
+    sim.AdvanceTo(0.0509)  # the pending 0.05 tick runs unfrozen: a restart
+    np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), y2)
+    np.testing.assert_allclose(obs.get_disturbance_output_port().Eval(context), 0.0)
+
+
+@pytest.mark.parametrize("k2", [50.0, 300.0])
+def test_leaf_system_estimates_disturbance_in_closed_loop(k2):
+    """The system estimates d when y really follows y' = f + d (plant simulated)."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator
+
+    d = np.array([2.0])
+    f = np.array([-0.5])
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(Integrator(1))
+    rate = builder.AddSystem(ConstantVectorSource(f + d))
+    builder.Connect(rate.get_output_port(), plant.get_input_port())
+    obs = builder.AddSystem(SuperTwistingObserver(1, SuperTwistingGains(k1=8.0, k2=k2)))
+    builder.Connect(plant.get_output_port(), obs.get_measured_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource(f)).get_output_port(),
+                    obs.get_model_rate_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(),
+                    obs.get_freeze_input_port())
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(2.0)
+    D = obs.get_disturbance_output_port().Eval(obs.GetMyContextFromRoot(sim.get_context()))
+    np.testing.assert_allclose(D, d, atol=3 * k2 * 0.002)

@@ -1,0 +1,136 @@
+"""Super-twisting disturbance observers, eq. (dob) of the paper.
+
+One observer estimates a vector disturbance ``D`` acting on a model
+
+    d/dt y = f + D,
+
+where ``y`` is measured and ``f`` is the nominal model's rate (for the
+T-WIP observer f = A_c e_c + B_c dtau_w, for the upper-body observer
+f = H_c^-1 (tau_c - G_c)). The observer state is (xi, z) per component:
+
+    s   = xi - y
+    D   = -k1 sqrt|s| sign(s) - k2 z                 (z is the integral of sign(s))
+    xi+ = xi + h (f + D)
+    z+  = z + h sign(s)
+
+discretised with the observer period h (forward Euler, 500 Hz). Under a
+constant disturbance D converges to it (D_w -> B_c d_w, D_c -> -H_c^-1 d_c).
+
+The observer freezes (state and estimate held) while its ``freeze`` input is
+nonzero (flight) and restarts from xi = y, z = 0 (zero estimate) when the
+freeze ends (touchdown).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from wslip_drake.config_loader import bounded
+
+
+@dataclass
+class SuperTwistingGains:
+    """Gains of one super-twisting observer (paper: K1, K2 or K3, K4)."""
+
+    # Proportional-to-sqrt gain k1 (K1 or K3).
+    k1: float = bounded(20.0, 0.0, None, lo_open=True)
+    # Integral gain k2 (K2 or K4); the steady estimate is -k2 z.
+    k2: float = bounded(400.0, 0.0, None, lo_open=True)
+    # Observer period h [s]; the paper runs its observers at 500 Hz.
+    period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+
+
+def super_twisting_step(xi, z, y, f, k1, k2, h):
+    """One discrete step of eq. (dob); returns (xi+, z+, D)."""
+    s = xi - y
+    sgn = np.sign(s)
+    D = -k1 * np.sqrt(np.abs(s)) * sgn - k2 * z
+    return xi + h * (f + D), z + h * sgn, D
+
+
+class SuperTwistingObserver(LeafSystem):
+    """A super-twisting disturbance observer with its state in discrete state.
+
+    .. pydrake_system::
+
+        name: SuperTwistingObserver
+        input_ports:
+        - measured
+        - model_rate
+        - freeze
+        output_ports:
+        - disturbance
+        - state_estimate
+
+    ``measured`` is y (n), ``model_rate`` is f (n), ``freeze`` is a scalar:
+    nonzero holds the observer (flight); its falling edge (touchdown)
+    re-initialises xi to the measurement and z to zero. ``disturbance`` is D
+    from the latest update and ``state_estimate`` is xi; both depend only on
+    the discrete state, so the observer can sit in a feedback loop with the
+    controller that consumes D without an algebraic loop.
+    """
+
+    def __init__(self, size: int, gains: SuperTwistingGains):
+        super().__init__()
+        self._n = size
+        self._gains = gains
+        self._measured = self.DeclareVectorInputPort("measured", size)
+        self._model_rate = self.DeclareVectorInputPort("model_rate", size)
+        self._freeze = self.DeclareVectorInputPort("freeze", 1)
+        # Discrete state layout: [xi (n), z (n), D (n), initialised, frozen].
+        self._state = self.DeclareDiscreteState(3 * size + 2)
+        self.DeclarePeriodicDiscreteUpdateEvent(gains.period, 0.0, self._update)
+        ticket = {self.xd_ticket()}
+        self._disturbance = self.DeclareVectorOutputPort(
+            "disturbance", BasicVector(size), self._calc_disturbance, prerequisites_of_calc=ticket)
+        self._estimate = self.DeclareVectorOutputPort(
+            "state_estimate", BasicVector(size), self._calc_estimate,
+            prerequisites_of_calc=ticket)
+
+    def get_measured_input_port(self):
+        return self._measured
+
+    def get_model_rate_input_port(self):
+        return self._model_rate
+
+    def get_freeze_input_port(self):
+        return self._freeze
+
+    def get_disturbance_output_port(self):
+        return self._disturbance
+
+    def get_state_estimate_output_port(self):
+        return self._estimate
+
+    def _update(self, context, discrete_state):
+        n = self._n
+        x = context.get_discrete_state(self._state).get_value()
+        xi, z, D = x[:n], x[n:2 * n], x[2 * n:3 * n]
+        initialised, was_frozen = x[3 * n] > 0.5, x[3 * n + 1] > 0.5
+        y = self._measured.Eval(context)
+        frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
+        new = x.copy()
+        if frozen:
+            new[3 * n + 1] = 1.0
+        elif not initialised or was_frozen:
+            # First tick, or touchdown after a flight: restart from the measurement.
+            new[:n], new[n:3 * n] = y, 0.0
+            new[3 * n], new[3 * n + 1] = 1.0, 0.0
+        else:
+            f = self._model_rate.Eval(context)
+            g = self._gains
+            xi_next, z_next, D_now = super_twisting_step(xi, z, y, f, g.k1, g.k2, g.period)
+            new[:n], new[n:2 * n], new[2 * n:3 * n] = xi_next, z_next, D_now
+        discrete_state.get_mutable_vector(self._state).SetFromVector(new)
+        return EventStatus.Succeeded()
+
+    def _calc_disturbance(self, context, output):
+        x = context.get_discrete_state(self._state).get_value()
+        output.SetFromVector(x[2 * self._n:3 * self._n])
+
+    def _calc_estimate(self, context, output):
+        x = context.get_discrete_state(self._state).get_value()
+        output.SetFromVector(x[:self._n])

@@ -1,0 +1,122 @@
+"""Meshcat helpers: live viewing, a default camera, offline HTML recordings,
+and rendering of the diagram graph.
+
+Nothing here prints; the apps decide what to tell the user.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer
+from pydrake.systems.framework import Diagram
+
+
+def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: float = 3.2) -> None:
+    """Look at ``target`` from the robot's front-left, slightly above the torso.
+
+    The robot moves along +x, so the camera sits to its left side (+y) and a
+    little ahead, where both legs and the jump's arc are visible.
+    """
+    target = np.asarray(target, dtype=float)
+    direction = np.array([0.35, 1.0, 0.35])
+    direction /= np.linalg.norm(direction)
+    meshcat.SetCameraPose(target + distance * direction, target)
+
+
+def save_recording(meshcat: Meshcat, visualizer: MeshcatVisualizer, path: str | Path) -> Path:
+    """Publish ``visualizer``'s recording and save Meshcat as one HTML file.
+
+    ``meshcat.StaticHtml()`` inlines the viewer's JavaScript and the scene,
+    so the file plays offline. The write is atomic (temporary file, then
+    rename), so an interrupted run leaves no half-written file.
+    """
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+    return write_atomic(path, meshcat.StaticHtml())
+
+
+def write_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def diagram_to_dot(diagram: Diagram, *, max_depth: int = 1) -> str:
+    """The diagram's Graphviz source (systems and their port connections)."""
+    return diagram.GetGraphvizString(max_depth=max_depth)
+
+
+def write_diagram_graph(diagram: Diagram, out_dir: str | Path, name: str) -> tuple[Path, Path]:
+    """Write ``<name>.dot`` and ``<name>.svg`` (Graphviz ``dot``) into ``out_dir``."""
+    dot_exe = shutil.which("dot")
+    if dot_exe is None:
+        raise RuntimeError("graphviz 'dot' not found on PATH (Debian package: graphviz)")
+    out_dir = Path(out_dir)
+    dot_text = diagram_to_dot(diagram)
+    dot_path = write_atomic(out_dir / f"{name}.dot", dot_text)
+    svg = subprocess.run(
+        [dot_exe, "-Tsvg"], input=dot_text, capture_output=True, text=True, check=True
+    ).stdout
+    svg_path = write_atomic(out_dir / f"{name}.svg", svg)
+    return dot_path, svg_path
+
+
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--virtual-time-budget=6000",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
+
+
+def screenshot_html(
+    html: str | Path, png: str | Path, *, size=(800, 600), timeout_s: float = 90.0, tries: int = 2
+) -> Path:
+    """Render a local HTML file in headless Chromium and save a PNG screenshot.
+
+    Used by the tests to check that a saved recording draws the robot.
+    Retries once: a cold Chromium start on a loaded machine can time out.
+    """
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        raise RuntimeError("chromium not found on PATH (Debian package: chromium)")
+    html, png = Path(html).resolve(), Path(png).resolve()
+    last_error = None
+    for _ in range(tries):
+        with tempfile.TemporaryDirectory() as profile:
+            cmd = [
+                exe,
+                *CHROMIUM_FLAGS,
+                f"--user-data-dir={profile}",
+                f"--window-size={size[0]},{size[1]}",
+                f"--screenshot={png}",
+                html.as_uri(),
+            ]
+            try:
+                subprocess.run(cmd, capture_output=True, timeout=timeout_s, check=True)
+                if png.is_file() and png.stat().st_size > 0:
+                    return png
+                last_error = RuntimeError("chromium wrote no screenshot")
+            except (subprocess.TimeoutExpired, subprocess.CalledProcessError) as e:
+                last_error = e
+    raise RuntimeError(f"chromium could not render {html}: {last_error}")
