@@ -108,7 +108,7 @@ class SuperTwistingObserver(LeafSystem):
     def _update(self, context, discrete_state):
         n = self._n
         x = context.get_discrete_state(self._state).get_value()
-        xi, z, D = x[:n], x[n:2 * n], x[2 * n:3 * n]
+        xi, z = x[:n], x[n:2 * n]
         initialised, was_frozen = x[3 * n] > 0.5, x[3 * n + 1] > 0.5
         y = self._measured.Eval(context)
         frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
