@@ -9,7 +9,6 @@ theta = 0 (rows 1 and 3 of eq. (eom_wslip) with L fixed). A yaw-rate term
 splits the wheel torque between the wheels to turn.
 """
 
-from __future__ import annotations
 
 from dataclasses import dataclass, field
 

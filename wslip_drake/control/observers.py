@@ -21,7 +21,6 @@ nonzero (flight) and restarts from xi = y, z = 0 (zero estimate) when the
 freeze ends (touchdown).
 """
 
-from __future__ import annotations
 
 from dataclasses import dataclass
 

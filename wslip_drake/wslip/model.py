@@ -12,7 +12,6 @@ actuator's displacement, which adds K*dL along the leg.
 Everything here is plain numpy on scalars or arrays; no Drake systems.
 """
 
-from __future__ import annotations
 
 import math
 from dataclasses import dataclass

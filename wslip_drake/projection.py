@@ -1,0 +1,267 @@
+"""Projection of the Nezha plant state onto the template models' states.
+
+The W-SLIP (paper Sec. III-A) and T-WIP (Sec. V) states are read off the full
+multibody state in a *heading frame* H: origin at the world origin, x along
+the torso's heading (its x axis projected on the ground, yaw psi), z up.
+
+- wheel point W: the midpoint of the two wheel axles (wheel frame origins);
+- m_b CoM C: the CoM of the links in :data:`~wslip_drake.station.M_B_BODIES`
+  (torso + thighs), a mass-weighted sum of the bodies' CoMs;
+- leg vector l = p_C - p_W, with components (l_x, l_y, l_z) in H.
+
+Then x = p_W . h_x ("travel along the heading": for straight motion it is the
+distance travelled), z = height of W above the terrain (0.08 m standing on
+flat ground; terrain_height when a terrain is given, flat otherwise),
+L = |l|, theta = atan2(l_x, l_z) (positive when C is ahead of the axle).
+
+Rates: Ldot and thetadot are the time derivatives of L and theta. Because H
+turns with the heading, they use l's velocity relative to H,
+d/dt(l_H) = R_WH^T (v_C - v_W) - psidot z x l_H, so a pure yaw of the robot
+leaves them zero. xdot = v_W . h_x is the wheel point's forward speed: it
+equals dx/dt while the heading is constant; it leaves out the term
+psidot (p_W . h_y), which depends only on where the world origin is.
+zdot = v_W,z - h'(x) v_W,x.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
+
+from wslip_drake.station import (
+    BASE_BODY,
+    M_B_BODIES,
+    THIGH_BODIES,
+    WHEEL_BODIES,
+    WHEEL_JOINT_NAMES,
+    StationConfig,
+    TerrainConfig,
+    nezha_instance,
+    terrain_height,
+    terrain_slope,
+)
+
+#: W-SLIP state in the heading frame; see the module docstring.
+WslipState = namedview(
+    "WslipState", ["x", "z", "L", "theta", "xdot", "zdot", "Ldot", "thetadot"]
+)
+#: T-WIP state: tilt = theta, tilt_rate = thetadot, forward_speed = wheel
+#: point velocity along the heading, yaw_rate = torso angular velocity about world z.
+TwipState = namedview("TwipState", ["tilt", "tilt_rate", "forward_speed", "yaw_rate"])
+#: Whole-body CoM position and velocity in world.
+ComState = namedview("ComState", ["x", "y", "z", "xdot", "ydot", "zdot"])
+
+# Layout of the cached vector of all outputs.
+_OUTPUTS = (
+    ("wslip_state", len(WslipState.get_fields())),
+    ("twip_state", len(TwipState.get_fields())),
+    ("com_state", len(ComState.get_fields())),
+    ("leg_lengths", 2),
+    ("leg_length_rates", 2),
+    ("heading", 1),
+    ("wheel_heights", 2),
+    ("wheel_rates", 2),
+)
+
+
+def _slices():
+    out, start = {}, 0
+    for name, size in _OUTPUTS:
+        out[name] = slice(start, start + size)
+        start += size
+    return out, start
+
+
+_SLICES, _N_ALL = _slices()
+
+
+class StateProjection(LeafSystem):
+    """Maps the robot's plant state to W-SLIP, T-WIP and other reduced states.
+
+    .. pydrake_system::
+
+        name: StateProjection
+        input_ports:
+        - plant_state
+        output_ports:
+        - wslip_state
+        - twip_state
+        - com_state
+        - leg_lengths
+        - leg_length_rates
+        - heading
+        - wheel_heights
+        - wheel_rates
+
+    - ``plant_state``: the robot's state, as the station's ``state`` port.
+    - ``wslip_state`` (8): :data:`WslipState` (x, z, L, theta, xdot, zdot,
+      Ldot, thetadot) [m, rad, m/s, rad/s].
+    - ``twip_state`` (4): :data:`TwipState` (tilt, tilt_rate, forward_speed,
+      yaw_rate).
+    - ``com_state`` (6): :data:`ComState`, the whole robot's CoM in world.
+    - ``leg_lengths`` (2): (left, right) distance from the hip axis to the
+      wheel axle [m]; ``leg_length_rates`` (2) their time derivatives.
+    - ``heading`` (1): the torso's yaw psi [rad] in (-pi, pi].
+    - ``wheel_heights`` (2): (left, right) axle height above the terrain [m].
+    - ``wheel_rates`` (2): (left, right) wheel joint rates [rad/s]
+      (positive rolls forward).
+
+    All outputs are pure functions of ``plant_state``; they are computed
+    together once per input value (a cache entry) on a scratch plant
+    Context, which is overwritten on every evaluation.
+    """
+
+    def __init__(self, plant, terrain: TerrainConfig | StationConfig | None = None):
+        """``plant`` is the station's (finalized) plant; ``terrain`` the
+        ground used for z and the wheel heights (flat z = 0 if None)."""
+        super().__init__()
+        self._plant = plant
+        self._terrain = terrain
+        self._instance = nezha_instance(plant)
+        self._plant_context = plant.CreateDefaultContext()
+        def body(name):
+            return plant.GetBodyByName(name, self._instance)
+
+        self._base = body(BASE_BODY)
+        self._m_b_bodies = [body(name) for name in M_B_BODIES]
+        self._wheels = [body(name) for name in WHEEL_BODIES]
+        self._thigh_frames = [body(name).body_frame() for name in THIGH_BODIES]
+        self._wheel_joints = [plant.GetJointByName(n, self._instance) for n in WHEEL_JOINT_NAMES]
+
+        n_state = plant.num_multibody_states(self._instance)
+        self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
+        ticket = {self.input_port_ticket(self._plant_state.get_index())}
+        self._cache = self.DeclareCacheEntry(
+            "all projected outputs",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(_N_ALL)),
+                          calc=self._calc_all),
+            ticket,
+        )
+        self._outputs = {}
+        for name, size in _OUTPUTS:
+            self._outputs[name] = self.DeclareVectorOutputPort(
+                name, size, self._make_output_calc(_SLICES[name]), prerequisites_of_calc=ticket
+            )
+
+    def _make_output_calc(self, s: slice):
+        def calc(context, output):
+            output.SetFromVector(self._cache.Eval(context)[s])
+        return calc
+
+    # Port getters.
+    def get_plant_state_input_port(self):
+        return self._plant_state
+
+    def get_wslip_state_output_port(self):
+        return self._outputs["wslip_state"]
+
+    def get_twip_state_output_port(self):
+        return self._outputs["twip_state"]
+
+    def get_com_state_output_port(self):
+        return self._outputs["com_state"]
+
+    def get_leg_lengths_output_port(self):
+        return self._outputs["leg_lengths"]
+
+    def get_leg_length_rates_output_port(self):
+        return self._outputs["leg_length_rates"]
+
+    def get_heading_output_port(self):
+        return self._outputs["heading"]
+
+    def get_wheel_heights_output_port(self):
+        return self._outputs["wheel_heights"]
+
+    def get_wheel_rates_output_port(self):
+        return self._outputs["wheel_rates"]
+
+    def _ground(self, x: float) -> tuple[float, float]:
+        if self._terrain is None:
+            return 0.0, 0.0
+        return terrain_height(self._terrain, x), terrain_slope(self._terrain, x)
+
+    def _calc_all(self, context, value) -> None:
+        plant, ctx = self._plant, self._plant_context
+        plant.SetPositionsAndVelocities(ctx, self._instance, self._plant_state.Eval(context))
+        out = np.zeros(_N_ALL)
+
+        # Heading frame H from the torso's yaw.
+        R_WB = plant.EvalBodyPoseInWorld(ctx, self._base).rotation().matrix()
+        w_WB = plant.EvalBodySpatialVelocityInWorld(ctx, self._base).rotational()
+        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
+        Rdot = np.cross(w_WB, R_WB.T).T  # [w]x R, column by column
+        psidot = (R_WB[0, 0] * Rdot[1, 0] - R_WB[1, 0] * Rdot[0, 0]) / (
+            R_WB[0, 0] ** 2 + R_WB[1, 0] ** 2)
+        c, s = math.cos(psi), math.sin(psi)
+        R_WH = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+        # Wheel point and the m_b CoM.
+        p_W = np.zeros(3)
+        v_W = np.zeros(3)
+        wheel_heights = []
+        for wheel in self._wheels:
+            p = plant.EvalBodyPoseInWorld(ctx, wheel).translation()
+            p_W += 0.5 * p
+            v_W += 0.5 * plant.EvalBodySpatialVelocityInWorld(ctx, wheel).translational()
+            wheel_heights.append(p[2] - self._ground(p[0])[0])
+        mass, p_C, v_C = 0.0, np.zeros(3), np.zeros(3)
+        for body in self._m_b_bodies:
+            m = body.get_mass(ctx)
+            X = plant.EvalBodyPoseInWorld(ctx, body)
+            p_C += m * (X @ body.CalcCenterOfMassInBodyFrame(ctx))
+            v_C += m * body.CalcCenterOfMassTranslationalVelocityInWorld(ctx)
+            mass += m
+        p_C /= mass
+        v_C /= mass
+
+        # Leg vector in H and its rate relative to H.
+        leg = R_WH.T @ (p_C - p_W)
+        leg_dot = R_WH.T @ (v_C - v_W) - np.cross([0.0, 0.0, psidot], leg)
+        L = float(np.linalg.norm(leg))
+        rho2 = leg[0] ** 2 + leg[2] ** 2
+        ground_z, ground_slope = self._ground(p_W[0])
+        h_x = R_WH[:, 0]
+        wslip = WslipState(np.zeros(8))
+        wslip.x = p_W @ h_x
+        wslip.z = p_W[2] - ground_z
+        wslip.L = L
+        wslip.theta = math.atan2(leg[0], leg[2])
+        wslip.xdot = v_W @ h_x
+        wslip.zdot = v_W[2] - ground_slope * v_W[0]
+        wslip.Ldot = (leg @ leg_dot) / L
+        wslip.thetadot = (leg[2] * leg_dot[0] - leg[0] * leg_dot[2]) / rho2
+        out[_SLICES["wslip_state"]] = wslip[:]
+
+        twip = TwipState(np.zeros(4))
+        twip.tilt = wslip.theta
+        twip.tilt_rate = wslip.thetadot
+        twip.forward_speed = wslip.xdot
+        twip.yaw_rate = w_WB[2]
+        out[_SLICES["twip_state"]] = twip[:]
+
+        instances = [self._instance]
+        out[_SLICES["com_state"]] = np.concatenate([
+            plant.CalcCenterOfMassPositionInWorld(ctx, instances),
+            plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, instances),
+        ])
+
+        # Hip axis (thigh frame's y axis through its origin) to wheel axle.
+        lengths, rates = [], []
+        for thigh, wheel in zip(self._thigh_frames, self._wheels, strict=True):
+            wheel_frame = wheel.body_frame()
+            p = wheel_frame.CalcPose(ctx, thigh).translation()
+            v = wheel_frame.CalcSpatialVelocity(ctx, thigh, thigh).translational()
+            d = math.hypot(p[0], p[2])
+            lengths.append(d)
+            rates.append((p[0] * v[0] + p[2] * v[2]) / d)
+        out[_SLICES["leg_lengths"]] = lengths
+        out[_SLICES["leg_length_rates"]] = rates
+        out[_SLICES["heading"]] = [psi]
+        out[_SLICES["wheel_heights"]] = wheel_heights
+        out[_SLICES["wheel_rates"]] = [j.get_angular_rate(ctx) for j in self._wheel_joints]
+        value.set_value(out)

@@ -1,0 +1,448 @@
+"""The Nezha simulation station: MultibodyPlant + SceneGraph + terrain.
+
+:func:`make_nezha_station` returns a Diagram (no Simulator) with the robot of
+``models/nezha.urdf`` on a configurable terrain, using a discrete plant with
+point contact and the "lagged" contact approximation (SAP with lagged normal
+forces: it rolled, turned, climbed a 5 deg slope and absorbed a 15 cm drop
+cleanly; pure "sap" made the wheels hop; TAMSI is deprecated).
+
+.. pydrake_system::
+
+    name: nezha_station
+    input_ports:
+    - actuation
+    - applied_spatial_force (optional)
+    output_ports:
+    - state
+    - contact_results
+    - body_poses
+    - query_object
+
+``actuation`` has 6 entries in the order :data:`ACTUATOR_NAMES`
+(left_hip, left_knee, left_wheel, right_hip, right_knee, right_wheel) [N m];
+the plant clamps them to the URDF effort limits (60 N m hips/knees, 10 N m
+wheels). ``state`` is the robot's plant state (13 positions: floating-base
+quaternion wxyz, base xyz, then the six joint angles in actuator order; then
+12 velocities: base angular, base translational, six joint rates). The plant
+and scene graph are subsystems named ``plant`` and ``scene_graph``.
+
+Terrain (``TerrainConfig.kind``), a profile z = h(x) that is the same for all y:
+
+- ``flat``: the plane z = 0 (a HalfSpace).
+- ``slope``: z = 0 for x < start_x, then z = (x - start_x) tan(slope_deg)
+  (uphill for a positive angle). Two big boxes: one for the flat part
+  (x <= start_x), one posed with ``RotationMatrix.MakeYRotation(-angle)``
+  whose top face starts at (start_x, 0, 0). A flat HalfSpace would cut
+  through a downhill slope and an inclined HalfSpace would rise above the
+  flat part, hence boxes. Uphill, the inclined box also reaches 1 m back
+  below the flat box so the kink has no hollow under it.
+- ``step``: z = step_height for start_x <= x < start_x + step_length, else 0
+  (a negative height is a trench).
+- ``gap``: z = 0 except a hole start_x <= x < start_x + gap_width whose floor
+  is at z = -gap_depth.
+
+Every terrain box reaches down to z = -TERRAIN_BOTTOM and spans
+|x|, |y| <= TERRAIN_EXTENT. :func:`terrain_height` gives h(x) in pure Python.
+"""
+
+# No ``from __future__ import annotations`` here: pydrake's yaml_load_typed
+# reads the config dataclasses' field types, which must not be strings.
+
+import importlib.resources
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import (
+    AddContactMaterial,
+    Box,
+    HalfSpace,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    ProximityProperties,
+)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from wslip_drake.config_loader import ConfigError, bounded
+from wslip_drake.config_loader import validate as validate_config
+
+# ---------------------------------------------------------------------------
+# Robot constants (models/README.md explains every number).
+
+#: URL of the robot model; the ROS package ``wslip_drake`` is ``models/``.
+NEZHA_URL = "package://wslip_drake/nezha.urdf"
+#: Model instance name given by the URDF's <robot name>.
+MODEL_INSTANCE_NAME = "nezha"
+#: Actuators in the order of the ``actuation`` input port.
+ACTUATOR_NAMES = (
+    "left_hip", "left_knee", "left_wheel", "right_hip", "right_knee", "right_wheel",
+)
+#: Hip and knee joints (each joint is named like its actuator).
+LEG_JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
+#: Wheel joints (left, right).
+WHEEL_JOINT_NAMES = ("left_wheel", "right_wheel")
+#: The floating base (root) link.
+BASE_BODY = "torso"
+#: Links lumped into the W-SLIP base mass m_b (9.5 kg): torso + thighs.
+M_B_BODIES = ("torso", "left_thigh", "right_thigh")
+#: Links lumped into the W-SLIP wheel mass m_w (3.2 kg): shanks + wheels.
+M_W_BODIES = ("left_shank", "left_wheel", "right_shank", "right_wheel")
+#: Wheel links (left, right); each frame's origin is on its axle.
+WHEEL_BODIES = ("left_wheel", "right_wheel")
+#: Links whose frame origin is on the hip axis (left, right).
+THIGH_BODIES = ("left_thigh", "right_thigh")
+#: Wheel radius [m] (also the radius of the wheels' collision spheres).
+WHEEL_RADIUS = 0.08
+#: Thigh length, hip axis to knee axis [m].
+THIGH_LENGTH = 0.44
+#: Shank length, knee axis to wheel axle [m].
+SHANK_LENGTH = 0.44
+#: Standing hip angle [rad]: with the knee below, puts the m_b CoM over the
+#: axle (theta = 0) with the hip axes 0.71 m above the axle.
+STANDING_HIP_ANGLE = -0.6576793354
+#: Standing knee angle [rad] (knee bent 72.4 deg).
+STANDING_KNEE_ANGLE = 1.2631691305
+#: Floating-base (torso origin = hip-axis midpoint) height at the standing
+#: angles on flat ground [m] (paper: 0.79 m).
+STANDING_BASE_HEIGHT = 0.79
+#: Standing joint angles by joint name (wheel angles are free).
+STANDING_JOINT_ANGLES = {
+    "left_hip": STANDING_HIP_ANGLE,
+    "left_knee": STANDING_KNEE_ANGLE,
+    "right_hip": STANDING_HIP_ANGLE,
+    "right_knee": STANDING_KNEE_ANGLE,
+}
+
+# Terrain extent: boxes span |x|, |y| <= TERRAIN_EXTENT and reach down to
+# z = -TERRAIN_BOTTOM.
+TERRAIN_EXTENT = 50.0
+TERRAIN_BOTTOM = 20.0
+TERRAIN_KINDS = ("flat", "slope", "step", "gap")
+CONTACT_APPROXIMATIONS = ("lagged", "similar", "sap", "tamsi")
+_TERRAIN_COLOR = np.array([0.55, 0.60, 0.50, 1.0])
+_TERRAIN_ALT_COLOR = np.array([0.65, 0.55, 0.45, 1.0])
+
+
+def models_dir() -> str:
+    """The directory of the ``wslip_drake`` ROS package (``models/``)."""
+    return str(importlib.resources.files("wslip_drake.models"))
+
+
+# ---------------------------------------------------------------------------
+# Configuration.
+
+
+@dataclass
+class TerrainConfig:
+    """The ground profile z = h(x); see the module docstring."""
+
+    # One of "flat", "slope", "step", "gap".
+    kind: str = "flat"
+    # Slope angle [deg], positive uphill along +x (kind "slope").
+    slope_deg: float = bounded(5.0, -30.0, 30.0)
+    # World x [m] where the slope, step or gap begins.
+    start_x: float = bounded(1.0, -20.0, 20.0)
+    # Step height [m] (kind "step"); negative for a trench.
+    step_height: float = bounded(0.1, -0.5, 0.5)
+    # Step length along x [m] (kind "step"); the ground is back at z = 0 after it.
+    step_length: float = bounded(20.0, 0.0, 25.0, lo_open=True)
+    # Gap width along x [m] (kind "gap").
+    gap_width: float = bounded(0.3, 0.0, 5.0, lo_open=True)
+    # Depth of the gap's floor below the ground [m] (kind "gap").
+    gap_depth: float = bounded(2.0, 0.2, 10.0)
+    # Coulomb friction coefficient of the terrain (the robot's is 1.0; Drake
+    # combines the two as 2 mu1 mu2 / (mu1 + mu2)).
+    friction: float = bounded(1.0, 0.0, 5.0, lo_open=True)
+
+    def validate(self, path: str = "") -> None:
+        """Cross-field checks; errors name ``path.field``."""
+        prefix = f"{path}." if path else ""
+        if self.kind not in TERRAIN_KINDS:
+            raise ConfigError(
+                f"{prefix}kind: {self.kind!r} is not one of {', '.join(TERRAIN_KINDS)}"
+            )
+        if self.kind == "slope" and self.slope_deg == 0.0:
+            raise ConfigError(f"{prefix}slope_deg: a slope needs a nonzero angle (or kind: flat)")
+        if self.kind == "step" and self.step_height == 0.0:
+            raise ConfigError(f"{prefix}step_height: a step needs a nonzero height (or kind: flat)")
+
+
+@dataclass
+class StationConfig:
+    """The simulated robot, its terrain and its initial pose."""
+
+    # Discrete plant time step [s].
+    time_step: float = bounded(1e-3, 0.0, 0.01, lo_open=True)
+    # MultibodyPlant discrete contact approximation: "lagged" (default,
+    # measured best here), "similar", "sap" or "tamsi" (deprecated by Drake).
+    discrete_contact_approximation: str = "lagged"
+    # The ground.
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    # Initial world x of the floating base (torso origin) [m].
+    x: float = bounded(0.0, -20.0, 20.0)
+    # Initial world y of the floating base [m].
+    y: float = bounded(0.0, -20.0, 20.0)
+    # Initial heading (yaw of the torso about world z) [rad].
+    yaw: float = bounded(0.0, -math.pi, math.pi)
+    # Initial hip angle, both legs [rad]; the default stands with theta = 0.
+    hip_angle: float = bounded(STANDING_HIP_ANGLE, -2.0, 1.5)
+    # Initial knee angle, both legs [rad] (0 = straight leg).
+    knee_angle: float = bounded(STANDING_KNEE_ANGLE, 0.0, 2.32)
+    # Draw contact forces in Meshcat (only when a Meshcat is given).
+    show_contact_forces: bool = False
+
+    def validate(self, path: str = "") -> None:
+        """Cross-field checks; errors name ``path.field``."""
+        prefix = f"{path}." if path else ""
+        if self.discrete_contact_approximation not in CONTACT_APPROXIMATIONS:
+            raise ConfigError(
+                f"{prefix}discrete_contact_approximation: "
+                f"{self.discrete_contact_approximation!r} is not one of "
+                f"{', '.join(CONTACT_APPROXIMATIONS)}"
+            )
+        t = self.terrain
+        if t.kind == "gap":
+            # The wheels are ~2 cm ahead of the base at the standing angles.
+            x_wheel = self.x + 0.02 * math.cos(self.yaw)
+            if t.start_x <= x_wheel < t.start_x + t.gap_width:
+                raise ConfigError(
+                    f"{prefix}x: the robot would start over the gap "
+                    f"[{t.start_x:g}, {t.start_x + t.gap_width:g}) m "
+                    f"({prefix}terrain.start_x, {prefix}terrain.gap_width)"
+                )
+
+
+# ---------------------------------------------------------------------------
+# Terrain profile (pure Python).
+
+
+def _terrain_of(config) -> TerrainConfig:
+    return config.terrain if isinstance(config, StationConfig) else config
+
+
+def terrain_segments(config) -> list[tuple[float, float, float, float]]:
+    """The ground profile as straight segments (x0, x1, z0, z1), ordered in x.
+
+    Consecutive segments share their x ends; a jump in z between them is a
+    vertical wall. ``config`` is a TerrainConfig or a StationConfig.
+    """
+    t = _terrain_of(config)
+    far = TERRAIN_EXTENT
+    s = t.start_x
+    if t.kind == "flat":
+        return [(-far, far, 0.0, 0.0)]
+    if t.kind == "slope":
+        x_end = far
+        return [(-far, s, 0.0, 0.0),
+                (s, x_end, 0.0, (x_end - s) * math.tan(math.radians(t.slope_deg)))]
+    if t.kind == "step":
+        e = s + t.step_length
+        h = t.step_height
+        return [(-far, s, 0.0, 0.0), (s, e, h, h), (e, far, 0.0, 0.0)]
+    if t.kind == "gap":
+        e = s + t.gap_width
+        d = -t.gap_depth
+        return [(-far, s, 0.0, 0.0), (s, e, d, d), (e, far, 0.0, 0.0)]
+    raise ConfigError(f"terrain.kind: {t.kind!r} is not one of {', '.join(TERRAIN_KINDS)}")
+
+
+def terrain_height(config, x: float) -> float:
+    """Ground height h(x) [m] at world x (same for all y).
+
+    ``config`` is a TerrainConfig or a StationConfig. At a step or gap edge
+    the segment to the right (larger x) counts. Inside a gap this is the
+    gap's floor, -gap_depth.
+    """
+    for x0, x1, z0, z1 in terrain_segments(config):
+        if x < x1:
+            if x1 == x0:
+                return z0
+            return z0 + (z1 - z0) * (max(x, x0) - x0) / (x1 - x0)
+    return terrain_segments(config)[-1][3]
+
+
+def terrain_slope(config, x: float) -> float:
+    """dh/dx at world x (0 on flat parts, tan(slope) on a slope)."""
+    for x0, x1, z0, z1 in terrain_segments(config):
+        if x < x1:
+            return (z1 - z0) / (x1 - x0)
+    return 0.0
+
+
+def sphere_rest_height(config, x: float, radius: float = WHEEL_RADIUS) -> float:
+    """Lowest height of a sphere center at world x that does not penetrate the terrain.
+
+    For a flat part this is h(x) + radius; on a slope h(x) + radius / cos(angle);
+    near a step edge the sphere rests on the edge's corner.
+    """
+    best = -math.inf
+    for x0, x1, z0, z1 in terrain_segments(config):
+        # Segment direction and upward normal in the (x, z) plane.
+        dx, dz = x1 - x0, z1 - z0
+        length = math.hypot(dx, dz)
+        tx, tz = dx / length, dz / length
+        nx, nz = -tz, tx
+        # Tangent contact: the center is `radius` along the normal from the foot.
+        foot_x = x - radius * nx
+        if x0 <= foot_x <= x1:
+            z_foot = z0 + (z1 - z0) * (foot_x - x0) / dx
+            best = max(best, z_foot + radius * nz)
+        # Contact with either end point (a corner).
+        for ex, ez in ((x0, z0), (x1, z1)):
+            if abs(ex - x) <= radius:
+                best = max(best, ez + math.sqrt(radius * radius - (ex - x) ** 2))
+    return best
+
+
+def _terrain_properties(friction: float) -> ProximityProperties:
+    props = ProximityProperties()
+    AddContactMaterial(friction=CoulombFriction(friction, friction), properties=props)
+    return props
+
+
+def add_terrain(plant, config) -> None:
+    """Registers the terrain of ``config`` (Terrain- or StationConfig) on the world body."""
+    t = _terrain_of(config)
+    world = plant.world_body()
+    props = _terrain_properties(t.friction)
+    pieces = []  # (name, X_WG, shape, color)
+    if t.kind == "flat":
+        pieces.append(("ground", RigidTransform(), HalfSpace(), _TERRAIN_COLOR))
+    else:
+        segments = terrain_segments(t)
+        for i, (x0, x1, z0, z1) in enumerate(segments):
+            color = _TERRAIN_COLOR if i % 2 == 0 else _TERRAIN_ALT_COLOR
+            if z0 == z1:
+                height = z0 + TERRAIN_BOTTOM
+                pieces.append((
+                    f"ground_{i}",
+                    RigidTransform([0.5 * (x0 + x1), 0.0, z0 - 0.5 * height]),
+                    Box(x1 - x0, 2 * TERRAIN_EXTENT, height),
+                    color,
+                ))
+                continue
+            # The inclined part: a box in a frame S at (x0, 0, z0), rotated so
+            # that S's x axis runs up the slope and its top face is z_S = 0.
+            angle = math.atan2(z1 - z0, x1 - x0)
+            back = 1.0 if angle > 0 else 0.0  # reach under the flat part uphill
+            length = math.hypot(x1 - x0, z1 - z0) + back
+            R_WS = RotationMatrix.MakeYRotation(-angle)
+            X_WS = RigidTransform(R_WS, [x0, 0.0, z0])
+            X_SG = RigidTransform([0.5 * length - back, 0.0, -0.5 * TERRAIN_BOTTOM])
+            pieces.append((
+                f"ground_{i}", X_WS @ X_SG,
+                Box(length, 2 * TERRAIN_EXTENT, TERRAIN_BOTTOM), color,
+            ))
+    for name, X_WG, shape, color in pieces:
+        plant.RegisterCollisionGeometry(world, X_WG, shape, f"terrain_{name}", props)
+        plant.RegisterVisualGeometry(world, X_WG, shape, f"terrain_{name}_visual", color)
+
+
+# ---------------------------------------------------------------------------
+# Robot.
+
+
+def add_nezha(plant, parser: Parser | None = None) -> ModelInstanceIndex:
+    """Parses ``models/nezha.urdf`` into ``plant`` (before Finalize).
+
+    Also sets the default joint angles to the standing angles and the default
+    floating-base pose to standing on flat ground at the origin, so a default
+    context stands (on z = 0).
+    """
+    if parser is None:
+        parser = Parser(plant)
+    package_map = parser.package_map()
+    if not package_map.Contains("wslip_drake"):
+        package_map.Add("wslip_drake", models_dir())
+    (instance,) = parser.AddModels(url=NEZHA_URL)
+    for name, angle in STANDING_JOINT_ANGLES.items():
+        plant.GetJointByName(name, instance).set_default_angle(angle)
+    plant.SetDefaultFloatingBaseBodyPose(
+        plant.GetBodyByName(BASE_BODY, instance),
+        RigidTransform([0.0, 0.0, STANDING_BASE_HEIGHT]),
+    )
+    return instance
+
+
+def nezha_instance(plant) -> ModelInstanceIndex:
+    """The robot's model instance in ``plant``."""
+    return plant.GetModelInstanceByName(MODEL_INSTANCE_NAME)
+
+
+def standing_positions(plant, config: StationConfig | None = None) -> np.ndarray:
+    """The plant positions q0 (all instances) standing as in ``config``.
+
+    The torso is upright at (x, y) with heading yaw, both legs at
+    (hip_angle, knee_angle), and the base height is chosen from the
+    kinematics so that the lower wheel sphere just touches the terrain
+    (:func:`sphere_rest_height`); both touch when the terrain is the same
+    under both wheels. On flat ground at the standing angles the base is
+    0.79 m high.
+    """
+    config = config or StationConfig()
+    instance = nezha_instance(plant)
+    context = plant.CreateDefaultContext()
+    for name in LEG_JOINT_NAMES:
+        angle = config.hip_angle if name.endswith("hip") else config.knee_angle
+        plant.GetJointByName(name, instance).set_angle(context, angle)
+    base = plant.GetBodyByName(BASE_BODY, instance)
+    R_WB = RotationMatrix.MakeZRotation(config.yaw)
+    plant.SetFreeBodyPose(context, base, RigidTransform(R_WB, [config.x, config.y, 0.0]))
+    lift = -math.inf
+    for name in WHEEL_BODIES:
+        p = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(name, instance)).translation()
+        lift = max(lift, sphere_rest_height(config, p[0], WHEEL_RADIUS) - p[2])
+    plant.SetFreeBodyPose(context, base, RigidTransform(R_WB, [config.x, config.y, lift]))
+    return plant.GetPositions(context)
+
+
+def set_standing_state(plant, plant_context, config: StationConfig | None = None) -> None:
+    """Sets ``plant_context`` to :func:`standing_positions` with zero velocities."""
+    plant.SetPositions(plant_context, standing_positions(plant, config))
+    plant.SetVelocities(plant_context, np.zeros(plant.num_velocities()))
+
+
+def make_nezha_station(config: StationConfig | None = None, *, meshcat=None) -> Diagram:
+    """Builds the station Diagram (see the module docstring for its ports).
+
+    The default context stands as in ``config`` (:func:`standing_positions`).
+    With a ``meshcat``, adds a MeshcatVisualizer, and a ContactVisualizer
+    when ``config.show_contact_forces``.
+    """
+    config = config or StationConfig()
+    validate_config(config)
+    builder = DiagramBuilder()
+    plant_config = MultibodyPlantConfig(
+        time_step=config.time_step,
+        discrete_contact_approximation=config.discrete_contact_approximation,
+        contact_model="point",
+    )
+    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+    plant.set_name("plant")
+    scene_graph.set_name("scene_graph")
+    instance = add_nezha(plant)
+    add_terrain(plant, config.terrain)
+    plant.Finalize()
+    plant.SetDefaultPositions(standing_positions(plant, config))
+
+    builder.ExportInput(plant.get_actuation_input_port(instance), "actuation")
+    builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")
+    builder.ExportOutput(plant.get_state_output_port(instance), "state")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams())
+        if config.show_contact_forces:
+            ContactVisualizer.AddToBuilder(
+                builder, plant, meshcat, ContactVisualizerParams(newtons_per_meter=200.0)
+            )
+    diagram = builder.Build()
+    diagram.set_name("nezha_station")
+    return diagram
