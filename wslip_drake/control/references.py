@@ -1,0 +1,168 @@
+"""The reference the whole-body tracking controllers follow.
+
+A :class:`TrackingReference` is a plan in absolute simulation time, carried on
+an abstract-valued port and evaluated by each consumer at
+``context.get_time()``. It holds, as scalar ``PiecewisePolynomial`` s:
+
+- ``leg_length``   L*(t), the W-SLIP leg length [m] (task-space QP);
+- ``tilt``         theta*(t), the W-SLIP leg angle = T-WIP tilt [rad] (TV-LQR);
+- ``forward_speed`` xdot*(t), the wheel point's speed along the heading [m/s];
+- ``yaw_rate``     psidot*(t) [rad/s];
+- ``wheel_torque`` tau_w*(t), the feed-forward total wheel torque [N m]
+  (both wheels together; each wheel gets half).
+
+and a ``mode`` (stance or flight). Build one with :func:`constant_reference`
+(balancing, driving, turning) or :func:`reference_from_samples`; the jump
+diagram converts the stance and flight plans into one.
+
+End of plan: a ``PiecewisePolynomial`` clamps its value past its end time
+but its derivative keeps the last slope, so :meth:`TrackingReference.sample`
+clamps t to [t_start, t_end] and, outside that interval, holds the values and
+returns zero rates and accelerations.
+"""
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial
+
+
+class ControlMode(enum.Enum):
+    """Which tracking law runs (paper Sec. V)."""
+
+    STANCE = "stance"
+    FLIGHT = "flight"
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """The reference at one time instant."""
+
+    leg_length: float
+    leg_length_rate: float
+    leg_length_accel: float
+    tilt: float
+    tilt_rate: float
+    forward_speed: float
+    forward_accel: float
+    yaw_rate: float
+    wheel_torque: float
+
+    def twip_state(self) -> np.ndarray:
+        """x_c^ref = (theta*, thetadot*, xdot*, psidot*) of eq. (twip)."""
+        return np.array([self.tilt, self.tilt_rate, self.forward_speed, self.yaw_rate])
+
+
+@dataclass(frozen=True)
+class TrackingReference:
+    """Absolute-time reference for the TV-LQR and the task-space controller."""
+
+    # Stance or flight tracking.
+    mode: ControlMode
+    # L*(t) [m].
+    leg_length: PiecewisePolynomial
+    # theta*(t) [rad].
+    tilt: PiecewisePolynomial
+    # xdot*(t) [m/s].
+    forward_speed: PiecewisePolynomial
+    # psidot*(t) [rad/s].
+    yaw_rate: PiecewisePolynomial
+    # tau_w*(t), total over both wheels [N m].
+    wheel_torque: PiecewisePolynomial
+    # A number that changes whenever the plan changes (gain recomputation key).
+    version: int = 0
+
+    @property
+    def t_start(self) -> float:
+        return self.leg_length.start_time()
+
+    @property
+    def t_end(self) -> float:
+        return self.leg_length.end_time()
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Evaluate at absolute time t with explicit end-of-plan handling."""
+        inside = self.t_start <= t <= self.t_end
+        tc = min(max(t, self.t_start), self.t_end)
+
+        def val(pp):
+            return float(pp.value(tc)[0, 0])
+
+        def der(pp, k):
+            if not inside or pp.get_number_of_segments() == 0:
+                return 0.0
+            return float(pp.EvalDerivative(tc, k)[0, 0])
+
+        return ReferenceSample(
+            leg_length=val(self.leg_length),
+            leg_length_rate=der(self.leg_length, 1),
+            leg_length_accel=der(self.leg_length, 2),
+            tilt=val(self.tilt),
+            tilt_rate=der(self.tilt, 1),
+            forward_speed=val(self.forward_speed),
+            forward_accel=der(self.forward_speed, 1),
+            yaw_rate=val(self.yaw_rate),
+            wheel_torque=val(self.wheel_torque),
+        )
+
+
+def _constant(value: float, t0: float, t1: float) -> PiecewisePolynomial:
+    return PiecewisePolynomial.ZeroOrderHold([t0, t1], np.array([[value, value]]))
+
+
+def constant_reference(
+    *,
+    leg_length: float,
+    forward_speed: float = 0.0,
+    yaw_rate: float = 0.0,
+    tilt: float = 0.0,
+    wheel_torque: float = 0.0,
+    t_start: float = 0.0,
+    t_end: float = 1e6,
+    mode: ControlMode = ControlMode.STANCE,
+    version: int = 0,
+) -> TrackingReference:
+    """Balancing (all zero), driving (forward_speed) or turning (yaw_rate)."""
+    return TrackingReference(
+        mode=mode,
+        leg_length=_constant(leg_length, t_start, t_end),
+        tilt=_constant(tilt, t_start, t_end),
+        forward_speed=_constant(forward_speed, t_start, t_end),
+        yaw_rate=_constant(yaw_rate, t_start, t_end),
+        wheel_torque=_constant(wheel_torque, t_start, t_end),
+        version=version,
+    )
+
+
+def reference_from_samples(
+    times,
+    *,
+    leg_length,
+    tilt=None,
+    forward_speed=None,
+    yaw_rate=None,
+    wheel_torque=None,
+    mode: ControlMode = ControlMode.STANCE,
+    version: int = 0,
+) -> TrackingReference:
+    """A reference through samples (cubic splines with zero end slopes;
+    missing channels are zero)."""
+    times = np.asarray(times, dtype=float)
+    zeros = np.zeros_like(times)
+
+    def spline(values):
+        values = zeros if values is None else np.asarray(values, dtype=float)
+        return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+            times, values.reshape(1, -1), np.zeros((1, 1)), np.zeros((1, 1))
+        )
+
+    return TrackingReference(
+        mode=mode,
+        leg_length=spline(leg_length),
+        tilt=spline(tilt),
+        forward_speed=spline(forward_speed),
+        yaw_rate=spline(yaw_rate),
+        wheel_torque=spline(wheel_torque),
+        version=version,
+    )
