@@ -340,6 +340,11 @@ def add_terrain(plant, config) -> None:
             ))
     for name, X_WG, shape, color in pieces:
         plant.RegisterCollisionGeometry(world, X_WG, shape, f"terrain_{name}", props)
+        if isinstance(shape, HalfSpace):
+            # Meshcat draws no half space: show the plane as a thin slab whose
+            # top face is z = 0 (contact still uses the exact half space).
+            X_WG = RigidTransform([0.0, 0.0, -0.01])
+            shape = Box(2 * TERRAIN_EXTENT, 2 * TERRAIN_EXTENT, 0.02)
         plant.RegisterVisualGeometry(world, X_WG, shape, f"terrain_{name}_visual", color)
 
 

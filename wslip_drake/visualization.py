@@ -17,7 +17,7 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Diagram
 
 
-def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: float = 3.2) -> None:
+def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: float = 2.6) -> None:
     """Look at ``target`` from the robot's front-left, slightly above the torso.
 
     The robot moves along +x, so the camera sits to its left side (+y) and a
@@ -27,17 +27,24 @@ def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: fl
     direction = np.array([0.35, 1.0, 0.35])
     direction /= np.linalg.norm(direction)
     meshcat.SetCameraPose(target + distance * direction, target)
+    # The terrain is drawn; Meshcat's own grid and axes would only clutter it.
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
 
 
-def save_recording(meshcat: Meshcat, visualizer: MeshcatVisualizer, path: str | Path) -> Path:
-    """Publish ``visualizer``'s recording and save Meshcat as one HTML file.
+def publish_recording(visualizer: MeshcatVisualizer) -> None:
+    """Stop ``visualizer``'s recording and publish it as Meshcat's animation."""
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+
+
+def save_recording(meshcat: Meshcat, path: str | Path) -> Path:
+    """Save Meshcat (scene and published animation) as one HTML file.
 
     ``meshcat.StaticHtml()`` inlines the viewer's JavaScript and the scene,
     so the file plays offline. The write is atomic (temporary file, then
     rename), so an interrupted run leaves no half-written file.
     """
-    visualizer.StopRecording()
-    visualizer.PublishRecording()
     return write_atomic(path, meshcat.StaticHtml())
 
 
@@ -49,6 +56,9 @@ def write_atomic(path: str | Path, text: str) -> Path:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; use the usual mode
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -120,3 +130,15 @@ def screenshot_html(
             except (subprocess.TimeoutExpired, subprocess.CalledProcessError) as e:
                 last_error = e
     raise RuntimeError(f"chromium could not render {html}: {last_error}")
+
+
+def find_meshcat_visualizer(diagram: Diagram) -> MeshcatVisualizer | None:
+    """The first MeshcatVisualizer inside ``diagram`` (searching sub-diagrams)."""
+    for system in diagram.GetSystems():
+        if isinstance(system, MeshcatVisualizer):
+            return system
+        if isinstance(system, Diagram):
+            found = find_meshcat_visualizer(system)
+            if found is not None:
+                return found
+    return None

@@ -16,7 +16,7 @@ import numpy as np
 from pydrake.systems.controllers import LinearQuadraticRegulator
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from wslip_drake.config_loader import bounded
+from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.wslip.model import WslipParams
 
 
@@ -30,10 +30,16 @@ class DemoBalanceConfig:
     r_weight: float = bounded(1.0, 0.0, None, lo_open=True)
     # Yaw-rate gain [N m / (rad/s)] on the differential wheel torque.
     yaw_rate_gain: float = bounded(1.0, 0.0, None)
-    # Hip/knee PD proportional gain [N m / rad].
-    joint_kp: float = bounded(150.0, 0.0, None)
+    # Hip/knee PD proportional gain [N m / rad]; stiff enough that the
+    # wheels' reaction torque does not fold the legs while turning.
+    joint_kp: float = bounded(600.0, 0.0, None)
     # Hip/knee PD derivative gain [N m s / rad].
-    joint_kd: float = bounded(6.0, 0.0, None)
+    joint_kd: float = bounded(10.0, 0.0, None)
+
+    def validate(self, path: str) -> None:
+        name = f"{path}.q_diag" if path else "q_diag"
+        if len(self.q_diag) != 3 or min(self.q_diag) < 0:
+            raise ConfigError(f"{name}: expected 3 non-negative weights, got {self.q_diag}")
 
 
 def planar_pendulum_lqr(p: WslipParams, leg_length: float, q_diag, r_weight) -> np.ndarray:
