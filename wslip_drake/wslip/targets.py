@@ -1,0 +1,235 @@
+"""Stance-planner targets from a user's request (paper, Remark 1).
+
+Take-off: a request (CoM apex height above the ground, forward speed = the
+CoM's horizontal speed at take-off) becomes a take-off state by the default
+rule of the paper's example: L_TO = L0 (0.79 m), theta_TO = 5 deg,
+thetadot_TO = -9.91 deg/s, zero terminal accelerations, and Ldot_TO solved
+from the apex:
+
+    c_z    = r + (m_b/M) L cos(theta)                 (CoM above the ground)
+    cdot_z = (m_b/M) (Ldot cos(theta) - L sin(theta) thetadot)
+    apex   = c_z + cdot_z^2 / (2 g)
+
+so Ldot_TO = (sqrt(2 g (apex - c_z)) M/m_b + L sin(theta) thetadot) / cos(theta).
+The wheel's terminal speed is v_T = speed - (m_b/M)(Ldot sin(theta) + L cos(theta)
+thetadot) (model.com_velocity with the axle at rest vertically). The paper's
+example (5 deg, -9.91 deg/s, 0.79 m, 3.42 m/s) is a 1.00 m apex.
+
+Feasibility (:class:`InfeasibleTargetError`, a ValueError, names the limit):
+
+- leg force: an energy bound in the vertical spring-mass model of eq. (dlref),
+  the model the planner's leg reference is made with. From rest at the
+  deepest allowed crouch L_c (``min_leg_length``) to L_TO under the actuator
+  force limit F = leg_force_max, the leg's kinetic energy is at most the work
+
+      1/2 m_b Ldot^2 <= K/2 ((L0 - L_c)^2 - (L0 - L_TO)^2) + (F - m_b g)(L_TO - L_c),
+
+  which bounds Ldot_TO and hence the apex (:func:`max_apex_height`). It is a
+  necessary condition only: a request below it can still fail in the planner
+  (shorter horizon, the planner's own force margin, the tilt coupling); the
+  plan's diagnostics then name the binding limit. From L = 0.6 m at rest, the
+  paper's 3.42 m/s at L0 = 0.79 m needs a crouch to L_c <= 0.47 m.
+- wheel torque (only if a horizon is given): the ground's horizontal force is
+  tau_w / r (first row of eq. eom_wslip), so the CoM speed can change by at
+  most T wheel_torque_max / (r M) over the horizon T.
+
+Landing: steady forward motion at the commanded speed and standing leg
+length, theta = 0, all rates and accelerations 0; it is infeasible if holding
+the leg there takes more than leg_force_max.
+"""
+
+# No ``from __future__ import annotations``: pydrake's yaml_load_typed reads the
+# config dataclasses' field types, which must not be strings.
+
+import math
+from dataclasses import dataclass
+
+from wslip_drake.config_loader import bounded
+from wslip_drake.wslip.model import WslipParams, apex_height
+from wslip_drake.wslip.plans import PlanKind, StanceTarget
+
+__all__ = [
+    "InfeasibleTargetError",
+    "TakeoffRule",
+    "TakeoffState",
+    "takeoff_apex_height",
+    "max_takeoff_leg_rate",
+    "max_apex_height",
+    "crouch_needed",
+    "takeoff_state",
+    "takeoff_target",
+    "landing_target",
+]
+
+
+class InfeasibleTargetError(ValueError):
+    """A requested target is beyond what the limits allow.
+
+    ``limit`` names it ("leg_force", "wheel_torque", "apex_below_takeoff");
+    ``max_feasible_apex`` is the largest feasible apex [m] when relevant.
+    """
+
+    def __init__(self, message: str, limit: str, max_feasible_apex: float | None = None):
+        super().__init__(message)
+        self.limit = limit
+        self.max_feasible_apex = max_feasible_apex
+
+
+@dataclass
+class TakeoffRule:
+    """How a take-off state is chosen from an apex/speed request."""
+
+    # Take-off leg length L_TO [m]; None means the spring rest length L0 (paper: 0.79).
+    L: float | None = None
+    # Take-off leg angle theta_TO [deg] (paper: 5).
+    theta_deg: float = bounded(5.0, -60.0, 60.0)
+    # Take-off leg-angle rate [deg/s] (paper: -9.91).
+    thetad_deg_s: float = bounded(-9.91, -500.0, 500.0)
+    # Terminal leg-length acceleration Lddot_TO [m/s^2].
+    Ldd: float = bounded(0.0, -100.0, 100.0)
+    # Terminal leg-angle acceleration [rad/s^2].
+    thetadd: float = bounded(0.0, -100.0, 100.0)
+    # Terminal wheel acceleration vdot_T [m/s^2].
+    vd: float = bounded(0.0, -100.0, 100.0)
+    # Deepest crouch the energy bound allows [m] (StancePlannerConfig.min_leg_length).
+    min_leg_length: float = bounded(0.42, 0.0, 2.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class TakeoffState:
+    """A take-off state and the flight it gives."""
+
+    # Leg length [m].
+    L: float
+    # Leg-length rate [m/s].
+    Ld: float
+    # Leg-length acceleration [m/s^2].
+    Ldd: float
+    # Leg angle [rad].
+    theta: float
+    # Leg-angle rate [rad/s].
+    thetad: float
+    # Leg-angle acceleration [rad/s^2].
+    thetadd: float
+    # Wheel-axle speed v_T [m/s].
+    v: float
+    # Wheel-axle acceleration [m/s^2].
+    vd: float
+    # CoM horizontal speed at take-off [m/s] (the requested forward speed).
+    com_speed: float
+    # CoM height above the ground at take-off [m].
+    com_height: float
+    # CoM vertical speed at take-off [m/s].
+    com_vz: float
+    # CoM apex height above the ground [m].
+    apex: float
+
+    def target(self, t_end: float) -> StanceTarget:
+        """The take-off :class:`StanceTarget` reached at absolute time ``t_end``."""
+        return StanceTarget(kind=PlanKind.TAKEOFF, t_end=float(t_end), L=self.L, Ld=self.Ld,
+                            Ldd=self.Ldd, theta=self.theta, thetad=self.thetad,
+                            thetadd=self.thetadd, v=self.v, vd=self.vd)
+
+
+def _com_vz(p: WslipParams, L, Ld, th, thd) -> float:
+    return p.m_b / p.M * (Ld * math.cos(th) - L * math.sin(th) * thd)
+
+
+def takeoff_apex_height(p: WslipParams, L: float, Ld: float, theta: float,
+                        thetad: float) -> float:
+    """CoM apex above the ground after taking off from flat ground in this state."""
+    cz = p.wheel_radius + p.m_b / p.M * L * math.cos(theta)
+    czd = _com_vz(p, L, Ld, theta, thetad)
+    return apex_height(p, cz, czd) if czd > 0 else cz
+
+
+def max_takeoff_leg_rate(p: WslipParams, L_to: float, L_crouch: float) -> float:
+    """Energy bound on Ldot at L_to after a crouch to L_crouch (module docstring)."""
+    if L_crouch >= L_to:
+        return 0.0
+    work = (0.5 * p.K * ((p.L0 - L_crouch) ** 2 - (p.L0 - L_to) ** 2)
+            + (p.leg_force_max - p.m_b * p.g) * (L_to - L_crouch))
+    return math.sqrt(2.0 * work / p.m_b) if work > 0 else 0.0
+
+
+def crouch_needed(p: WslipParams, L_to: float, Ld_to: float) -> float:
+    """The shallowest crouch L_c (from rest) from which the energy bound reaches Ld_to."""
+    # K/2 d^2 + (F - m_b g - K (L0 - L_to)) d = 1/2 m_b Ld^2 with d = L_to - L_c.
+    a = 0.5 * p.K
+    b = p.leg_force_max - p.m_b * p.g + p.K * (p.L0 - L_to)
+    c = -0.5 * p.m_b * Ld_to**2
+    d = (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)
+    return L_to - d
+
+
+def _rule_values(p: WslipParams, rule: TakeoffRule | None):
+    rule = rule if rule is not None else TakeoffRule()
+    L = p.L0 if rule.L is None else float(rule.L)
+    return rule, L, math.radians(rule.theta_deg), math.radians(rule.thetad_deg_s)
+
+
+def max_apex_height(p: WslipParams, rule: TakeoffRule | None = None) -> float:
+    """Largest CoM apex [m] the leg-force energy bound allows under ``rule``."""
+    rule, L, th, thd = _rule_values(p, rule)
+    return takeoff_apex_height(p, L, max_takeoff_leg_rate(p, L, rule.min_leg_length), th, thd)
+
+
+def takeoff_state(p: WslipParams, apex: float, speed: float, rule: TakeoffRule | None = None,
+                  *, horizon: float | None = None,
+                  initial_com_speed: float = 0.0) -> TakeoffState:
+    """Take-off state for a CoM apex ``apex`` above the ground and CoM speed ``speed``.
+
+    Raises InfeasibleTargetError if the apex is below the take-off CoM height
+    or above :func:`max_apex_height`, or (with ``horizon``) if the speed change
+    from ``initial_com_speed`` needs more than the wheel torque limit.
+    """
+    rule, L, th, thd = _rule_values(p, rule)
+    a = p.m_b / p.M
+    cz = p.wheel_radius + a * L * math.cos(th)
+    if not apex > cz:
+        raise InfeasibleTargetError(
+            f"apex {apex:.3f} m is not above the take-off CoM height {cz:.3f} m",
+            limit="apex_below_takeoff")
+    max_apex = max_apex_height(p, rule)
+    if apex > max_apex:
+        raise InfeasibleTargetError(
+            f"apex {apex:.3f} m needs more than the leg force limit "
+            f"{p.leg_force_max:g} N allows (energy bound with a crouch to "
+            f"{rule.min_leg_length:.2f} m); the largest feasible apex is {max_apex:.3f} m",
+            limit="leg_force", max_feasible_apex=max_apex)
+    if horizon is not None:
+        dv_max = horizon * p.wheel_torque_max / (p.wheel_radius * p.M)
+        if abs(speed - initial_com_speed) > dv_max:
+            raise InfeasibleTargetError(
+                f"changing the CoM speed from {initial_com_speed:.2f} to {speed:.2f} m/s in "
+                f"{horizon:.2f} s needs more than the wheel torque limit "
+                f"{p.wheel_torque_max:g} N m (at most {dv_max:.2f} m/s)",
+                limit="wheel_torque", max_feasible_apex=max_apex)
+    czd = math.sqrt(2.0 * p.g * (apex - cz))
+    Ld = (czd / a + L * math.sin(th) * thd) / math.cos(th)
+    v = speed - a * (Ld * math.sin(th) + L * math.cos(th) * thd)
+    return TakeoffState(L=L, Ld=Ld, Ldd=rule.Ldd, theta=th, thetad=thd, thetadd=rule.thetadd,
+                        v=v, vd=rule.vd, com_speed=float(speed), com_height=cz, com_vz=czd,
+                        apex=float(apex))
+
+
+def takeoff_target(p: WslipParams, apex: float, speed: float, t_end: float,
+                   rule: TakeoffRule | None = None, **kwargs) -> StanceTarget:
+    """:func:`takeoff_state` as a TAKEOFF :class:`StanceTarget` ending at ``t_end``."""
+    return takeoff_state(p, apex, speed, rule, **kwargs).target(t_end)
+
+
+def landing_target(p: WslipParams, speed: float, t_end: float,
+                   L_stand: float | None = None) -> StanceTarget:
+    """LANDING target: roll at ``speed`` with the leg at ``L_stand`` (default L0), upright.
+
+    Raises InfeasibleTargetError if holding L_stand statically needs more than
+    the leg force limit (|m_b g - K (L0 - L_stand)| > leg_force_max).
+    """
+    L = p.L0 if L_stand is None else float(L_stand)
+    hold = p.m_b * p.g - p.K * (p.L0 - L)
+    if abs(hold) > p.leg_force_max:
+        raise InfeasibleTargetError(
+            f"standing at L = {L:.3f} m needs an actuator force of {hold:.1f} N, beyond the "
+            f"leg force limit {p.leg_force_max:g} N", limit="leg_force")
+    return StanceTarget(kind=PlanKind.LANDING, t_end=float(t_end), L=L, v=float(speed))
