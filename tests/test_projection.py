@@ -77,13 +77,15 @@ def reference_values(plant, q):
     c = plant.CalcSpatialInertia(context, plant.world_frame(), idx).get_com()
     all_idx = [i for i in plant.GetBodyIndices(plant.GetModelInstanceByName("nezha"))]
     com = plant.CalcSpatialInertia(context, plant.world_frame(), all_idx).get_com()
-    p_W = 0.5 * sum(plant.CalcPointsPositions(context, plant.GetFrameByName(n),
-                                              np.zeros(3), plant.world_frame()).ravel()
-                    for n in WHEELS)
+    axles = [plant.CalcPointsPositions(context, plant.GetFrameByName(n), np.zeros(3),
+                                       plant.world_frame()).ravel() for n in WHEELS]
+    p_W = 0.5 * (axles[0] + axles[1])
+    a = axles[0] - axles[1]  # left minus right axle
+    axle_yaw = math.atan2(-a[0], a[1])  # yaw of the normal to the axle line
     leg = RotationMatrix.MakeZRotation(psi).inverse() @ (c - p_W)
     h = np.array([math.cos(psi), math.sin(psi), 0.0])
     return dict(x=p_W @ h, z=p_W[2], L=np.linalg.norm(leg), theta=math.atan2(leg[0], leg[2]),
-                psi=psi, p_W=p_W, com=com)
+                psi=psi, p_W=p_W, com=com, axle_yaw=axle_yaw)
 
 
 def advance(plant, q, v, dt):
@@ -137,7 +139,8 @@ def test_matches_reference_and_finite_differences(projection, ref, seed):
 
     twip = TwipState(out["twip_state"])
     assert (twip.tilt, twip.tilt_rate, twip.forward_speed) == (w.theta, w.thetadot, w.xdot)
-    assert twip.yaw_rate == pytest.approx(v[2])  # world-z angular velocity of the torso
+    # Yaw rate of the axle line (differs from the torso's: the legs differ).
+    assert twip.yaw_rate == pytest.approx(rate("axle_yaw"), abs=1e-5)
 
     # Leg lengths: planar two-link closed form, independent of the hip angle.
     for i, (k, kdot) in enumerate([(q[8], v[7]), (q[11], v[10])]):

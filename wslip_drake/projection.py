@@ -50,7 +50,8 @@ WslipState = namedview(
     "WslipState", ["x", "z", "L", "theta", "xdot", "zdot", "Ldot", "thetadot"]
 )
 #: T-WIP state: tilt = theta, tilt_rate = thetadot, forward_speed = wheel
-#: point velocity along the heading, yaw_rate = torso angular velocity about world z.
+#: point velocity along the heading, yaw_rate = yaw rate of the line through the two wheel
+#: axles (equal to the torso's when the legs do not scissor).
 TwipState = namedview("TwipState", ["tilt", "tilt_rate", "forward_speed", "yaw_rate"])
 #: Whole-body CoM position and velocity in world.
 ComState = namedview("ComState", ["x", "y", "z", "xdot", "ydot", "zdot"])
@@ -203,12 +204,21 @@ class StateProjection(LeafSystem):
         # Wheel point and the m_b CoM.
         p_W = np.zeros(3)
         v_W = np.zeros(3)
-        wheel_heights = []
+        wheel_heights, wheel_p, wheel_v = [], [], []
         for wheel in self._wheels:
             p = plant.EvalBodyPoseInWorld(ctx, wheel).translation()
+            v = plant.EvalBodySpatialVelocityInWorld(ctx, wheel).translational()
             p_W += 0.5 * p
-            v_W += 0.5 * plant.EvalBodySpatialVelocityInWorld(ctx, wheel).translational()
+            v_W += 0.5 * v
+            wheel_p.append(p)
+            wheel_v.append(v)
             wheel_heights.append(p[2] - self._ground(p[0])[0])
+        # Yaw rate of the axle line (left axle minus right axle, on the ground
+        # plane): the T-WIP's psidot. The torso's own yaw rate differs from it
+        # transiently when a differential wheel torque scissors the legs, and
+        # feeding that back destabilises the yaw loop.
+        a, a_dot = wheel_p[0] - wheel_p[1], wheel_v[0] - wheel_v[1]
+        axle_yaw_rate = (a[0] * a_dot[1] - a[1] * a_dot[0]) / (a[0] ** 2 + a[1] ** 2)
         mass, p_C, v_C = 0.0, np.zeros(3), np.zeros(3)
         for body in self._m_b_bodies:
             m = body.get_mass(ctx)
@@ -241,7 +251,7 @@ class StateProjection(LeafSystem):
         twip.tilt = wslip.theta
         twip.tilt_rate = wslip.thetadot
         twip.forward_speed = wslip.xdot
-        twip.yaw_rate = w_WB[2]
+        twip.yaw_rate = axle_yaw_rate
         out[_SLICES["twip_state"]] = twip[:]
 
         instances = [self._instance]

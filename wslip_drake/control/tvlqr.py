@@ -1,0 +1,434 @@
+"""TV-LQR wheel controller, eq. (wheelcontrol) of the paper (Sec. V).
+
+The wheel torques track the reference's T-WIP state with
+
+    tau_w = tau_w* + dtau_w,    dtau_w = -K(t) e_c - B_c^+ D_w,    e_c = x_c - x_c^ref(t),
+
+on the T-WIP of :mod:`wslip_drake.control.twip` linearised along the plan,
+eq. (twip): e_c' = A_c(t) e_c + B_c(t) (dtau_w + d_w), with
+A_c(t), B_c(t) = A_c, B_c(x_c^ref(t), L*(t), tau_w*(t)). D_w is the T-WIP
+disturbance observer's estimate of B_c d_w (eq. dob); tau_w* (the W-SLIP's
+total wheel torque) is split equally between the wheels.
+
+Gains
+-----
+K(t) = R^-1 B_c(t)^T S(t) from the finite-horizon continuous Riccati equation
+
+    -S' = A_c^T S + S A_c - S B_c R^-1 B_c^T S + Q,    S(t_f) = S_inf(t_f),
+
+integrated backwards by our own fixed-step RK4 over a grid of the plan
+(``riccati_step``; A_c and B_c evaluated exactly at the nodes and the
+midpoints). The terminal cost S_inf(t_f) is the infinite-horizon (CARE)
+solution at the plan's end, where the reference holds still, so the
+schedule blends into the held reference's LQR; for a constant reference
+(balancing, driving, turning) S = S_inf and K is exactly the infinite-horizon
+LQR gain. Plans longer than ``horizon`` use a receding horizon (recomputed at
+every gain tick). Drake's ``FiniteHorizonLinearQuadraticRegulator`` is not
+used: it linearises a System by AutoDiffXd, which a Python LeafSystem model
+does not support, and its time-varying-linear-system form would need the
+plan's A_c(t), B_c(t) as trajectories anyway -- which is what this module
+builds; an explicit recursion keeps the computation and its cost visible.
+
+Timing (all state in the Context)
+---------------------------------
+- A 500 Hz periodic *discrete* update (``period``) computes the wheel torques
+  (saturated at +-``wheel_torque_limit`` each: the plant would clamp them
+  silently), e_c and the observer's model rate A_c e_c + B_c dtau_w (with the
+  applied, saturated dtau_w), and holds them in discrete state; every output
+  reads only that state. With the station's 1 ms discrete plant the torque
+  computed from the state at t_k is first applied by the plant step at
+  t_k + 1 ms and held until t_k + 3 ms (simultaneous events see the
+  pre-update state): 1 ms pure delay plus the 2 ms hold. The observer reads
+  e_c and the model rate one tick later, consistently; over its 2 ms step the
+  plant applies the previous tick's torque for the first 1 ms, which the
+  model rate (this tick's dtau_w, as in eq. dob) does not include.
+- The gain schedule lives in abstract state, rebuilt by a periodic
+  *unrestricted* update at 25 Hz (``gain_period``, offset ``gain_offset`` so
+  that it runs just after 25 Hz planners at multiples of 0.04 s publish) only
+  when the reference's ``version`` changes (or its receding horizon needs
+  refreshing), plus once at initialisation. The 500 Hz path never copies the
+  schedule or the plan (unrestricted updates deep-copy abstract state). Between
+  a version change and the next gain tick the previous gains are used.
+
+Pendulum CoM
+------------
+The robot's pendulum (torso, thighs and shanks) has its CoM
+``com_offset_angle`` ahead of the m_b CoM that the tilt measures, so with
+``track_pendulum_com`` the controller tracks theta* - com_offset_angle(L*):
+the whole pendulum's CoM, not just m_b's, at the planned angle. Tracking theta*
+itself (False) cannot be an equilibrium: with no integral action the LQR then
+settles at a steady speed error (about 6 cm/s when balancing in the station).
+
+In flight (``reference.mode`` FLIGHT) there is no wheel feedback: the output is
+tau_w*/2 per wheel and K = 0.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from scipy.linalg import solve_continuous_are
+
+from wslip_drake.config_loader import ConfigError, bounded
+from wslip_drake.config_loader import validate as validate_config
+from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
+from wslip_drake.control.twip import TwipConfig, TwipModel
+
+#: Relative tolerance under which a plan's polynomial coefficients count as zero.
+_CONSTANT_TOL = 1e-12
+
+
+@dataclass
+class TvlqrConfig:
+    """Weights, rates and limits of the TV-LQR wheel controller."""
+
+    # Diagonal state weights Q on e_c = (tilt [rad], tilt rate [rad/s],
+    # forward speed [m/s], yaw rate [rad/s]); all but the tilt rate's must be > 0.
+    q: list[float] = field(default_factory=lambda: [100.0, 1.0, 50.0, 1.0])
+    # Diagonal input weights R on the (left, right) wheel torques [1/(N m)^2].
+    r: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    # Control period [s] (paper: tracking controllers at 500 Hz).
+    period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+    # Gain recompute period [s] (25 Hz, the planners' rate).
+    gain_period: float = bounded(0.04, 0.0, 1.0, lo_open=True)
+    # Offset of the gain recompute events [s]; one control period after the
+    # planners' updates at multiples of gain_period.
+    gain_offset: float = bounded(0.002, 0.0, 1.0)
+    # Riccati grid spacing [s]; gains are interpolated linearly between nodes.
+    riccati_step: float = bounded(0.005, 0.0, 0.1, lo_open=True)
+    # Longest Riccati horizon [s]; a longer plan uses a receding horizon.
+    horizon: float = bounded(2.0, 0.0, 60.0, lo_open=True)
+    # Torque limit of each wheel [N m] (URDF effort limit, paper: 10 N m).
+    wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
+    # Track the whole pendulum's CoM at theta* (theta_ref = theta* - com_offset_angle).
+    track_pendulum_com: bool = True
+    # Leg-length table of the T-WIP model.
+    twip: TwipConfig = field(default_factory=TwipConfig)
+
+    def validate(self, path: str = "") -> None:
+        """Cross-field checks; errors name ``path.field``."""
+        prefix = f"{path}." if path else ""
+        for name, size in (("q", 4), ("r", 2)):
+            values = getattr(self, name)
+            if len(values) != size:
+                raise ConfigError(f"{prefix}{name}: expected {size} weights, got {len(values)}")
+        # A zero weight on tilt, speed or yaw rate leaves a marginal mode
+        # (the speed and yaw integrators) undetectable: the CARE has no solution.
+        if min(self.q[0], self.q[2], self.q[3]) <= 0.0 or self.q[1] < 0.0:
+            raise ConfigError(
+                f"{prefix}q: tilt, speed and yaw-rate weights must be > 0 and the "
+                f"tilt-rate weight >= 0, got {self.q}")
+        if min(self.r) <= 0.0:
+            raise ConfigError(f"{prefix}r: weights must be > 0, got {self.r}")
+
+
+# ---------------------------------------------------------------------------
+# Riccati.
+
+
+def lqr_gain(A, B, Q, R):
+    """Infinite-horizon gain K = R^-1 B^T S and S of the CARE."""
+    S = solve_continuous_are(A, B, Q, R)
+    return np.linalg.solve(R, B.T @ S), S
+
+
+def _quadratic(nodes, frac):
+    """(A, B) at ``frac`` in [0, 1] of an interval, quadratic through its
+    start, midpoint and end values ``nodes`` = ((A0, Am, A1), (B0, Bm, B1))."""
+    w0 = 2.0 * (frac - 0.5) * (frac - 1.0)
+    wm = -4.0 * frac * (frac - 1.0)
+    w1 = 2.0 * frac * (frac - 0.5)
+    return tuple(w0 * X0 + wm * Xm + w1 * X1 for X0, Xm, X1 in nodes)
+
+
+def riccati_backward(times, A_nodes, B_nodes, A_mids, B_mids, Q, R, S_final):
+    """S at ``times`` from -S' = A^T S + S A - S B R^-1 B^T S + Q, S(times[-1]) = S_final.
+
+    Classic RK4 backwards in time; A, B at the nodes (N, 4, 4), (N, 4, 2) and
+    at the interval midpoints (N-1, ...). Each interval is split into enough
+    substeps (A, B interpolated linearly inside) to keep RK4 well inside its
+    stability region for the fastest closed-loop mode.
+    """
+    R_inv = np.linalg.inv(R)
+    n = len(times)
+    S = np.empty((n, *S_final.shape))
+    S[-1] = S_final
+
+    def rate(S_, A_, B_):  # dS/d(-t)
+        return A_.T @ S_ + S_ @ A_ - S_ @ B_ @ R_inv @ B_.T @ S_ + Q
+
+    K_f = R_inv @ B_nodes[-1].T @ S_final
+    fastest = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A_nodes[-1] - B_nodes[-1] @ K_f)))))
+    for k in range(n - 2, -1, -1):
+        h = times[k + 1] - times[k]
+        # The Riccati error dynamics run at up to twice the fastest closed-loop rate.
+        m = max(1, math.ceil(2.0 * fastest * h))
+        nodes = (A_nodes[k], A_mids[k], A_nodes[k + 1]), (B_nodes[k], B_mids[k], B_nodes[k + 1])
+        Sk = S[k + 1]
+        hs = h / m
+        for j in range(m):
+            # Sub-interval from a0 down to a1, as fractions of [t_k, t_k+1].
+            a0, a1 = 1.0 - j / m, 1.0 - (j + 1) / m
+            (Aa, Ba), (Am, Bm), (Ab, Bb) = (
+                _quadratic(nodes, a) for a in (a0, 0.5 * (a0 + a1), a1))
+            k1 = rate(Sk, Aa, Ba)
+            k2 = rate(Sk + 0.5 * hs * k1, Am, Bm)
+            k3 = rate(Sk + 0.5 * hs * k2, Am, Bm)
+            k4 = rate(Sk + hs * k3, Ab, Bb)
+            Sk = Sk + hs / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            Sk = 0.5 * (Sk + Sk.T)
+        S[k] = Sk
+    return S
+
+
+def plan_is_constant(reference: TrackingReference) -> bool:
+    """Whether every channel of the plan is one constant over its whole span
+    (then its gains are the infinite-horizon LQR's)."""
+    for pp in (reference.leg_length, reference.tilt, reference.forward_speed,
+               reference.yaw_rate, reference.wheel_torque):
+        values = []
+        for i in range(pp.get_number_of_segments()):
+            coefficients = np.asarray(pp.getPolynomial(i, 0, 0).GetCoefficients(), dtype=float)
+            scale = max(1.0, abs(coefficients[0]))
+            if np.any(np.abs(coefficients[1:]) > _CONSTANT_TOL * scale):
+                return False
+            values.append(coefficients[0])
+        if values and max(values) - min(values) > _CONSTANT_TOL * max(1.0, abs(values[0])):
+            return False
+    return True
+
+
+class GainSchedule:
+    """K(t), A_c(t), B_c(t), B_c^+(t) on a time grid, for one reference version.
+
+    Held in the controller's abstract state. Past the last node the last
+    values hold (the reference holds there too).
+    """
+
+    def __init__(self, *, version, times, K, A, B, truncated, constant, count):
+        # Reference version these gains were computed for (None: none yet).
+        self.version = version
+        # Grid [s], ascending, absolute time.
+        self.times = np.asarray(times, dtype=float)
+        # Gains (N, 2, 4), model (N, 4, 4), (N, 4, 2) and B^+ (N, 2, 4).
+        self.K, self.A, self.B = K, A, B
+        self.B_pinv = np.linalg.pinv(B) if len(B) else B
+        # The plan outlasts the horizon: refresh at every gain tick.
+        self.truncated = truncated
+        # The plan is constant (one node; K is the CARE gain).
+        self.constant = constant
+        # How many schedules this controller has computed (diagnostics, tests).
+        self.count = count
+
+    @classmethod
+    def empty(cls):
+        return cls(version=None, times=np.zeros(0), K=np.zeros((0, 2, 4)),
+                   A=np.zeros((0, 4, 4)), B=np.zeros((0, 4, 2)),
+                   truncated=False, constant=False, count=0)
+
+    def at(self, t: float):
+        """(K, A, B, B^+) at time t, linear between the nodes."""
+        times = self.times
+        if len(times) == 0:  # before initialisation: no feedback
+            return np.zeros((2, 4)), np.zeros((4, 4)), np.zeros((4, 2)), np.zeros((2, 4))
+        if len(times) == 1 or t <= times[0]:
+            i, w = 0, 0.0
+        elif t >= times[-1]:
+            i, w = len(times) - 2, 1.0
+        else:
+            i = int(np.searchsorted(times, t, side="right")) - 1
+            w = (t - times[i]) / (times[i + 1] - times[i])
+        j = min(i + 1, len(times) - 1)
+
+        def lerp(X):
+            return X[i] if w == 0.0 else (1.0 - w) * X[i] + w * X[j]
+
+        return lerp(self.K), lerp(self.A), lerp(self.B), lerp(self.B_pinv)
+
+
+# ---------------------------------------------------------------------------
+# The controller.
+
+
+class TvlqrWheelController(LeafSystem):
+    """TV-LQR on the T-WIP for the two wheel torques, eq. (wheelcontrol).
+
+    .. pydrake_system::
+
+        name: TvlqrWheelController
+        input_ports:
+        - twip_state
+        - reference
+        - wheel_disturbance (optional)
+        output_ports:
+        - wheel_torque
+        - twip_error
+        - observer_model_rate
+
+    - ``twip_state`` (4): x_c = (tilt, tilt_rate, forward_speed, yaw_rate),
+      the :class:`~wslip_drake.projection.StateProjection` output.
+    - ``reference`` (abstract :class:`TrackingReference`): the plan.
+    - ``wheel_disturbance`` (4): D_w from the T-WIP observer; zero when unconnected.
+    - ``wheel_torque`` (2): (left, right) wheel torques [N m], saturated.
+    - ``twip_error`` (4): e_c = x_c - x_c^ref (the observer's ``measured``).
+    - ``observer_model_rate`` (4): A_c e_c + B_c dtau_w (the observer's ``model_rate``).
+
+    All outputs are held in discrete state (see the module docstring), so
+    none depends directly on an input.
+    """
+
+    def __init__(self, plant, config: TvlqrConfig | None = None,
+                 model: TwipModel | None = None):
+        """``plant`` is a MultibodyPlant holding Nezha (the station's); the
+        T-WIP is tabulated from it unless a ``model`` is given."""
+        super().__init__()
+        config = config or TvlqrConfig()
+        validate_config(config)
+        self._config = config
+        self._model = model or TwipModel(plant, config.twip)
+        self._Q = np.diag(np.asarray(config.q, dtype=float))
+        self._R = np.diag(np.asarray(config.r, dtype=float))
+        self._offset_table = self._model.params(self._model.leg_lengths).com_offset_angle
+
+        self._twip_state = self.DeclareVectorInputPort("twip_state", 4)
+        model_ref = constant_reference(leg_length=float(np.mean(self._model.leg_lengths)))
+        self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(model_ref))
+        self._disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
+
+        # Discrete state: [wheel torque (2), e_c (4), model rate (4)].
+        self._xd = self.DeclareDiscreteState(10)
+        self._schedule = self.DeclareAbstractState(AbstractValue.Make(GainSchedule.empty()))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            config.gain_period, config.gain_offset, self._update_gains)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update_control)
+
+        ticket = {self.discrete_state_ticket(self._xd)}
+        self._wheel_torque = self.DeclareVectorOutputPort(
+            "wheel_torque", BasicVector(2), self._make_output(slice(0, 2)),
+            prerequisites_of_calc=ticket)
+        self._twip_error = self.DeclareVectorOutputPort(
+            "twip_error", BasicVector(4), self._make_output(slice(2, 6)),
+            prerequisites_of_calc=ticket)
+        self._model_rate = self.DeclareVectorOutputPort(
+            "observer_model_rate", BasicVector(4), self._make_output(slice(6, 10)),
+            prerequisites_of_calc=ticket)
+
+    # Port getters.
+    def get_twip_state_input_port(self):
+        return self._twip_state
+
+    def get_reference_input_port(self):
+        return self._reference
+
+    def get_wheel_disturbance_input_port(self):
+        return self._disturbance
+
+    def get_wheel_torque_output_port(self):
+        return self._wheel_torque
+
+    def get_twip_error_output_port(self):
+        return self._twip_error
+
+    def get_observer_model_rate_output_port(self):
+        return self._model_rate
+
+    @property
+    def model(self) -> TwipModel:
+        """The T-WIP model the gains are computed on."""
+        return self._model
+
+    def gain_schedule(self, context) -> GainSchedule:
+        """The current :class:`GainSchedule` in ``context`` (this system's)."""
+        return context.get_abstract_state(self._schedule).get_value()
+
+    def _make_output(self, s: slice):
+        def calc(context, output):
+            output.SetFromVector(context.get_discrete_state(self._xd).get_value()[s])
+        return calc
+
+    # -- the reference along the plan ------------------------------------
+
+    def reference_state(self, sample):
+        """(x_c^ref, L*, per-wheel tau*) that the controller tracks for one
+        :class:`ReferenceSample` (tilt shifted when ``track_pendulum_com``)."""
+        x_ref = sample.twip_state()
+        L = sample.leg_length
+        if self._config.track_pendulum_com:
+            x_ref[0] -= np.interp(L, self._model.leg_lengths, self._offset_table)
+        tau = np.full(2, 0.5 * sample.wheel_torque)
+        return x_ref, L, tau
+
+    def compute_schedule(self, reference: TrackingReference, t0: float,
+                         count: int = 0) -> GainSchedule:
+        """The gain schedule for ``reference`` from time t0 (see the module docstring)."""
+        c = self._config
+        if reference.mode == ControlMode.FLIGHT:
+            return GainSchedule(version=reference.version, times=[t0], K=np.zeros((1, 2, 4)),
+                                A=np.zeros((1, 4, 4)), B=np.zeros((1, 4, 2)),
+                                truncated=False, constant=True, count=count + 1)
+        if plan_is_constant(reference) or reference.t_end <= t0:
+            # Nothing changes ahead: the infinite-horizon LQR at the held values.
+            x_ref, L, tau = self.reference_state(reference.sample(max(t0, reference.t_end)))
+            A, B = self._model.linearize(x_ref, L, tau)
+            K, _ = lqr_gain(A, B, self._Q, self._R)
+            return GainSchedule(version=reference.version, times=[t0], K=K[None], A=A[None],
+                                B=B[None], truncated=False, constant=True, count=count + 1)
+        t_f = min(reference.t_end, t0 + c.horizon)
+        n = max(1, math.ceil((t_f - t0) / c.riccati_step - 1e-9))
+        fine = np.linspace(t0, t_f, 2 * n + 1)  # nodes and interval midpoints
+        samples = [self.reference_state(reference.sample(t)) for t in fine]
+        x_ref = np.array([s[0] for s in samples]).T
+        L = np.array([s[1] for s in samples])
+        tau = np.array([s[2] for s in samples]).T
+        A, B = self._model.linearize(x_ref, L, tau)
+        A_nodes, B_nodes = A[0::2], B[0::2]
+        times = fine[0::2]
+        _, S_f = lqr_gain(A_nodes[-1], B_nodes[-1], self._Q, self._R)
+        S = riccati_backward(times, A_nodes, B_nodes, A[1::2], B[1::2], self._Q, self._R, S_f)
+        K = np.linalg.solve(self._R, np.transpose(B_nodes, (0, 2, 1)) @ S)
+        return GainSchedule(version=reference.version, times=times, K=K, A=A_nodes, B=B_nodes,
+                            truncated=reference.t_end > t_f, constant=False, count=count + 1)
+
+    # -- events ----------------------------------------------------------
+
+    def _initialize(self, context, state):
+        schedule = self.compute_schedule(self._reference.Eval(context), context.get_time())
+        state.get_mutable_abstract_state(self._schedule).set_value(schedule)
+        state.get_mutable_discrete_state(self._xd).SetFromVector(
+            self._control(context, schedule))
+        return EventStatus.Succeeded()
+
+    def _update_gains(self, context, state):
+        reference = self._reference.Eval(context)
+        old = self.gain_schedule(context)
+        if old.version == reference.version and not old.truncated:
+            return EventStatus.DidNothing()
+        schedule = self.compute_schedule(reference, context.get_time(), old.count)
+        state.get_mutable_abstract_state(self._schedule).set_value(schedule)
+        return EventStatus.Succeeded()
+
+    def _update_control(self, context, discrete_state):
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            self._control(context, self.gain_schedule(context)))
+        return EventStatus.Succeeded()
+
+    def _control(self, context, schedule: GainSchedule) -> np.ndarray:
+        """[wheel torque (2), e_c (4), A e_c + B dtau (4)] at the context's time."""
+        t = context.get_time()
+        reference = self._reference.Eval(context)
+        x_ref, _, tau_ff = self.reference_state(reference.sample(t))
+        e = self._twip_state.Eval(context) - x_ref
+        K, A, B, B_pinv = schedule.at(t)
+        if reference.mode == ControlMode.FLIGHT:
+            dtau = np.zeros(2)
+        else:
+            D = (self._disturbance.Eval(context) if self._disturbance.HasValue(context)
+                 else np.zeros(4))
+            dtau = -K @ e - B_pinv @ D
+        limit = self._config.wheel_torque_limit
+        tau = np.clip(tau_ff + dtau, -limit, limit)
+        rate = A @ e + B @ (tau - tau_ff)
+        return np.concatenate([tau, e, rate])
