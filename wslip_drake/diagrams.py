@@ -22,6 +22,7 @@ from wslip_drake.control.demo_balance import DemoBalanceController
 from wslip_drake.projection import StateProjection
 from wslip_drake.station import STANDING_JOINT_ANGLES, make_nezha_station
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
+from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
 
 
 def demo_command_schedule(config: ViewRobotConfig) -> PiecewisePolynomial:
@@ -124,4 +125,5 @@ def diagram_builders() -> dict:
     return {
         "station": lambda: make_nezha_station(),
         "view_robot": lambda: make_view_robot_diagram(),
+        "wslip_jump": lambda: make_wslip_jump_diagram().diagram,
     }

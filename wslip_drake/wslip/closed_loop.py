@@ -214,7 +214,9 @@ def make_wslip_jump_diagram(
     if log:
         for name in ("state", "mode", "applied_input", "ground_force", "com"):
             loggers[name] = LogVectorOutput(plant.GetOutputPort(name), builder)
+            loggers[name].set_name(f"{name}_log")
     diagram = builder.Build()
+    diagram.set_name("wslip_jump")
     return WslipJumpDiagram(diagram=diagram, plant=plant, stance_planner=stance,
                             flight_planner=flight, controller=ctrl, loggers=loggers)
 
