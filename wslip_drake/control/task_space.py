@@ -1,0 +1,755 @@
+"""Task-space whole-body controller for the hips and knees (paper Sec. V).
+
+:class:`TaskSpaceController` solves, every 2 ms, the QP of eq. (stancetrackwb)
+
+    min_{tau_c, qdd_c}  1/2 || J_t qdd_c + Jdot_t qdot_c - rdd ||_Q^2
+    s.t.                H_c qdd_c + G_c - H_c D_c = tau_c,   -60 <= tau_c <= 60
+
+over the hip and knee torques tau_c = (left_hip, left_knee, right_hip,
+right_knee) and accelerations qdd_c, with the diagonal-inertia model of eq.
+(wbcmodel) H_c qdd_c + G_c + d_c = tau_c and the upper-body observer's
+estimate D_c = -H_c^-1 d_c (eq. dob). Eliminating qdd_c = H_c^-1 (tau_c -
+G_c) + D_c leaves a 4-variable box-bounded QP in tau_c, solved with DAQP
+(one workspace set up at construction, its cost updated each tick).
+
+Task vector (4 tasks for 4 joints), all functions of the joint angles q_c
+only, with l = p_C - p_W the W-SLIP leg vector (m_b CoM C of torso + thighs
+minus the wheel point W, the midpoint of the two axles) in the torso frame T:
+
+    p = ( L,            W-SLIP leg length |l|; target L*(t) of the reference
+          phi,          torso pitch (about the heading frame's y axis); target 0
+          dx,           x_T of the left axle minus x_T of the right axle; target 0
+          dz )          z_T of the left axle minus z_T of the right axle; target 0
+
+The pitch task: the W-SLIP tilt is theta = phi + gamma(q_c), gamma =
+atan2(l_x, l_z) in T (exact with no torso roll). theta belongs to the wheels
+(TV-LQR); treating it as exogenous (thetadd = 0, the rest goes to d_c), the
+hips set phi = theta - gamma(q_c), so J_phi = -dgamma/dq_c. dx and dz hold the
+two legs in the same pose (left/right symmetry; dz = 0 also keeps the torso
+level over flat ground). The commanded task acceleration is the PD law of eq.
+(stancecontrolPD), rdd = pdd* + K_P (p* - p) + K_D (pdot* - pdot); the
+paper's zero part of the command (0, pdd_c) is the (phi, dx, dz) block here.
+L and Ldot are read from the ``wslip_state`` input (the projection's W-SLIP
+state, the same |l|); J_t and Jdot_t qdot_c come from the plant kinematics
+on a scratch context (points relative to the torso frame, so base motion
+drops out).
+
+The joint model (eq. wbcmodel), recomputed each tick at the current
+configuration on the controller's own (nominal) plant context:
+
+- H_c: "diagonal" needs a choice of coordinates. From the plant, the joint
+  block A of the inverse inertia: in stance constrained with the wheel axles
+  held on the ground (J_a: both axles' velocities in the torso frame, less
+  the right one's y, redundant at symmetric poses),
+  A = S (M^-1 - M^-1 J_a^T (J_a M^-1 J_a^T)^-1 J_a M^-1) S^T;
+  in flight unconstrained, A = S M^-1 S^T. Each mirror mode v_k of the legs
+  (hips together, knees together, hips in opposition, knees in opposition;
+  :data:`MODE_NAMES`) then has the inertia 1 / (v_k^T A v_k). Standing, these
+  are 0.020, 0.31, 0.81 and 4.3 kg m^2: a common hip torque mostly turns the
+  light torso, an opposed one yaws the whole robot, opposed knees roll it.
+  The default ``inertia_model: mirror_modes`` takes H_c diagonal in those mode
+  coordinates, H_c = sum_k v_k v_k^T / (v_k^T A v_k) (in joint coordinates it
+  couples each joint only with its mirror; A's remaining couplings, e.g.
+  hip-knee, go to d_c). ``joint_diagonal`` is H_c diagonal in the joints, each
+  at its common-mode inertia (the paper's form taken literally; the opposed
+  modes are then 15-40x too light and only weakly controlled). No single
+  joint diagonal fits both: the plant's own diagonal of M (0.80 hip, 0.28
+  knee) is 40x too heavy for the common hip mode (at these gains the hips
+  then chatter at the torque bounds and L misses by 2 cm).
+- G_c: the statics of each leg below its joints with each wheel carrying half
+  of the robot's (nominal) weight, G_c = -(tau_g + J_a^T F)_c with F = (0, 0,
+  m g / 2) at each axle (tau_g the plant's gravity generalized forces); the
+  hips' common part is replaced by the statics of the torso above them
+  (their sum is the torso's gravity moment about the hip axis), which the
+  leg-side value misses by the whole robot's moment imbalance while the
+  wheels balance it dynamically (a 2 deg torso pitch error standing). Zero in
+  flight (free fall needs no joint torque).
+- D_c (the observer's estimate) enters in the modes of ``disturbance_modes``
+  only, by default the common ones, which carry L and the torso pitch. In the
+  opposed modes the true inertia swings with the wheel contacts (4.3 kg m^2
+  pinned, 0.1 in the air for opposed knees), and a disturbance observer
+  whose nominal inertia exceeds the true one destabilises the loop (seen:
+  the opposed knees chatter to the torque bounds with them on).
+
+Flight (reference mode FLIGHT): the same QP tracks the flight plan's leg
+length L_f*(t) with the flight model above and without D_c (the observer,
+frozen through the flight by ``flight_mode``, holds a stance estimate). The
+wheels get a speed loop so
+they meet the ground at its speed: the wheel's spin about its axle in world
+goes to omega* = c_xdot / r (c_xdot the robot CoM's velocity along the
+heading), ``wheel_speed_command`` is that as a wheel joint rate (omega* minus
+the shank's spin), and ``wheel_torque`` = k_w (command - joint rate), clipped.
+In stance ``wheel_torque`` passes the optional ``stance_wheel_torque`` input
+through (the TV-LQR's torques; zero if unconnected), so the diagram can
+always wire ``wheel_torque`` to :class:`ActuationMux`.
+
+Timing: one periodic discrete update (and an initialization event) computes
+the torques from the inputs and holds them in discrete state; the outputs
+read that state. With the station's 1 ms discrete plant, a torque computed
+at t_k acts on the plant steps at t_k + 1 ms and t_k + 2 ms (1 to 3 ms after
+its measurement). ``observer_measured`` (qdot_c) is a direct feedthrough of
+``plant_state``; ``observer_model_rate`` H_c^-1 (tau_c - G_c) is held from
+the last tick. The observer's outputs depend only on its discrete state,
+so wiring D_c back here makes no algebraic loop.
+
+The DAQP workspace and the scratch plant context are scratch memory, not
+state: the QP is strictly convex, so its solution does not depend on the
+warm start, and the scratch context is overwritten every tick.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import daqp
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from wslip_drake.config_loader import ConfigError, bounded
+from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
+from wslip_drake.station import (
+    ACTUATOR_NAMES,
+    BASE_BODY,
+    LEG_JOINT_NAMES,
+    M_B_BODIES,
+    WHEEL_BODIES,
+    WHEEL_JOINT_NAMES,
+    WHEEL_RADIUS,
+    nezha_instance,
+)
+
+#: The task vector p of eq. (stancecontrolPD), in order.
+TASK_NAMES = ("leg_length", "torso_pitch", "axle_dx", "axle_dz")
+#: Shank links (left, right): the wheels' parents.
+_SHANK_BODIES = ("left_shank", "right_shank")
+#: Mirror modes of the leg joints: both legs together or in opposition.
+MODE_NAMES = ("hip_common", "knee_common", "hip_differential", "knee_differential")
+#: Their unit vectors in joint coordinates (LEG_JOINT_NAMES order), as columns.
+_MODES = np.array([
+    [1.0, 0.0, 1.0, 0.0],
+    [0.0, 1.0, 0.0, 1.0],
+    [1.0, 0.0, -1.0, 0.0],
+    [0.0, 1.0, 0.0, -1.0],
+]).T / math.sqrt(2.0)
+#: Choices of TaskSpaceConfig.inertia_model.
+INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
+#: DAQP exit flags >= 1 are solutions (1 optimal, 2 soft-optimal); < 1 failures.
+QP_OK = 1
+#: The qp_status flag for non-finite QP data or solution (DAQP not trusted).
+QP_NOT_FINITE = -100
+
+
+@dataclass
+class TaskSpaceConfig:
+    """Gains and limits of the task-space controller; tasks in TASK_NAMES order."""
+
+    # Controller period [s]; the paper runs its tracking controllers at 500 Hz.
+    period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+    # Hip/knee torque bound |tau_c| <= torque_limit [N m] (paper: 60 N m).
+    torque_limit: float = bounded(60.0, 0.0, None, lo_open=True)
+    # K_P of eq. (stancecontrolPD) per task (L, phi, dx, dz) [1/s^2].
+    kp: list[float] = field(default_factory=lambda: [900.0, 400.0, 400.0, 400.0])
+    # K_D of eq. (stancecontrolPD) per task [1/s].
+    kd: list[float] = field(default_factory=lambda: [60.0, 40.0, 40.0, 40.0])
+    # Diagonal of Q in eq. (stancetrackwb) per task [m/s^2 or rad/s^2]^-2; with
+    # 4 tasks for 4 joints it matters only when a torque bound is active.
+    q_weights: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 1.0])
+    # Small weight on |tau_c|^2 [1/(N m)^2] that keeps the QP strictly convex
+    # near a singular J_t (straight knees).
+    torque_regularization: float = bounded(1e-6, 0.0, None)
+    # H_c of eq. (wbcmodel): "mirror_modes" (diagonal in the legs' common
+    # and differential joint motions, each at its own effective inertia) or
+    # "joint_diagonal" (diagonal in the joints, each at its common-mode
+    # inertia; the opposed modes are then 15-40x too light). Module doc.
+    inertia_model: str = "mirror_modes"
+    # Share of the observer's D_c compensated in each mirror mode
+    # (hip_common, knee_common, hip_differential, knee_differential), 0 to 1.
+    # The differential modes' effective inertia swings from 0.1 to 4 kg m^2
+    # with the wheels' contact (and a DOB whose nominal inertia exceeds the
+    # true one goes unstable), so by default only the common modes, which
+    # carry L and the torso pitch, are compensated.
+    disturbance_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.0, 0.0])
+    # Flight wheel speed loop gain k_w [N m s/rad].
+    wheel_speed_gain: float = bounded(0.2, 0.0, None)
+    # Flight wheel torque bound [N m] (the wheel motors' 10 N m).
+    wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
+
+    def validate(self, path: str = "") -> None:
+        """Cross-field checks; errors name ``path.field``."""
+        prefix = f"{path}." if path else ""
+        if self.inertia_model not in INERTIA_MODELS:
+            raise ConfigError(f"{prefix}inertia_model: {self.inertia_model!r} is not one of "
+                              f"{', '.join(INERTIA_MODELS)}")
+        if len(self.disturbance_modes) != len(MODE_NAMES):
+            raise ConfigError(f"{prefix}disturbance_modes: needs {len(MODE_NAMES)} entries "
+                              f"({', '.join(MODE_NAMES)}), got {len(self.disturbance_modes)}")
+        for i, v in enumerate(self.disturbance_modes):
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"{prefix}disturbance_modes[{i}]: {v:g} is outside [0, 1]")
+        for name in ("kp", "kd", "q_weights"):
+            values = getattr(self, name)
+            if len(values) != len(TASK_NAMES):
+                raise ConfigError(
+                    f"{prefix}{name}: needs {len(TASK_NAMES)} entries "
+                    f"({', '.join(TASK_NAMES)}), got {len(values)}")
+            positive = name == "q_weights"
+            for i, v in enumerate(values):
+                if not (v > 0.0 if positive else v >= 0.0) or not math.isfinite(v):
+                    raise ConfigError(
+                        f"{prefix}{name}[{i}]: {v:g} must be "
+                        f"{'positive' if positive else 'non-negative'} and finite")
+
+
+@dataclass
+class TaskKinematics:
+    """The task vector p (TASK_NAMES order) at one state, and its derivatives."""
+
+    # p = (L, phi, dx, dz) [m, rad, m, m].
+    value: np.ndarray
+    # pdot = J_t qdot_c (phi: the measured torso pitch rate).
+    rate: np.ndarray
+    # J_t = dp/dq_c (4 x 4), columns in LEG_JOINT_NAMES order.
+    jacobian: np.ndarray
+    # Jdot_t qdot_c (4).
+    bias: np.ndarray
+
+
+@dataclass
+class JointModel:
+    """Eq. (wbcmodel)'s H_c and G_c at one state."""
+
+    # H_c (4 x 4) [kg m^2], diagonal in the joints or in the mirror modes.
+    inertia: np.ndarray
+    # H_c^-1.
+    inertia_inverse: np.ndarray
+    # Inertia of each mirror mode (MODE_NAMES order) [kg m^2].
+    mode_inertia: np.ndarray
+    # G_c [N m].
+    gravity: np.ndarray
+
+
+@dataclass
+class TaskSpaceQp:
+    """The reduced QP min 1/2 |A tau - c|_Q^2 + eps/2 |tau|^2, |tau| <= limit."""
+
+    # A = J_t H_c^-1 (4 x 4).
+    A: np.ndarray
+    # c = rdd - Jdot_t qdot_c - J_t (D_c - H_c^-1 G_c).
+    c: np.ndarray
+    # diag(Q).
+    weights: np.ndarray
+    # eps.
+    regularization: float
+    # The torque bound.
+    limit: float
+    # The commanded task acceleration rdd of eq. (stancecontrolPD).
+    task_accel: np.ndarray
+    # The pieces.
+    kinematics: TaskKinematics
+    model: JointModel
+    disturbance: np.ndarray
+
+
+class TaskSpaceController(LeafSystem):
+    """Hip/knee torques from the task-space QP of eq. (stancetrackwb), 500 Hz.
+
+    .. pydrake_system::
+
+        name: TaskSpaceController
+        input_ports:
+        - plant_state
+        - wslip_state
+        - reference
+        - upper_body_disturbance (optional)
+        - stance_wheel_torque (optional)
+        output_ports:
+        - joint_torque
+        - observer_measured
+        - observer_model_rate
+        - qp_status
+        - wheel_torque
+        - wheel_speed_command
+        - flight_mode
+
+    Inputs: ``plant_state`` (25) the station's ``state``; ``wslip_state`` (8)
+    from :class:`~wslip_drake.projection.StateProjection`; ``reference`` a
+    :class:`~wslip_drake.control.references.TrackingReference` (abstract);
+    ``upper_body_disturbance`` (4) D_c from the upper-body observer (zero if
+    unconnected); ``stance_wheel_torque`` (2) the stance wheel torques
+    (left, right) passed to ``wheel_torque`` in stance (zero if unconnected).
+
+    Outputs: ``joint_torque`` (4) tau_c (left_hip, left_knee, right_hip,
+    right_knee) [N m]; ``observer_measured`` (4) qdot_c and
+    ``observer_model_rate`` (4) H_c^-1 (tau_c - G_c), the upper-body
+    observer's y and f (eq. dob); ``qp_status`` (2) (DAQP exit flag of the
+    latest solve, >= 1 is a solution, :data:`QP_NOT_FINITE` for non-finite
+    data or solution; number of failed solves so far);
+    ``wheel_torque`` (2) (left, right) [N m]: stance pass-through or the
+    flight speed loop; ``wheel_speed_command`` (2) the flight wheel joint
+    rates [rad/s] (computed in both modes); ``flight_mode`` (1) 1 in flight
+    (e.g. the observers' freeze input).
+
+    On a failed solve (DAQP exit flag < 1, or a non-finite solution) the
+    torques are the unconstrained least-squares solution clipped to the
+    bounds (G_c or zero if the QP data is not finite), the flag is kept and
+    the counter grows.
+    """
+
+    def __init__(self, plant, config: TaskSpaceConfig | None = None):
+        """``plant`` is the station's finalized plant; the controller uses
+        its own default (nominal) context as the model."""
+        super().__init__()
+        config = config or TaskSpaceConfig()
+        config.validate()
+        self._config = config
+        self._plant = plant
+        self._instance = nezha_instance(plant)
+        self._ctx = plant.CreateDefaultContext()
+        ctx = self._ctx
+
+        def body(name):
+            return plant.GetBodyByName(name, self._instance)
+
+        self._torso_frame = body(BASE_BODY).body_frame()
+        self._world_frame = plant.world_frame()
+        if plant.num_positions() != plant.num_positions(self._instance):
+            raise ValueError("TaskSpaceController: the plant must hold only the robot's "
+                             "degrees of freedom (plant_state indices are the plant's)")
+        joints = [plant.GetJointByName(n, self._instance) for n in LEG_JOINT_NAMES]
+        self._v_idx = np.array([j.velocity_start() for j in joints])
+        self._wheel_v_idx = np.array(
+            [plant.GetJointByName(n, self._instance).velocity_start() for n in WHEEL_JOINT_NAMES])
+        self._nq = plant.num_positions()
+        self._wheel_frames = [body(n).body_frame() for n in WHEEL_BODIES]
+        self._shank_bodies = [body(n) for n in _SHANK_BODIES]
+        self._wheel_bodies = [body(n) for n in WHEEL_BODIES]
+        # m_b bodies: the torso's CoM is fixed in T; thighs move with the hips.
+        self._m_b_moving = []  # (frame, p_BoBcm_B, mass)
+        m_b, p_fixed = 0.0, np.zeros(3)
+        for name in M_B_BODIES:
+            b = body(name)
+            m, p_cm = b.get_mass(ctx), b.CalcCenterOfMassInBodyFrame(ctx)
+            m_b += m
+            if name == BASE_BODY:
+                p_fixed += m * p_cm
+            else:
+                self._m_b_moving.append((b.body_frame(), p_cm.reshape(3, 1), m))
+        self._m_b = m_b
+        torso = body(BASE_BODY)
+        self._torso_mass = torso.get_mass(ctx)
+        self._torso_com = torso.CalcCenterOfMassInBodyFrame(ctx)  # from the hip-axis midpoint
+        self._hip_rows = [LEG_JOINT_NAMES.index(n) for n in ("left_hip", "right_hip")]
+        self._p_C_fixed = p_fixed
+        self._total_mass = plant.CalcTotalMass(ctx, [self._instance])
+        self._gravity = float(np.linalg.norm(plant.gravity_field().gravity_vector()))
+        self._origin = np.zeros((3, 1))
+
+        # Weights and gains.
+        self._kp = np.asarray(config.kp, dtype=float)
+        self._kd = np.asarray(config.kd, dtype=float)
+        self._w = np.asarray(config.q_weights, dtype=float)
+        self._limit = config.torque_limit
+        # D_c -> the part that is compensated (mirror-mode projection).
+        self._D_share = (_MODES * np.asarray(config.disturbance_modes, dtype=float)) @ _MODES.T
+
+        # The QP, set up once; its cost is updated each tick.
+        self._qp_H = np.eye(4)
+        self._qp_f = np.zeros(4)
+        upper = np.full(4, self._limit)
+        self._qp = daqp.Model()
+        flag, _ = self._qp.setup(self._qp_H, self._qp_f, np.zeros((0, 4)), upper, -upper)
+        if flag < 0:
+            raise RuntimeError(f"TaskSpaceController: DAQP setup failed ({flag})")
+
+        # Ports.
+        n_state = plant.num_multibody_states(self._instance)
+        self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
+        self._wslip_state = self.DeclareVectorInputPort("wslip_state", 8)
+        standing_L = self.CalcTaskKinematics(
+            plant.GetPositionsAndVelocities(ctx, self._instance)).value[0]
+        self._reference = self.DeclareAbstractInputPort(
+            "reference", AbstractValue.Make(constant_reference(leg_length=standing_L)))
+        self._disturbance = self.DeclareVectorInputPort("upper_body_disturbance", 4)
+        self._stance_wheel = self.DeclareVectorInputPort("stance_wheel_torque", 2)
+
+        # Discrete state groups.
+        self._xd_torque = self.DeclareDiscreteState(4)
+        self._xd_model_rate = self.DeclareDiscreteState(4)
+        self._xd_status = self.DeclareDiscreteState(2)  # exit flag, failures
+        self._xd_wheel = self.DeclareDiscreteState(5)  # flight flag, torque (2), command (2)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+
+        xd = {self.xd_ticket()}
+        self._joint_torque = self.DeclareVectorOutputPort(
+            "joint_torque", BasicVector(4), self._make_copy(self._xd_torque, slice(0, 4)),
+            prerequisites_of_calc=xd)
+        self._observer_measured = self.DeclareVectorOutputPort(
+            "observer_measured", BasicVector(4), self._calc_observer_measured,
+            prerequisites_of_calc={self.input_port_ticket(self._plant_state.get_index())})
+        self._observer_model_rate = self.DeclareVectorOutputPort(
+            "observer_model_rate", BasicVector(4),
+            self._make_copy(self._xd_model_rate, slice(0, 4)), prerequisites_of_calc=xd)
+        self._qp_status = self.DeclareVectorOutputPort(
+            "qp_status", BasicVector(2), self._make_copy(self._xd_status, slice(0, 2)),
+            prerequisites_of_calc=xd)
+        self._wheel_torque = self.DeclareVectorOutputPort(
+            "wheel_torque", BasicVector(2), self._calc_wheel_torque,
+            prerequisites_of_calc={
+                self.xd_ticket(), self.input_port_ticket(self._stance_wheel.get_index())})
+        self._wheel_speed_command = self.DeclareVectorOutputPort(
+            "wheel_speed_command", BasicVector(2), self._make_copy(self._xd_wheel, slice(3, 5)),
+            prerequisites_of_calc=xd)
+        self._flight_mode = self.DeclareVectorOutputPort(
+            "flight_mode", BasicVector(1), self._make_copy(self._xd_wheel, slice(0, 1)),
+            prerequisites_of_calc=xd)
+
+    # ------------------------------------------------------------------
+    # Port getters.
+
+    def config(self) -> TaskSpaceConfig:
+        return self._config
+
+    def get_plant_state_input_port(self):
+        return self._plant_state
+
+    def get_wslip_state_input_port(self):
+        return self._wslip_state
+
+    def get_reference_input_port(self):
+        return self._reference
+
+    def get_upper_body_disturbance_input_port(self):
+        return self._disturbance
+
+    def get_stance_wheel_torque_input_port(self):
+        return self._stance_wheel
+
+    def get_joint_torque_output_port(self):
+        return self._joint_torque
+
+    def get_observer_measured_output_port(self):
+        return self._observer_measured
+
+    def get_observer_model_rate_output_port(self):
+        return self._observer_model_rate
+
+    def get_qp_status_output_port(self):
+        return self._qp_status
+
+    def get_wheel_torque_output_port(self):
+        return self._wheel_torque
+
+    def get_wheel_speed_command_output_port(self):
+        return self._wheel_speed_command
+
+    def get_flight_mode_output_port(self):
+        return self._flight_mode
+
+    # ------------------------------------------------------------------
+    # Model pieces (public for tests and diagnostics).
+
+    def _set_scratch(self, plant_state) -> None:
+        self._plant.SetPositionsAndVelocities(self._ctx, self._instance, plant_state)
+
+    def CalcTaskKinematics(self, plant_state) -> TaskKinematics:
+        """p, pdot, J_t and Jdot_t qdot_c at ``plant_state`` (see the module doc).
+
+        Here L and Ldot are computed from the kinematics (the controller's PD
+        uses the ``wslip_state`` input's values of the same quantities).
+        """
+        self._set_scratch(plant_state)
+        return self._task_kinematics(plant_state)
+
+    def _task_kinematics(self, plant_state) -> TaskKinematics:
+        # The scratch context holds plant_state.
+        plant, ctx, T = self._plant, self._ctx, self._torso_frame
+        kV = JacobianWrtVariable.kV
+        v_c = np.asarray(plant_state)[self._nq + self._v_idx]
+        cols = self._v_idx
+
+        def point(frame, p_B):
+            X = plant.CalcRelativeTransform(ctx, T, frame)
+            p = X @ p_B[:, 0]
+            J = plant.CalcJacobianTranslationalVelocity(ctx, kV, frame, p_B, T, T)[:, cols]
+            a = plant.CalcBiasTranslationalAcceleration(ctx, kV, frame, p_B, T, T)[:, 0]
+            return p, J, a
+
+        axles = [point(f, self._origin) for f in self._wheel_frames]
+        p_C = self._p_C_fixed.copy()
+        J_C = np.zeros((3, 4))
+        a_C = np.zeros(3)
+        for frame, p_cm, m in self._m_b_moving:
+            p, J, a = point(frame, p_cm)
+            p_C += m * p
+            J_C += m * J
+            a_C += m * a
+        p_C /= self._m_b
+        J_C /= self._m_b
+        a_C /= self._m_b
+        p_W = 0.5 * (axles[0][0] + axles[1][0])
+        J_W = 0.5 * (axles[0][1] + axles[1][1])
+        a_W = 0.5 * (axles[0][2] + axles[1][2])
+
+        # Leg vector l in T, its rate and acceleration bias.
+        leg, J_l, a_l = p_C - p_W, J_C - J_W, a_C - a_W
+        ldot = J_l @ v_c
+        L = float(np.linalg.norm(leg))
+        u = leg / L
+        Ldot = float(u @ ldot)
+        # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
+        J_L = u @ J_l
+        b_L = float(u @ a_l) + (ldot @ ldot - Ldot * Ldot) / L
+        # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
+        lx, lz = leg[0], leg[2]
+        rho2 = lx * lx + lz * lz
+        gdot = (lz * ldot[0] - lx * ldot[2]) / rho2
+        J_g = (lz * J_l[0] - lx * J_l[2]) / rho2
+        b_g = ((lz * a_l[0] - lx * a_l[2]) / rho2
+               - 2.0 * gdot * (lx * ldot[0] + lz * ldot[2]) / rho2)
+        phi, phidot = self._torso_pitch(plant_state)
+        # Left minus right axle, x and z in T.
+        J_d = axles[0][1] - axles[1][1]
+        a_d = axles[0][2] - axles[1][2]
+        d = axles[0][0] - axles[1][0]
+
+        jac = np.vstack([J_L, -J_g, J_d[0], J_d[2]])
+        bias = np.array([b_L, -b_g, a_d[0], a_d[2]])
+        value = np.array([L, phi, d[0], d[2]])
+        rate = jac @ v_c
+        rate[1] = phidot
+        return TaskKinematics(value=value, rate=rate, jacobian=jac, bias=bias)
+
+    def _torso_pitch(self, plant_state):
+        """Torso pitch phi about the heading frame's y axis and its rate."""
+        R_WB = self._plant.EvalBodyPoseInWorld(
+            self._ctx, self._torso_frame.body()).rotation().matrix()
+        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
+        c, s = math.cos(psi), math.sin(psi)
+        R_HW = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        R_HB = R_HW @ R_WB
+        phi = math.atan2(R_HB[0, 2], R_HB[2, 2])
+        w_WB = np.asarray(plant_state)[self._nq:self._nq + 3]
+        return phi, float((R_HW @ w_WB)[1])
+
+    def CalcJointModel(self, plant_state, mode: ControlMode = ControlMode.STANCE) -> JointModel:
+        """H_c and G_c of eq. (wbcmodel) at ``plant_state`` (see the module doc)."""
+        self._set_scratch(plant_state)
+        return self._joint_model(mode)
+
+    def _joint_model(self, mode: ControlMode) -> JointModel:
+        # The scratch context holds the plant state.
+        plant, ctx, W = self._plant, self._ctx, self._world_frame
+        Minv = np.linalg.inv(plant.CalcMassMatrix(ctx))
+        stance = mode == ControlMode.STANCE
+        if stance:
+            J_a = np.vstack([
+                plant.CalcJacobianTranslationalVelocity(
+                    ctx, JacobianWrtVariable.kV, f, self._origin, W, W)
+                for f in self._wheel_frames])
+            # The axle velocities in the torso frame T, less the right axle's
+            # y_T row: the legs move in T's x-z plane, so at symmetric poses
+            # both axles' y_T rates are equal and that row is redundant.
+            R_TW = plant.EvalBodyPoseInWorld(
+                ctx, self._torso_frame.body()).rotation().inverse().matrix()
+            J = np.vstack([R_TW @ J_a[:3], (R_TW @ J_a[3:])[[0, 2]]])
+            MJ = Minv @ J.T
+            P = Minv - MJ @ np.linalg.solve(J @ MJ, MJ.T)
+        else:
+            P = Minv
+        A = P[np.ix_(self._v_idx, self._v_idx)]
+        # Mobility (inverse inertia) of each mirror mode, v_k^T A v_k.
+        mobility = np.maximum(np.einsum("ik,ij,jk->k", _MODES, A, _MODES), 1e-9)
+        if self._config.inertia_model == "joint_diagonal":
+            # Diagonal in the joints, each joint at its common-mode inertia.
+            common = np.concatenate([mobility[:2], mobility[:2]])
+            H = np.diag(1.0 / common)
+            Hinv = np.diag(common)
+        else:
+            # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T.
+            H = (_MODES / mobility) @ _MODES.T
+            Hinv = (_MODES * mobility) @ _MODES.T
+        gravity = np.zeros(4)
+        if stance:
+            # The statics of each leg below its joints, loaded by the ground.
+            tau_g = plant.CalcGravityGeneralizedForces(ctx)
+            F = np.tile([0.0, 0.0, 0.5 * self._total_mass * self._gravity], 2)
+            gravity = -(tau_g + J_a.T @ F)[self._v_idx]
+            # The hips' common part from the statics of the torso above them:
+            # both hips share its gravity moment about their common axis.
+            # (The leg-side value differs from it by the whole robot's moment
+            # imbalance while the wheels balance it dynamically.)
+            X_WT = plant.EvalBodyPoseInWorld(ctx, self._torso_frame.body())
+            r_x = (X_WT.rotation() @ self._torso_com)[0]
+            common = 0.5 * self._torso_mass * self._gravity * r_x
+            hl, hr = self._hip_rows
+            half_difference = 0.5 * (gravity[hl] - gravity[hr])
+            gravity[hl], gravity[hr] = common + half_difference, common - half_difference
+        return JointModel(inertia=H, inertia_inverse=Hinv, gravity=gravity,
+                          mode_inertia=1.0 / mobility)
+
+    def CalcQp(self, context) -> TaskSpaceQp:
+        """The reduced QP for the inputs in ``context`` (this system's context)."""
+        x = self._plant_state.Eval(context)
+        wslip = self._wslip_state.Eval(context)
+        reference: TrackingReference = self._reference.Eval(context)
+        mode = reference.mode
+        sample = reference.sample(context.get_time())
+        # D_c (its compensated modes) in stance only: the observer holds its
+        # stance estimate through a flight, where it does not apply.
+        D = np.zeros(4)
+        if mode == ControlMode.STANCE and self._disturbance.HasValue(context):
+            D = self._D_share @ self._disturbance.Eval(context)
+        self._set_scratch(x)
+        model = self._joint_model(mode)
+        kin = self._task_kinematics(x)
+        p, pdot = kin.value.copy(), kin.rate.copy()
+        p[0], pdot[0] = wslip[2], wslip[6]  # measured L, Ldot (W-SLIP state)
+        p_ref = np.array([sample.leg_length, 0.0, 0.0, 0.0])
+        pdot_ref = np.array([sample.leg_length_rate, 0.0, 0.0, 0.0])
+        pdd_ref = np.array([sample.leg_length_accel, 0.0, 0.0, 0.0])
+        # Eq. (stancecontrolPD).
+        rdd = pdd_ref + self._kp * (p_ref - p) + self._kd * (pdot_ref - pdot)
+        # qdd = H^-1 (tau - G) + D  =>  J qdd + b - rdd = A tau - c.
+        Hinv = model.inertia_inverse
+        A = kin.jacobian @ Hinv
+        c = rdd - kin.bias - kin.jacobian @ (D - Hinv @ model.gravity)
+        return TaskSpaceQp(A=A, c=c, weights=self._w.copy(),
+                           regularization=self._config.torque_regularization,
+                           limit=self._limit, task_accel=rdd, kinematics=kin, model=model,
+                           disturbance=np.asarray(D, dtype=float).copy())
+
+    def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:
+        """Solves ``qp`` with the controller's DAQP workspace.
+
+        Returns (tau_c, exit flag, ok); when not ok, tau_c is the clipped
+        unconstrained solution (G_c, or zero, if the data is not finite).
+        """
+        WA = qp.A * qp.weights[:, None]
+        np.matmul(qp.A.T, WA, out=self._qp_H)
+        self._qp_H[np.diag_indices(4)] += qp.regularization
+        np.matmul(-WA.T, qp.c, out=self._qp_f)
+        finite = bool(np.all(np.isfinite(self._qp_H)) and np.all(np.isfinite(self._qp_f)))
+        flag, tau = QP_NOT_FINITE, None
+        if finite:
+            self._qp.update(H=self._qp_H, f=self._qp_f)
+            tau, _, flag, _ = self._qp.solve()
+            tau = np.asarray(tau, dtype=float)
+            if not np.all(np.isfinite(tau)):
+                flag = QP_NOT_FINITE
+        ok = flag >= QP_OK
+        if not ok:
+            tau = (np.linalg.lstsq(self._qp_H, -self._qp_f, rcond=None)[0] if finite
+                   else qp.model.gravity.copy())
+            if not np.all(np.isfinite(tau)):
+                tau = np.zeros(4)
+            tau = np.clip(tau, -qp.limit, qp.limit)
+        return tau, int(flag), bool(ok)
+
+    # ------------------------------------------------------------------
+    # Events and outputs.
+
+    def _update(self, context, discrete_state):
+        qp = self.CalcQp(context)
+        tau, flag, ok = self.SolveQp(qp)
+        status = context.get_discrete_state(self._xd_status).get_value()
+        failures = status[1] + (0.0 if ok else 1.0)
+        model = qp.model
+        discrete_state.get_mutable_vector(self._xd_torque).SetFromVector(tau)
+        discrete_state.get_mutable_vector(self._xd_model_rate).SetFromVector(
+            model.inertia_inverse @ (tau - model.gravity))
+        discrete_state.get_mutable_vector(self._xd_status).SetFromVector([flag, failures])
+        flight = self._reference.Eval(context).mode == ControlMode.FLIGHT
+        command, rate = self._wheel_speed(self._plant_state.Eval(context))
+        wheel_tau = np.zeros(2)
+        if flight:
+            c = self._config
+            wheel_tau = np.clip(c.wheel_speed_gain * (command - rate),
+                                -c.wheel_torque_limit, c.wheel_torque_limit)
+        discrete_state.get_mutable_vector(self._xd_wheel).SetFromVector(
+            np.concatenate([[1.0 if flight else 0.0], wheel_tau, command]))
+        return EventStatus.Succeeded()
+
+    def _wheel_speed(self, plant_state):
+        """Flight wheel joint-rate command (left, right) and the joint rates.
+
+        A wheel meets the ground at its speed when its spin about its axle in
+        world is omega* = c_xdot / r; the joint rate is that minus the shank's
+        spin about the same axis. The scratch context holds plant_state.
+        """
+        plant, ctx = self._plant, self._ctx
+        R_WB = plant.EvalBodyPoseInWorld(ctx, self._torso_frame.body()).rotation().matrix()
+        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
+        h_x = np.array([math.cos(psi), math.sin(psi), 0.0])
+        c_dot = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, [self._instance])
+        omega = float(c_dot @ h_x) / WHEEL_RADIUS
+        command = np.empty(2)
+        for i, (shank, wheel) in enumerate(zip(self._shank_bodies, self._wheel_bodies,
+                                               strict=True)):
+            axis = plant.EvalBodyPoseInWorld(ctx, wheel).rotation().matrix()[:, 1]
+            w_shank = plant.EvalBodySpatialVelocityInWorld(ctx, shank).rotational()
+            command[i] = omega - float(w_shank @ axis)
+        rates = np.asarray(plant_state)[self._nq + self._wheel_v_idx]
+        return command, rates
+
+    def _make_copy(self, group, s: slice):
+        def calc(context, output):
+            output.SetFromVector(context.get_discrete_state(group).get_value()[s])
+        return calc
+
+    def _calc_observer_measured(self, context, output):
+        output.SetFromVector(self._plant_state.Eval(context)[self._nq + self._v_idx])
+
+    def _calc_wheel_torque(self, context, output):
+        wheel = context.get_discrete_state(self._xd_wheel).get_value()
+        if wheel[0] > 0.5:
+            output.SetFromVector(wheel[1:3])
+        elif self._stance_wheel.HasValue(context):
+            output.SetFromVector(self._stance_wheel.Eval(context))
+        else:
+            output.SetFromVector(np.zeros(2))
+
+
+class ActuationMux(LeafSystem):
+    """Joint torques (4) + wheel torques (2) -> the station's ``actuation`` (6).
+
+    .. pydrake_system::
+
+        name: ActuationMux
+        input_ports:
+        - joint_torque
+        - wheel_torque
+        output_ports:
+        - actuation
+
+    ``joint_torque`` is (left_hip, left_knee, right_hip, right_knee),
+    ``wheel_torque`` (left_wheel, right_wheel); ``actuation`` is in
+    :data:`~wslip_drake.station.ACTUATOR_NAMES` order. No clipping (the
+    plant clamps to the effort limits). Direct feedthrough.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._joint = self.DeclareVectorInputPort("joint_torque", 4)
+        self._wheel = self.DeclareVectorInputPort("wheel_torque", 2)
+        self._joint_rows = [ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES]
+        self._wheel_rows = [ACTUATOR_NAMES.index(n) for n in WHEEL_JOINT_NAMES]
+        self._actuation = self.DeclareVectorOutputPort(
+            "actuation", BasicVector(len(ACTUATOR_NAMES)), self._calc,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def get_joint_torque_input_port(self):
+        return self._joint
+
+    def get_wheel_torque_input_port(self):
+        return self._wheel
+
+    def get_actuation_output_port(self):
+        return self._actuation
+
+    def _calc(self, context, output):
+        u = np.zeros(len(ACTUATOR_NAMES))
+        u[self._joint_rows] = self._joint.Eval(context)
+        u[self._wheel_rows] = self._wheel.Eval(context)
+        output.SetFromVector(u)
