@@ -15,9 +15,30 @@ from dataclasses import dataclass, field
 
 from wslip_drake.config_loader import ConfigError, bounded, load_config
 from wslip_drake.control.demo_balance import DemoBalanceConfig
+from wslip_drake.control.observers import SuperTwistingGains
+from wslip_drake.control.task_space import TaskSpaceConfig
+from wslip_drake.control.tvlqr import TvlqrConfig
 from wslip_drake.station import StationConfig
 
-__all__ = ["ConfigError", "ViewRobotConfig", "load_app_config"]
+__all__ = ["ConfigError", "ControllerConfig", "ViewRobotConfig", "load_app_config"]
+
+
+@dataclass
+class ControllerConfig:
+    """The paper's 500 Hz tracking controllers (Sec. V)."""
+
+    # TV-LQR wheel controller on the T-WIP model (eq. twip, wheelcontrol).
+    tvlqr: TvlqrConfig = field(default_factory=TvlqrConfig)
+    # Task-space QP for hips and knees (eq. stancetrackwb, stancecontrolPD).
+    task_space: TaskSpaceConfig = field(default_factory=TaskSpaceConfig)
+    # Super-twisting observer on the T-WIP error dynamics (K1, K2 of eq. dob).
+    twip_observer: SuperTwistingGains = field(
+        default_factory=lambda: SuperTwistingGains(k1=10.0, k2=100.0))
+    # Super-twisting observer on the upper-body model (K3, K4 of eq. dob).
+    upper_body_observer: SuperTwistingGains = field(
+        default_factory=lambda: SuperTwistingGains(k1=10.0, k2=100.0))
+    # Use the disturbance observers (False: D_w = D_c = 0, for comparisons).
+    use_observers: bool = True
 
 
 @dataclass

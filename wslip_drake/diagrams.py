@@ -3,6 +3,11 @@
 - :func:`make_view_robot_diagram`: station -> state projection -> demo
   balance controller -> station, with a command schedule (balance, roll,
   turn, stop) for ``apps/view_robot.py``.
+- :func:`add_stance_controllers`: the paper's 500 Hz controllers (TV-LQR,
+  two super-twisting observers, task-space QP, actuation mux) wired between a
+  station, its state projection and a ``reference`` port.
+- :func:`make_stance_control_diagram`: station -> projection -> controllers
+  -> station, following a given :class:`TrackingReference`.
 - :func:`diagram_builders`: name -> zero-argument builder of every diagram the
   project builds, for ``apps/draw_diagrams.py`` and its test.
 
@@ -12,15 +17,25 @@ Visualization is attached only when a ``meshcat`` is passed.
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.systems.primitives import (
+    ConstantValueSource,
+    ConstantVectorSource,
+    LogVectorOutput,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
-from wslip_drake.config import ViewRobotConfig
+from wslip_drake.config import ControllerConfig, ViewRobotConfig
 from wslip_drake.control.demo_balance import DemoBalanceController
+from wslip_drake.control.observers import SuperTwistingObserver
+from wslip_drake.control.references import TrackingReference, constant_reference
+from wslip_drake.control.task_space import ActuationMux, TaskSpaceController
+from wslip_drake.control.tvlqr import TvlqrWheelController
 from wslip_drake.projection import StateProjection
-from wslip_drake.station import STANDING_JOINT_ANGLES, make_nezha_station
+from wslip_drake.station import STANDING_JOINT_ANGLES, StationConfig, make_nezha_station
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
 from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
 
@@ -36,6 +51,111 @@ def demo_command_schedule(config: ViewRobotConfig) -> PiecewisePolynomial:
     v, w = config.speed, config.yaw_rate
     values = np.array([[0.0, v, v, 0.0, 0.0], [0.0, 0.0, w, 0.0, 0.0]])
     return PiecewisePolynomial.ZeroOrderHold(times, values)
+
+
+@dataclass
+class StanceControllers:
+    """The controller systems added by :func:`add_stance_controllers`."""
+
+    # TV-LQR wheel controller.
+    tvlqr: TvlqrWheelController
+    # Task-space QP for hips and knees.
+    task_space: TaskSpaceController
+    # T-WIP disturbance observer (None when observers are off).
+    twip_observer: SuperTwistingObserver | None
+    # Upper-body disturbance observer (None when observers are off).
+    upper_body_observer: SuperTwistingObserver | None
+    # Joint and wheel torques -> station actuation.
+    mux: ActuationMux
+
+
+def add_stance_controllers(builder, station, projection, reference_port,
+                           config: ControllerConfig) -> StanceControllers:
+    """Add and wire the tracking controllers of Sec. V (see the module docstring).
+
+    Data path: projection.twip_state -> tvlqr -> (stance) task_space.wheel_torque;
+    task_space.joint_torque, task_space.wheel_torque -> mux -> station.actuation.
+    The observers read the controllers' ``twip_error`` / ``observer_measured``
+    and ``observer_model_rate`` and feed D_w, D_c back; they freeze in flight
+    (task_space.flight_mode). Their outputs depend only on their discrete
+    state, so these loops are not algebraic.
+    """
+    plant = station.GetSubsystemByName("plant")
+    tvlqr = builder.AddNamedSystem("tvlqr", TvlqrWheelController(plant, config.tvlqr))
+    task = builder.AddNamedSystem("task_space", TaskSpaceController(plant, config.task_space))
+    mux = builder.AddNamedSystem("actuation_mux", ActuationMux())
+    builder.Connect(projection.GetOutputPort("twip_state"), tvlqr.GetInputPort("twip_state"))
+    builder.Connect(reference_port, tvlqr.GetInputPort("reference"))
+    builder.Connect(reference_port, task.GetInputPort("reference"))
+    builder.Connect(station.GetOutputPort("state"), task.GetInputPort("plant_state"))
+    builder.Connect(projection.GetOutputPort("wslip_state"), task.GetInputPort("wslip_state"))
+    builder.Connect(tvlqr.GetOutputPort("wheel_torque"), task.GetInputPort("stance_wheel_torque"))
+    builder.Connect(task.GetOutputPort("joint_torque"), mux.GetInputPort("joint_torque"))
+    builder.Connect(task.GetOutputPort("wheel_torque"), mux.GetInputPort("wheel_torque"))
+    builder.Connect(mux.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+    twip_obs = upper_obs = None
+    if config.use_observers:
+        twip_obs = builder.AddNamedSystem(
+            "twip_observer", SuperTwistingObserver(4, config.twip_observer))
+        upper_obs = builder.AddNamedSystem(
+            "upper_body_observer", SuperTwistingObserver(4, config.upper_body_observer))
+        for obs, ctrl, measured, disturbance in (
+            (twip_obs, tvlqr, "twip_error", "wheel_disturbance"),
+            (upper_obs, task, "observer_measured", "upper_body_disturbance"),
+        ):
+            builder.Connect(ctrl.GetOutputPort(measured), obs.GetInputPort("measured"))
+            builder.Connect(ctrl.GetOutputPort("observer_model_rate"),
+                            obs.GetInputPort("model_rate"))
+            builder.Connect(task.GetOutputPort("flight_mode"), obs.GetInputPort("freeze"))
+            builder.Connect(obs.GetOutputPort("disturbance"), ctrl.GetInputPort(disturbance))
+    return StanceControllers(tvlqr=tvlqr, task_space=task, twip_observer=twip_obs,
+                             upper_body_observer=upper_obs, mux=mux)
+
+
+def make_stance_control_diagram(
+    reference: TrackingReference | None = None,
+    *,
+    station_config: StationConfig | None = None,
+    controller_config: ControllerConfig | None = None,
+    meshcat=None,
+) -> Diagram:
+    """The robot following ``reference`` (default: balance at the standing leg
+    length) with the paper's tracking controllers.
+
+    Exported outputs: ``state``, ``twip_state``, ``wslip_state``, ``actuation``
+    (what the controllers command, before the plant's own clamping),
+    ``wheel_disturbance`` and ``upper_body_disturbance`` (zero without
+    observers). Exported input: ``applied_spatial_force`` (pushes).
+    """
+    station_config = station_config or StationConfig()
+    controller_config = controller_config or ControllerConfig()
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem(
+        "station", make_nezha_station(station_config, meshcat=meshcat))
+    plant = station.GetSubsystemByName("plant")
+    projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
+    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    if reference is None:
+        reference = constant_reference(leg_length=standing_leg_length(plant, projection))
+    source = builder.AddNamedSystem(
+        "reference", ConstantValueSource(AbstractValue.Make(reference)))
+    controllers = add_stance_controllers(builder, station, projection,
+                                         source.get_output_port(), controller_config)
+    builder.ExportOutput(station.GetOutputPort("state"), "state")
+    builder.ExportOutput(projection.GetOutputPort("twip_state"), "twip_state")
+    builder.ExportOutput(projection.GetOutputPort("wslip_state"), "wslip_state")
+    builder.ExportOutput(controllers.mux.GetOutputPort("actuation"), "actuation")
+    builder.ExportInput(station.GetInputPort("applied_spatial_force"), "applied_spatial_force")
+    for name, obs in (("wheel_disturbance", controllers.twip_observer),
+                      ("upper_body_disturbance", controllers.upper_body_observer)):
+        if obs is None:
+            obs = builder.AddNamedSystem(f"zero_{name}", ConstantVectorSource(np.zeros(4)))
+            builder.ExportOutput(obs.get_output_port(), name)
+        else:
+            builder.ExportOutput(obs.GetOutputPort("disturbance"), name)
+    diagram = builder.Build()
+    diagram.set_name("stance_control")
+    return diagram
 
 
 def standing_leg_length(plant, projection: StateProjection) -> float:
@@ -125,5 +245,6 @@ def diagram_builders() -> dict:
     return {
         "station": lambda: make_nezha_station(),
         "view_robot": lambda: make_view_robot_diagram(),
+        "stance_control": lambda: make_stance_control_diagram(),
         "wslip_jump": lambda: make_wslip_jump_diagram().diagram,
     }
