@@ -85,8 +85,9 @@ def test_x_reference_qp_matches_slsqp(planner, T, v0, vT, vdT):
 # ----------------------------------------------------------------- (b) dlref
 
 
-def _cheb_leg_problem(planner, T, L0, Ld0, LT, LdT, LddT):
-    """Eq. (dlref) in a Chebyshev basis in t: cost matrix, equalities, inequalities."""
+def _cheb_leg_problem(planner, T, L0, Ld0, LT, LdT, LddT, p=P):
+    """Eq. (dlref) in a Chebyshev basis in t: cost matrix, equalities, inequalities
+    (of params ``p``; without its total leg force limit, see _cheb_total_rows)."""
     cfg, nb = planner.config, planner.config.leg_ref_degree
     n = nb + 1
 
@@ -106,12 +107,12 @@ def _cheb_leg_problem(planner, T, L0, Ld0, LT, LdT, LddT):
     Aeq = np.vstack([basis(0, 0), basis(0, 1), basis(T, 0), basis(T, 1), basis(T, 2)])
     beq = np.array([L0, Ld0, LT, LdT, LddT])
     tc = T * planner.s_constraints
-    u_max = (1 - cfg.force_margin) * P.u_L_max
+    u_max = (1 - cfg.force_margin) * p.u_L_max
     # u_L = (m_b Ldd + m_b g - K (L0 - L)) / K, N = M g + m_b Ldd.
-    AU = (P.m_b * basis(tc, 2) + P.K * basis(tc, 0)) / P.K
-    cu = (P.m_b * P.g - P.K * P.L0) / P.K
+    AU = (p.m_b * basis(tc, 2) + p.K * basis(tc, 0)) / p.K
+    cu = (p.m_b * p.g - p.K * p.L0) / p.K
     rows = [(AU, -u_max - cu, u_max - cu), (basis(tc, 0), cfg.min_leg_length, np.inf),
-            (P.m_b * basis(tc, 2), cfg.min_normal_force - P.M * P.g, np.inf)]
+            (p.m_b * basis(tc, 2), cfg.min_normal_force - p.M * p.g, np.inf)]
     return basis, Qc, Aeq, beq, rows
 
 
@@ -391,6 +392,130 @@ def test_spring_mass_leg_reference_option(takeoff):
     cL, _ = pl.leg_reference(T_TO, 0.6, 0.0, takeoff.L, takeoff.Ld, takeoff.Ldd)
     t = np.linspace(0, T_TO, 50)
     np.testing.assert_allclose(plan.flat_outputs_at(t)[0], _legval_s(cL, t / T_TO), atol=2e-3)
+
+
+# ------------------------------------------------- total leg force limit F_tot(L)
+
+# Weaker than the robot's (robot_wslip_params: about 435 N + 517 N/m (L - L0)) so
+# that it binds on the paper's 1 m take-off, with the actuator bound out of the way.
+PT = WslipParams(leg_force_max=1000.0, total_leg_force_at_L0=380.0, total_leg_force_slope=400.0)
+
+
+def _cheb_total_rows(planner, T, basis, p):
+    """|K (L0 - L + u_L)| <= (1 - margin) F_tot(L) at the constraint samples, as rows
+    (A, lo, hi) in the Chebyshev coefficients; u_L from the spring-mass model."""
+    tc = T * planner.s_constraints
+    B0, B2 = basis(tc, 0), basis(tc, 2)
+    # K u_L = m_b Ldd + m_b g - K (L0 - L), so the total force is A_F a + c_F:
+    A_F = p.K * (-B0) + (p.m_b * B2 + p.K * B0)
+    c_F = p.K * p.L0 + (p.m_b * p.g - p.K * p.L0)
+    am = 1 - planner.config.force_margin
+    f0 = am * (p.total_leg_force_at_L0 - p.total_leg_force_slope * p.L0)
+    aS = am * p.total_leg_force_slope
+    return [(A_F - aS * B0, -np.inf, f0 - c_F), (A_F + aS * B0, -f0 - c_F, np.inf)]
+
+
+def test_leg_reference_qp_with_active_total_limit():
+    planner = StancePlanner(PT)
+    T, args = T_TO, (0.6, 0.0, 0.79, 3.42, 0.0)
+    c, flag = planner.leg_reference(T, *args)
+    assert flag == 1
+    basis, Qc, Aeq, beq, rows = _cheb_leg_problem(planner, T, *args, p=PT)
+    total = _cheb_total_rows(planner, T, basis, PT)
+    n = c.size
+    tn = 0.5 * T * (np.cos(np.pi * (np.arange(n) + 0.5) / n) + 1)
+    a_mine = np.linalg.solve(basis(tn), _legval_s(c, tn / T))
+    np.testing.assert_allclose(Aeq @ a_mine, beq, atol=1e-9)
+    for A, lo, hi in rows + total:
+        v = A @ a_mine
+        assert np.all(v >= lo - 1e-7) and np.all(v <= hi + 1e-7)
+    # The push is limited by F_tot (upper side active), not by the actuator bound.
+    A, _, hi = total[0]
+    assert np.max(A @ a_mine - hi) == pytest.approx(0.0, abs=1e-6)
+    AU, lo, hi = rows[0]
+    assert np.all(AU @ a_mine < hi - 0.1)
+    # Independent solve: MathematicalProgram + Clarabel.
+    prog = MathematicalProgram()
+    a = prog.NewContinuousVariables(n, "a")
+    prog.AddQuadraticCost(2 * Qc, np.zeros(n), a, is_convex=True)
+    prog.AddLinearEqualityConstraint(Aeq, beq, a)
+    for A, lo, hi in rows + total:
+        prog.AddLinearConstraint(A, np.broadcast_to(lo, A.shape[0]),
+                                 np.broadcast_to(hi, A.shape[0]), a)
+    res = ClarabelSolver().Solve(prog)
+    assert res.is_success()
+    a_ref = res.GetSolution(a)
+    assert a_mine @ Qc @ a_mine == pytest.approx(a_ref @ Qc @ a_ref, rel=1e-5)
+    t = np.linspace(0, T, 101)
+    np.testing.assert_allclose(basis(t) @ a_mine, basis(t) @ a_ref, atol=2e-5)
+    # Without the total limit the same QP pushes harder than (1 - margin) F_tot allows.
+    c_free, _ = StancePlanner(WslipParams(leg_force_max=1000.0)).leg_reference(T, *args)
+    s = np.linspace(0, 1, 401)
+    L_free, Ldd_free = _legval_s(c_free, s), _legval_s(c_free, s, 2) / T**2
+    ratio = np.max(PT.m_b * (Ldd_free + PT.g) / PT.total_leg_force_limit(L_free))
+    assert ratio > 1 - planner.config.force_margin + 0.05
+
+
+def test_plan_respects_the_total_limit_at_fine_samples():
+    planner = StancePlanner(PT)
+    plan = planner.plan(0.0, REST, takeoff_target(P, 1.0, 0.0, T_TO))
+    d = plan.diagnostics
+    assert d.success, d.message
+    t = np.linspace(0.0, T_TO, 1001)
+    L = plan.flat_outputs_at(t)[0]
+    dL = np.array([plan.inputs(ti)[1] for ti in t])
+    total = PT.K * (PT.L0 - L + dL)
+    limit = PT.total_leg_force_at_L0 + PT.total_leg_force_slope * (L - PT.L0)
+    assert np.all(np.abs(total) <= limit)
+    ratio = np.max(np.abs(total) / limit)
+    assert 0.8 < ratio < 1.0
+    assert planner.total_leg_force_ratio(plan) == pytest.approx(ratio, abs=5e-3)
+    # diagnostics.max_leg_force is the actuator part max |K dL*|.
+    assert d.max_leg_force == pytest.approx(np.max(np.abs(PT.K * plan.dL_samples)))
+    assert d.max_leg_force == pytest.approx(np.max(np.abs(PT.K * dL)), abs=2.0)
+
+
+def test_final_check_reports_the_total_limit():
+    # Tilted start, paper mode: the integrated L_ref follows the falling pendulum and
+    # the final plan breaks F_tot although the spring-mass QP met it (as for the
+    # actuator bound in test_spring_mass_leg_reference_option).
+    s0 = np.array([0.0, P.wheel_radius, 0.6, math.radians(15), 0.0, 0.0, 0.0, 0.0])
+    tg = takeoff_target(P, 1.0, 0.0, T_TO)
+    planner = StancePlanner(PT)
+    plan = planner.plan(0.0, s0, tg)
+    d = plan.diagnostics
+    assert d.qp_exitflag == 1 and not d.success and d.binding_limit == "leg_force"
+    assert d.max_leg_force < PT.leg_force_max  # the actuator part is fine
+    ratio = planner.total_leg_force_ratio(plan)
+    assert ratio > 1.05 and "total leg force limit exceeded" in d.message
+    assert f"{ratio:.3f}" in d.message
+    # Within a tolerance above the ratio the same plan passes.
+    loose = StancePlanner(PT, StancePlannerConfig(limit_tolerance=min(0.5, ratio - 0.999)))
+    assert loose.plan(0.0, s0, tg).diagnostics.success
+    # L_ref from the QP itself keeps it.
+    fixed = StancePlanner(PT, StancePlannerConfig(spring_mass_leg_reference=True))
+    assert fixed.plan(0.0, s0, tg).diagnostics.success
+
+
+def test_total_limit_makes_the_leg_qp_infeasible():
+    weak = WslipParams(leg_force_max=1000.0, total_leg_force_at_L0=350.0,
+                       total_leg_force_slope=300.0)
+    tg = takeoff_target(P, 1.0, 0.0, T_TO)
+    d = StancePlanner(weak).plan(0.0, REST, tg).diagnostics
+    assert d.qp_exitflag < 1 and not d.success and d.binding_limit == "leg_force"
+    assert "dlref" in d.message and "total limit" in d.message
+    # It is F_tot that binds: without it the QP is feasible.
+    _, flag = StancePlanner(WslipParams(leg_force_max=1000.0)).leg_reference(
+        T_TO, 0.6, 0.0, tg.L, tg.Ld, tg.Ldd)
+    assert flag == 1
+
+
+def test_slack_total_limit_changes_nothing(plan, takeoff):
+    slack = WslipParams(total_leg_force_at_L0=1e4)
+    other = StancePlanner(slack).plan(0.0, REST, takeoff)
+    assert other.diagnostics.success
+    np.testing.assert_allclose(other.coeffs, plan.coeffs, rtol=1e-9, atol=1e-9)
+    assert StancePlanner(P).total_leg_force_ratio(plan) == 0.0  # no limit: 0
 
 
 # --------------------------------------------------------------- LeafSystem

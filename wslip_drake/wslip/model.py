@@ -9,6 +9,12 @@ are above the ground; the paper's c_z is measured from the axle (NOTES.md), so
 its c_z equals ours minus r. Inputs u = (tau_w, dL): wheel torque and the leg
 actuator's displacement, which adds K*dL along the leg.
 
+Leg force limits: |K dL| <= leg_force_max bounds the actuator part (the
+template's spring acts on top of it, eq. dlref); optionally, for a robot whose
+spring is virtual, the whole force along the leg is bounded by an affine
+function of the leg length, |K (L0 - L + dL)| <= F_tot(L)
+(``total_leg_force_at_L0`` > 0, :meth:`WslipParams.total_leg_force_limit`).
+
 Everything here is plain numpy on scalars or arrays; no Drake systems.
 """
 
@@ -42,6 +48,13 @@ class WslipParams:
     # Actuator force limit |K u_L| [N] (RoA study: 200 N); the spring's own
     # K (L0 - L) acts on top of it, eq. (dlref).
     leg_force_max: float = bounded(200.0, 0.0, None, lo_open=True)
+    # Total leg force limit at L = L0 [N]: |K (L0 - L + u_L)| <= F_tot(L) =
+    # total_leg_force_at_L0 + total_leg_force_slope (L - L0), the whole force
+    # along the leg (spring and actuator) when the spring is virtual (a robot's
+    # joints carry it all). 0 = no such limit (the default, the paper's model).
+    total_leg_force_at_L0: float = bounded(0.0, 0.0, None)
+    # Slope of F_tot(L) in L [N/m] (only used if total_leg_force_at_L0 > 0).
+    total_leg_force_slope: float = bounded(0.0, None, None)
 
     @property
     def M(self) -> float:
@@ -52,6 +65,27 @@ class WslipParams:
     def u_L_max(self) -> float:
         """Bound on the actuator displacement, |u_L| <= F / K [m]."""
         return self.leg_force_max / self.K
+
+    @property
+    def has_total_leg_force_limit(self) -> bool:
+        """True if the leg-length-dependent total leg force limit is active."""
+        return self.total_leg_force_at_L0 > 0.0
+
+    def total_leg_force_limit(self, L):
+        """F_tot(L) [N], the bound on |K (L0 - L + u_L)|; inf where there is none.
+
+        Affine in L; works elementwise on arrays (an array in, an array out).
+        """
+        L = np.asarray(L, dtype=float)
+        if not self.has_total_leg_force_limit:
+            out = np.full(L.shape, np.inf)
+        else:
+            out = self.total_leg_force_at_L0 + self.total_leg_force_slope * (L - self.L0)
+        return float(out) if out.ndim == 0 else out
+
+    def total_leg_force(self, L, u_L):
+        """The whole force along the leg, K (L0 - L + u_L) [N] (spring + actuator)."""
+        return self.K * (self.L0 - np.asarray(L, dtype=float) + np.asarray(u_L, dtype=float))
 
 
 # ---------------------------------------------------------------------------

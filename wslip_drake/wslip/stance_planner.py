@@ -49,9 +49,13 @@ shifted-Legendre bases in s throughout for conditioning):
     |u_L| <= (1 - force_margin) F / K, plus two state constraints (q in Q of
     eq. oc_planning_stance, Remark 2): L >= ``min_leg_length`` and the ground
     normal force M g + m_b Lddot >= ``min_normal_force`` (the wheel must not
-    lift off before the commanded take-off). Solved by daqp (one-shot
-    ``daqp.solve``: the planner keeps no solver state, only constant matrices;
-    the horizon only rescales two of them per solve). An infeasible QP is a
+    lift off before the commanded take-off). If the params carry a total leg
+    force limit (``WslipParams.total_leg_force_at_L0`` > 0), also
+    |K (L0 - L + u_L)| <= (1 - force_margin) F_tot(L) at the same samples; in
+    the spring-mass model K (L0 - L + u_L) = m_b (Lddot + g), so with the affine
+    F_tot these are two linear rows per sample in the L coefficients. Solved by
+    daqp (one-shot ``daqp.solve``: the planner keeps no solver state, only
+    constant matrices; the horizon only rescales two of them per solve). An infeasible QP is a
     failure with binding limit "leg_force"; the pipeline then continues with
     the unbounded QP so the diagnostics still describe a plan.
 (c) ``integrate_reference``: fixed-step RK4 of the reduced model eq.
@@ -68,8 +72,13 @@ shifted-Legendre bases in s throughout for conditioning):
     theta block by ``speed_iterations`` Gauss-Newton steps on the flat map.
     Then u_x, u_L = dL*, tau_w* from the flat map at ``n_check_samples``
     points, x* and xdot* by spectral integration of u_x, and the checks:
-    |tau_w*| <= wheel_torque_max, |K dL*| <= leg_force_max (each with relative
-    ``limit_tolerance``), normal force >= 0, L > r and |theta| < 90 deg.
+    |tau_w*| <= wheel_torque_max, |K dL*| <= leg_force_max and, if active,
+    |K (L0 - L* + dL*)| <= F_tot(L*) (each with relative ``limit_tolerance``;
+    both leg checks report ``binding_limit`` "leg_force"), normal force >= 0,
+    L > r and |theta| < 90 deg. ``diagnostics.max_leg_force`` is the actuator
+    part max |K dL*|; the total force's worst ratio to F_tot(L*) is
+    :meth:`StancePlanner.total_leg_force_ratio` (and is named in the message
+    when it is the one exceeded).
 """
 
 # No ``from __future__ import annotations``: pydrake's yaml_load_typed reads the
@@ -144,7 +153,8 @@ class StancePlannerConfig:
     n_constraint_samples: int = bounded(61, 2, 1000)
     # Samples of the final plan for the flat map, limit check and x* integration.
     n_check_samples: int = bounded(61, 5, 2000)
-    # Fraction of leg_force_max held back in (b) so the final plan has room.
+    # Fraction of leg_force_max (and of the total limit F_tot(L), if active)
+    # held back in (b) so the final plan has room.
     force_margin: float = bounded(0.1, 0.0, 0.5, hi_open=True)
     # Shortest leg length L_ref may take in (b) [m] (state constraint q in Q, Remark 2).
     min_leg_length: float = bounded(0.42, 0.0, 1.0)
@@ -183,6 +193,15 @@ def _gauss_gram(degree: int, nderiv: int) -> np.ndarray:
     s = 0.5 * (x + 1.0)
     V = legendre_basis(s, degree, nderiv)
     return (V * (0.5 * w)[:, None]).T @ V
+
+
+def _total_ratio(p: WslipParams, L: np.ndarray, u_L: np.ndarray) -> float:
+    """max |K (L0 - L + u_L)| / F_tot(L) over samples (inf if F_tot <= 0 somewhere)."""
+    force = np.abs(p.total_leg_force(L, u_L))
+    limit = p.total_leg_force_limit(L)
+    if not (np.all(np.isfinite(force)) and np.all(limit > 0.0)):
+        return math.inf
+    return float(np.max(force / limit))
 
 
 def _null_space(E: np.ndarray) -> np.ndarray:
@@ -241,7 +260,8 @@ class StancePlanner:
         self._Vb0_nodes = legendre_basis(self.s_nodes, nb, 0)
         self._Vb2_nodes = legendre_basis(self.s_nodes, nb, 2)
         self._Vb0_grid = self._Vb0_nodes[::2]
-        self._daqp_sense = np.zeros(3 * cfg.n_constraint_samples, dtype=np.int32)
+        n_rows = 5 if self.params.has_total_leg_force_limit else 3
+        self._daqp_sense = np.zeros(n_rows * cfg.n_constraint_samples, dtype=np.int32)
 
         # (d) least-squares fit on the RK4 grid.
         N = cfg.degree
@@ -283,7 +303,9 @@ class StancePlanner:
         """Legendre coefficients (in s) of L_ref solving eq. (dlref), and daqp's exit flag.
 
         With ``use_bounds`` False (or if the bounded QP is infeasible, flag < 0,
-        when the caller may retry without) the u_L bound is dropped.
+        when the caller may retry without) the u_L bound is dropped. The
+        inequalities (module docstring, step b) include the total leg force
+        rows only if ``params.has_total_leg_force_limit``.
         """
         p, cfg = self.params, self.config
         b = np.array([L0, Ld0 * T, LT, LdT * T, LddT * T * T])
@@ -304,6 +326,17 @@ class StancePlanner:
         upper = np.concatenate([u_max - const, big, big])
         lower = np.concatenate([-u_max - const, cfg.min_leg_length - L_c,
                                 (cfg.min_normal_force - p.M * p.g) / p.m_b - Ldd_c])
+        if p.has_total_leg_force_limit:
+            # |F| <= (1 - margin) (F0 + S (L - L0)) with F = K (L0 - L + u_L) =
+            # m_b (Lddot + g):  F - aS L <= a (F0 - S L0)  and  F + aS L >= -a (F0 - S L0).
+            a = 1.0 - cfg.force_margin
+            aS = a * p.total_leg_force_slope
+            f0 = a * (p.total_leg_force_at_L0 - p.total_leg_force_slope * p.L0)
+            F_c = p.m_b * (Ldd_c + p.g)
+            F_w = p.m_b * self._P2cZ / (T * T)
+            A = np.vstack([A, F_w - aS * self._P0cZ, F_w + aS * self._P0cZ])
+            upper = np.concatenate([upper, f0 - F_c + aS * L_c, big])
+            lower = np.concatenate([lower, -big, -f0 - F_c - aS * L_c])
         w, _, exitflag, _ = daqp.solve(self._Hb, f, A, upper, lower, self._daqp_sense)
         if exitflag < 1:
             return c_p, int(exitflag)
@@ -316,6 +349,19 @@ class StancePlanner:
         L = legendre_basis(s, nb, 0) @ c
         Ldd = legendre_basis(s, nb, 2) @ c / T**2
         return (p.m_b * Ldd + p.m_b * p.g - p.K * (p.L0 - L)) / p.K
+
+    def total_leg_force_ratio(self, plan: StancePlan) -> float:
+        """max over the plan's check samples of |K (L0 - L* + dL*)| / F_tot(L*).
+
+        0 if the params have no total leg force limit; inf where F_tot(L*) <= 0
+        or the plan is not finite. The final check fails for a ratio above
+        1 + ``limit_tolerance``.
+        """
+        p = self.params
+        if not p.has_total_leg_force_limit or plan.is_empty:
+            return 0.0
+        L = plan.flat_outputs_at(plan.sample_times)[0]
+        return _total_ratio(p, L, plan.dL_samples)
 
     # --------------------------------------------------------- (c) integrate
     def integrate_reference(self, T: float, y0, cx: np.ndarray, cL: np.ndarray) -> np.ndarray:
@@ -480,9 +526,12 @@ class StancePlanner:
         diag.qp_exitflag = flag
         qp_ok = flag == 1
         if not qp_ok:
+            total = (f" and the total limit F_tot(L) = {p.total_leg_force_at_L0:g} N "
+                     f"{p.total_leg_force_slope:+g} N/m (L - L0)"
+                     if p.has_total_leg_force_limit else "")
             msgs.append(f"spring-mass QP (dlref) failed (daqp exit flag {flag}): the leg "
-                        f"force limit {p.leg_force_max:g} N cannot reach the target in "
-                        f"T = {T:.3f} s")
+                        f"force limit {p.leg_force_max:g} N{total} cannot reach the target "
+                        f"in T = {T:.3f} s")
             cL, _ = self.leg_reference(T, L0, Ld0, yd[0], yd[1], yd[2], use_bounds=False)
         toc = time.perf_counter()
         steps["dlref"] = 1e3 * (toc - tic)
@@ -539,9 +588,12 @@ class StancePlanner:
         diag.max_leg_force = max_force
         diag.min_normal_force = min_normal
         tol = 1.0 + cfg.limit_tolerance
+        total_ratio = 0.0
+        if p.has_total_leg_force_limit:
+            total_ratio = _total_ratio(p, L, u_L) if geometry_ok else math.inf
         excess = {
             "wheel_torque": max_tau / (p.wheel_torque_max * tol),
-            "leg_force": max_force / (p.leg_force_max * tol),
+            "leg_force": max(max_force / (p.leg_force_max * tol), total_ratio / tol),
         }
         over = {k: v for k, v in excess.items() if v > 1.0}
         if geometry_ok and min_normal < 0.0:
@@ -551,12 +603,16 @@ class StancePlanner:
         if not geometry_ok:
             msgs.append("plan leaves the stance model's domain (L <= r, |theta| >= 90 deg, "
                         "or a non-finite reference)")
-        if set(over) - {"normal_force"}:
-            msgs.append("; ".join(
-                f"{k} limit exceeded: max {v:.1f} > "
-                f"{p.wheel_torque_max if k == 'wheel_torque' else p.leg_force_max:g}"
-                f" {'N m' if k == 'wheel_torque' else 'N'}"
-                for k, v in (("wheel_torque", max_tau), ("leg_force", max_force)) if k in over))
+        if "wheel_torque" in over:
+            msgs.append(f"wheel_torque limit exceeded: max {max_tau:.1f} > "
+                        f"{p.wheel_torque_max:g} N m")
+        if "leg_force" in over and max_force > p.leg_force_max * tol:
+            msgs.append(f"leg_force limit exceeded: max {max_force:.1f} > "
+                        f"{p.leg_force_max:g} N")
+        if geometry_ok and total_ratio > tol:
+            msgs.append(f"total leg force limit exceeded: max |K (L0 - L + dL)| / F_tot(L) = "
+                        f"{total_ratio:.3f} > 1 (F_tot = {p.total_leg_force_at_L0:g} N "
+                        f"{p.total_leg_force_slope:+g} N/m (L - L0))")
         if not qp_ok:
             diag.binding_limit = "leg_force"
         elif over:

@@ -24,18 +24,28 @@ Feasibility (:class:`InfeasibleTargetError`, a ValueError, names the limit):
 
       1/2 m_b Ldot^2 <= K/2 ((L0 - L_c)^2 - (L0 - L_TO)^2) + (F - m_b g)(L_TO - L_c),
 
-  which bounds Ldot_TO and hence the apex (:func:`max_apex_height`). It is a
-  necessary condition only: a request below it can still fail in the planner
-  (shorter horizon, the planner's own force margin, the tilt coupling); the
-  plan's diagnostics then name the binding limit. From L = 0.6 m at rest, the
-  paper's 3.42 m/s at L0 = 0.79 m needs a crouch to L_c <= 0.47 m.
+  which bounds Ldot_TO and hence the apex (:func:`max_apex_height`). With a
+  total leg force limit (``WslipParams.total_leg_force_at_L0`` > 0: the whole
+  leg force K (L0 - L + u_L) <= F_tot(L), affine in L) the force along the leg
+  is at most min(F + K (L0 - L), F_tot(L)) at each L, and the bound is the work
+
+      1/2 m_b Ldot^2 <= int_{L_c}^{L_TO} (min(F + K (L0 - L), F_tot(L)) - m_b g) dL
+
+  (:func:`leg_work`, exact: the integrand is piecewise affine with at most one
+  kink). Either way it is a necessary condition only: a request below it can
+  still fail in the planner (shorter horizon, the planner's own force margin,
+  the tilt coupling); the plan's diagnostics then name the binding limit.
+  From L = 0.6 m at rest, the paper's 3.42 m/s at L0 = 0.79 m needs a crouch
+  to L_c <= 0.47 m. The error names the total limit in its message when it is
+  active; ``limit`` is "leg_force" in both cases.
 - wheel torque (only if a horizon is given): the ground's horizontal force is
   tau_w / r (first row of eq. eom_wslip), so the CoM speed can change by at
   most T wheel_torque_max / (r M) over the horizon T.
 
 Landing: steady forward motion at the commanded speed and standing leg
 length, theta = 0, all rates and accelerations 0; it is infeasible if holding
-the leg there takes more than leg_force_max.
+the leg there takes more than leg_force_max (actuator part) or, if active, a
+total leg force m_b g above F_tot(L_stand).
 """
 
 # No ``from __future__ import annotations``: pydrake's yaml_load_typed reads the
@@ -43,6 +53,9 @@ the leg there takes more than leg_force_max.
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
 
 from wslip_drake.config_loader import bounded
 from wslip_drake.wslip.model import WslipParams, apex_height
@@ -53,6 +66,7 @@ __all__ = [
     "TakeoffRule",
     "TakeoffState",
     "takeoff_apex_height",
+    "leg_work",
     "max_takeoff_leg_rate",
     "max_apex_height",
     "crouch_needed",
@@ -143,23 +157,66 @@ def takeoff_apex_height(p: WslipParams, L: float, Ld: float, theta: float,
     return apex_height(p, cz, czd) if czd > 0 else cz
 
 
+def leg_work(p: WslipParams, L_from: float, L_to: float) -> float:
+    """Most work [J] the leg can do on m_b from L_from to L_to >= L_from, less gravity.
+
+    int_{L_from}^{L_to} (min(leg_force_max + K (L0 - L), F_tot(L)) - m_b g) dL, the
+    F_tot term only if the params have a total leg force limit (module docstring).
+    The integrand is the minimum of two affine functions, so the integral is exact:
+    split at their crossing, then midpoint rule on each affine piece.
+    """
+    if L_to <= L_from:
+        return 0.0
+    F, K, L0 = p.leg_force_max, p.K, p.L0
+    if not p.has_total_leg_force_limit:
+        return (0.5 * K * ((L0 - L_from) ** 2 - (L0 - L_to) ** 2)
+                + (F - p.m_b * p.g) * (L_to - L_from))
+    knots = [L_from, L_to]
+    S = p.total_leg_force_slope
+    if K + S != 0.0:
+        # F + K (L0 - L) = F0 + S (L - L0)  at  L = L0 + (F - F0) / (K + S).
+        cross = L0 + (F - p.total_leg_force_at_L0) / (K + S)
+        if L_from < cross < L_to:
+            knots.insert(1, cross)
+    work = 0.0
+    for a, b in zip(knots[:-1], knots[1:], strict=True):
+        mid = 0.5 * (a + b)
+        force = min(F + K * (L0 - mid), p.total_leg_force_limit(mid))
+        work += (force - p.m_b * p.g) * (b - a)
+    return work
+
+
 def max_takeoff_leg_rate(p: WslipParams, L_to: float, L_crouch: float) -> float:
     """Energy bound on Ldot at L_to after a crouch to L_crouch (module docstring)."""
     if L_crouch >= L_to:
         return 0.0
-    work = (0.5 * p.K * ((p.L0 - L_crouch) ** 2 - (p.L0 - L_to) ** 2)
-            + (p.leg_force_max - p.m_b * p.g) * (L_to - L_crouch))
+    work = leg_work(p, L_crouch, L_to)
     return math.sqrt(2.0 * work / p.m_b) if work > 0 else 0.0
 
 
 def crouch_needed(p: WslipParams, L_to: float, Ld_to: float) -> float:
-    """The shallowest crouch L_c (from rest) from which the energy bound reaches Ld_to."""
-    # K/2 d^2 + (F - m_b g - K (L0 - L_to)) d = 1/2 m_b Ld^2 with d = L_to - L_c.
-    a = 0.5 * p.K
-    b = p.leg_force_max - p.m_b * p.g + p.K * (p.L0 - L_to)
-    c = -0.5 * p.m_b * Ld_to**2
-    d = (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)
-    return L_to - d
+    """The shallowest crouch L_c (from rest) from which the energy bound reaches Ld_to.
+
+    Raises ValueError if no crouch to a positive length reaches it (only
+    possible with a total leg force limit).
+    """
+    energy = 0.5 * p.m_b * Ld_to**2
+    if not p.has_total_leg_force_limit:
+        # K/2 d^2 + (F - m_b g - K (L0 - L_to)) d = 1/2 m_b Ld^2 with d = L_to - L_c.
+        a = 0.5 * p.K
+        b = p.leg_force_max - p.m_b * p.g + p.K * (p.L0 - L_to)
+        c = -energy
+        d = (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)
+        return L_to - d
+    # The shallowest root of leg_work(L_c, L_to) = energy: scan down from L_to, refine.
+    grid = np.linspace(L_to, 1e-3 * L_to, 2001)
+    excess = [leg_work(p, L_c, L_to) - energy for L_c in grid]
+    for i in range(1, grid.size):
+        if excess[i] >= 0.0:
+            return float(brentq(lambda L_c: leg_work(p, L_c, L_to) - energy,
+                                grid[i], grid[i - 1], xtol=1e-12))
+    raise ValueError(f"no crouch reaches Ldot = {Ld_to:.3f} m/s at L = {L_to:.3f} m under "
+                     "the leg force limits")
 
 
 def _rule_values(p: WslipParams, rule: TakeoffRule | None):
@@ -192,9 +249,12 @@ def takeoff_state(p: WslipParams, apex: float, speed: float, rule: TakeoffRule |
             limit="apex_below_takeoff")
     max_apex = max_apex_height(p, rule)
     if apex > max_apex:
+        total = (f" and the total leg force limit F_tot(L) = {p.total_leg_force_at_L0:g} N "
+                 f"{p.total_leg_force_slope:+g} N/m (L - L0)"
+                 if p.has_total_leg_force_limit else "")
         raise InfeasibleTargetError(
             f"apex {apex:.3f} m needs more than the leg force limit "
-            f"{p.leg_force_max:g} N allows (energy bound with a crouch to "
+            f"{p.leg_force_max:g} N{total} allows (energy bound with a crouch to "
             f"{rule.min_leg_length:.2f} m); the largest feasible apex is {max_apex:.3f} m",
             limit="leg_force", max_feasible_apex=max_apex)
     if horizon is not None:
@@ -224,7 +284,8 @@ def landing_target(p: WslipParams, speed: float, t_end: float,
     """LANDING target: roll at ``speed`` with the leg at ``L_stand`` (default L0), upright.
 
     Raises InfeasibleTargetError if holding L_stand statically needs more than
-    the leg force limit (|m_b g - K (L0 - L_stand)| > leg_force_max).
+    the leg force limit (|m_b g - K (L0 - L_stand)| > leg_force_max) or, if
+    active, the total leg force limit (m_b g > F_tot(L_stand)).
     """
     L = p.L0 if L_stand is None else float(L_stand)
     hold = p.m_b * p.g - p.K * (p.L0 - L)
@@ -232,4 +293,9 @@ def landing_target(p: WslipParams, speed: float, t_end: float,
         raise InfeasibleTargetError(
             f"standing at L = {L:.3f} m needs an actuator force of {hold:.1f} N, beyond the "
             f"leg force limit {p.leg_force_max:g} N", limit="leg_force")
+    if p.m_b * p.g > p.total_leg_force_limit(L):
+        raise InfeasibleTargetError(
+            f"standing at L = {L:.3f} m needs a total leg force of {p.m_b * p.g:.1f} N, beyond "
+            f"the total leg force limit F_tot(L) = {p.total_leg_force_limit(L):.1f} N",
+            limit="leg_force")
     return StanceTarget(kind=PlanKind.LANDING, t_end=float(t_end), L=L, v=float(speed))
