@@ -14,13 +14,17 @@ reads the field types from the dataclass annotations.
 from dataclasses import dataclass, field
 
 from wslip_drake.config_loader import ConfigError, bounded, load_config
-from wslip_drake.control.demo_balance import DemoBalanceConfig
 from wslip_drake.control.observers import SuperTwistingGains
 from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
+from wslip_drake.phase_switcher import PhaseSwitcherConfig
 from wslip_drake.station import StationConfig
+from wslip_drake.wslip.flight_planner import FlightPlannerConfig
+from wslip_drake.wslip.stance_planner import StancePlannerConfig
+from wslip_drake.wslip.targets import TakeoffRule
 
-__all__ = ["ConfigError", "ControllerConfig", "ViewRobotConfig", "load_app_config"]
+__all__ = ["ConfigError", "ControllerConfig", "JumpConfig", "ViewRobotConfig",
+           "load_app_config"]
 
 
 @dataclass
@@ -41,20 +45,78 @@ class ControllerConfig:
     use_observers: bool = True
 
 
+def _whole_plan_controllers() -> ControllerConfig:
+    """Controllers whose TV-LQR horizon (60 s, its largest) covers a whole demo
+    plan, so its Riccati sweep runs once instead of at every 25 Hz gain tick."""
+    config = ControllerConfig()
+    config.tvlqr.horizon = 60.0
+    return config
+
+
 @dataclass
 class ViewRobotConfig:
     """``apps/view_robot.py``: the robot on a terrain with a short rolling demo."""
 
     # The simulated robot and its terrain.
     station: StationConfig = field(default_factory=StationConfig)
-    # Gains of the demo's simple balancing controller.
-    demo: DemoBalanceConfig = field(default_factory=DemoBalanceConfig)
+    # The paper's tracking controllers (Sec. V) that balance and drive it; the
+    # TV-LQR sweeps the whole demo plan at once (up to its 60 s horizon).
+    controllers: ControllerConfig = field(default_factory=_whole_plan_controllers)
     # Simulated time of the demo [s].
     duration: float = bounded(6.0, 0.0, 120.0)
     # Forward speed commanded in the rolling part of the demo [m/s].
     speed: float = bounded(0.5, -1.5, 1.5)
     # Yaw rate commanded in the turning part of the demo [rad/s].
     yaw_rate: float = bounded(0.5, -2.0, 2.0)
+
+
+@dataclass
+class JumpConfig:
+    """``apps/jump.py``: drive up to speed, jump, land, balance."""
+
+    # Desired whole-body CoM apex above the take-off ground [m].
+    apex: float = bounded(1.0, 0.0, 3.0, lo_open=True)
+    # Forward speed at take-off (the CoM's horizontal speed) and after landing [m/s].
+    speed: float = bounded(0.5, -2.0, 2.0)
+    # Duration of the speed ramp from rest to ``speed`` before the jump [s].
+    approach_time: float = bounded(1.0, 0.1, 20.0)
+    # Simulated time after the estimated touchdown [s]; success is judged 2 s after it.
+    balance_after: float = bounded(2.0, 2.0, 30.0)
+    # Deepest crouch the planners may use [m] (W-SLIP leg length); it overrides
+    # stance_planner.min_leg_length and takeoff.min_leg_length.
+    min_leg_length: float = bounded(0.45, 0.38, 0.7)
+    # Fraction of the robot's leg force kept for the controllers' feedback.
+    leg_force_margin: float = bounded(0.1, 0.0, 0.9)
+    # Fraction of the wheel torque (2 x 10 N m) kept for the TV-LQR's feedback.
+    wheel_torque_margin: float = bounded(0.2, 0.0, 0.9)
+    # The simulated robot and terrain.
+    station: StationConfig = field(default_factory=StationConfig)
+    # The tracking controllers.
+    controllers: ControllerConfig = field(default_factory=ControllerConfig)
+    # The stance planner (take-off and landing).
+    stance_planner: StancePlannerConfig = field(default_factory=StancePlannerConfig)
+    # The flight planner. L_max stays 5 cm short of Nezha's straight leg (W-SLIP
+    # L 0.891 m): the leg still extends at take-off, and a knee driven into its
+    # stop kicks the torso.
+    flight_planner: FlightPlannerConfig = field(
+        default_factory=lambda: FlightPlannerConfig(L_max=0.84))
+    # The phase switcher; its jump_start_time and takeoff_horizon set the jump's timing.
+    switcher: PhaseSwitcherConfig = field(
+        default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))
+    # How the take-off state follows from apex and speed (paper: 0.79 m, 5 deg,
+    # -9.91 deg/s). The take-off tilt rate is -40 deg/s for the robot: with the
+    # torso held level in flight (paper Sec. V), the robot's leg tilt drifts by
+    # its own angular momentum, about +30 deg/s more than the W-SLIP's I thetadot
+    # predicts; -40 deg/s lands it near upright (measured at 1.0 m and 0.5 m/s:
+    # -10 deg/s touched down at +21 deg and fell, -40 at -2 deg, -80 at -22 deg).
+    takeoff: TakeoffRule = field(default_factory=lambda: TakeoffRule(thetad_deg_s=-40.0))
+
+    def validate(self, path: str) -> None:
+        prefix = f"{path}." if path else ""
+        if self.approach_time > self.switcher.jump_start_time - 0.2:
+            raise ConfigError(
+                f"{prefix}approach_time: must end at least 0.2 s before switcher.jump_start_time "
+                f"({self.switcher.jump_start_time:g} s); got {self.approach_time:g}")
 
 
 def load_app_config(schema, args=None, *, defaults=None):

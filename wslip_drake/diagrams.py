@@ -1,8 +1,8 @@
 """Diagram builders: every system named, connected by port name.
 
-- :func:`make_view_robot_diagram`: station -> state projection -> demo
-  balance controller -> station, with a command schedule (balance, roll,
-  turn, stop) for ``apps/view_robot.py``.
+- :func:`make_view_robot_diagram`: station -> state projection -> the
+  stance controllers -> station, following a command schedule (balance,
+  roll, turn, stop) for ``apps/view_robot.py``.
 - :func:`add_stance_controllers`: the paper's 500 Hz controllers (TV-LQR,
   two super-twisting observers, task-space QP, actuation mux) wired between a
   station, its state projection and a ``reference`` port.
@@ -14,6 +14,7 @@
 Visualization is attached only when a ``meshcat`` is passed.
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,20 +25,34 @@ from pydrake.systems.primitives import (
     ConstantValueSource,
     ConstantVectorSource,
     LogVectorOutput,
-    TrajectorySource,
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from wslip_drake.config import ControllerConfig, ViewRobotConfig
-from wslip_drake.control.demo_balance import DemoBalanceController
+from wslip_drake.config import ControllerConfig, JumpConfig, ViewRobotConfig
 from wslip_drake.control.observers import SuperTwistingObserver
-from wslip_drake.control.references import TrackingReference, constant_reference
+from wslip_drake.control.references import (
+    TrackingReference,
+    constant_reference,
+    reference_from_samples,
+)
 from wslip_drake.control.task_space import ActuationMux, TaskSpaceController
 from wslip_drake.control.tvlqr import TvlqrWheelController
-from wslip_drake.projection import StateProjection
-from wslip_drake.station import STANDING_JOINT_ANGLES, StationConfig, make_nezha_station
+from wslip_drake.jump import LOG_PERIOD, LOGGED, ContactMonitor, PlanRecord, ReferenceSampler
+from wslip_drake.phase_switcher import PhaseSwitcher, ReferenceSelector, StanceTargetSelector
+from wslip_drake.projection import StateProjection, WheelLoadEstimator
+from wslip_drake.robot_wslip import robot_wslip_params
+from wslip_drake.station import (
+    StationConfig,
+    make_nezha_station,
+    terrain_height,
+)
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
 from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
+from wslip_drake.wslip.flight_planner import FlightPlannerSystem
+from wslip_drake.wslip.model import WslipParams
+from wslip_drake.wslip.plans import StancePlan, StanceTarget
+from wslip_drake.wslip.stance_planner import StancePlannerSystem
+from wslip_drake.wslip.targets import landing_target, takeoff_target
 
 
 def demo_command_schedule(config: ViewRobotConfig) -> PiecewisePolynomial:
@@ -167,34 +182,43 @@ def standing_leg_length(plant, projection: StateProjection) -> float:
 
 
 def make_view_robot_diagram(config: ViewRobotConfig | None = None, *, meshcat=None) -> Diagram:
-    """The robot on its terrain, balanced and driven by the demo controller."""
+    """The robot on its terrain, balanced and driven by the paper's stance
+    controllers (:func:`add_stance_controllers`) along
+    :func:`demo_command_schedule`, its steps smoothed into cosine ramps (each
+    starting at its step and lasting min(0.5 s, 10% of the duration)), in a
+    :class:`TrackingReference` at the standing leg length."""
     config = config or ViewRobotConfig()
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_nezha_station(config.station,
                                                                    meshcat=meshcat))
     plant = station.GetSubsystemByName("plant")
     projection = builder.AddNamedSystem("projection", StateProjection(plant, config.station))
-    leg_length = standing_leg_length(plant, projection)
-    controller = builder.AddNamedSystem(
-        "demo_controller",
-        DemoBalanceController(plant, joint_targets=STANDING_JOINT_ANGLES,
-                              leg_length=leg_length, config=config.demo),
-    )
-    command = builder.AddNamedSystem("command", TrajectorySource(demo_command_schedule(config)))
     builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
-    builder.Connect(station.GetOutputPort("state"), controller.GetInputPort("plant_state"))
-    builder.Connect(projection.GetOutputPort("twip_state"), controller.GetInputPort("twip_state"))
-    builder.Connect(command.get_output_port(), controller.GetInputPort("command"))
-    builder.Connect(controller.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+    T = max(config.duration, 1e-3)
+    steps = demo_command_schedule(config)
+    times = np.linspace(0.0, T, max(2, int(np.ceil(T / 0.01)) + 1))
+    ramp = min(0.5, 0.1 * T)
+    command = np.repeat(steps.value(0.0), len(times), axis=1)
+    for t_k in steps.get_segment_times()[1:-1]:
+        jump = steps.value(t_k) - steps.value(t_k - 1e-9)
+        s = np.clip((times - t_k) / ramp, 0.0, 1.0)
+        command += jump * (0.5 - 0.5 * np.cos(np.pi * s))
+    reference = reference_from_samples(
+        times, leg_length=np.full(len(times), standing_leg_length(plant, projection)),
+        forward_speed=command[0], yaw_rate=command[1])
+    source = builder.AddNamedSystem(
+        "reference", ConstantValueSource(AbstractValue.Make(reference)))
+    controllers = add_stance_controllers(builder, station, projection,
+                                         source.get_output_port(), config.controllers)
+    actuation = controllers.mux.GetOutputPort("actuation")
     for name, port in (("twip_log", projection.GetOutputPort("twip_state")),
-                       ("command_log", command.get_output_port()),
-                       ("actuation_log", controller.GetOutputPort("actuation"))):
+                       ("actuation_log", actuation)):
         logger = LogVectorOutput(port, builder, publish_period=0.01)
         logger.set_name(name)
     builder.ExportOutput(station.GetOutputPort("state"), "state")
     builder.ExportOutput(projection.GetOutputPort("twip_state"), "twip_state")
     builder.ExportOutput(projection.GetOutputPort("wslip_state"), "wslip_state")
-    builder.ExportOutput(controller.GetOutputPort("actuation"), "actuation")
+    builder.ExportOutput(actuation, "actuation")
     diagram = builder.Build()
     diagram.set_name("view_robot")
     return diagram
@@ -208,7 +232,7 @@ class ViewRobotLog:
     t: np.ndarray
     # T-WIP state rows (tilt, tilt_rate, forward_speed, yaw_rate).
     twip: np.ndarray
-    # Command rows (forward_speed_ref, yaw_rate_ref).
+    # Command rows (forward_speed_ref, yaw_rate_ref): the reference's plan.
     command: np.ndarray
     # Actuation rows in the station's actuator order [N m].
     actuation: np.ndarray
@@ -231,11 +255,16 @@ def simulate_view_robot(
         publish_recording(visualizer)
     context = simulator.get_context()
     logs = {name: diagram.GetSubsystemByName(name).FindLog(context)
-            for name in ("twip_log", "command_log", "actuation_log")}
+            for name in ("twip_log", "actuation_log")}
+    t = logs["twip_log"].sample_times()
+    source = diagram.GetSubsystemByName("reference")
+    reference = source.get_output_port().Eval(source.GetMyContextFromRoot(context))
+    samples = [reference.sample(ti) for ti in t]
     return ViewRobotLog(
-        t=logs["twip_log"].sample_times(),
+        t=t,
         twip=logs["twip_log"].data(),
-        command=logs["command_log"].data(),
+        command=np.array([[s.forward_speed for s in samples],
+                          [s.yaw_rate for s in samples]]).reshape(2, len(t)),
         actuation=logs["actuation_log"].data(),
     )
 
@@ -247,4 +276,141 @@ def diagram_builders() -> dict:
         "view_robot": lambda: make_view_robot_diagram(),
         "stance_control": lambda: make_stance_control_diagram(),
         "wslip_jump": lambda: make_wslip_jump_diagram().diagram,
+        "jump": lambda: make_jump_diagram(JumpConfig()).diagram,
     }
+
+
+# ---------------------------------------------------------------------------
+# The jump (paper Fig. control framework).
+
+
+@dataclass
+class JumpDiagram:
+    """The jump diagram and what a caller needs to run and read it."""
+
+    # The Drake diagram.
+    diagram: Diagram
+    # W-SLIP parameters with the robot's masses and limits (what the planners use).
+    params: WslipParams
+    # The take-off target (absolute time) the stance planner aims at.
+    takeoff_target: StanceTarget
+    # The standing leg length of the start pose [m].
+    standing_leg_length: float
+    # Simulated time the jump needs: approach, take-off, a generous flight bound,
+    # landing and the balance check [s].
+    duration: float
+
+
+def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) -> JumpDiagram:
+    """station -> projection -> phase switcher, stance planner (25 Hz), flight
+    planner (once) -> reference selector -> controllers (500 Hz) -> station.
+
+    With ``log``, adds the loggers ``simulate_jump`` reads (``<port>_log``).
+
+    Raises ``targets.InfeasibleTargetError`` (naming the limit and the largest
+    feasible apex) before anything is built if the requested jump cannot be
+    planned within the robot's limits.
+    """
+    c = config
+    min_L = c.min_leg_length
+    params = robot_wslip_params(min_leg_length=min_L, force_margin=c.leg_force_margin,
+                                torque_margin=c.wheel_torque_margin)
+    switcher_config = c.switcher
+    stance_config = dataclasses.replace(
+        c.stance_planner, min_leg_length=min_L, takeoff_horizon=switcher_config.takeoff_horizon)
+    rule = dataclasses.replace(c.takeoff, min_leg_length=min_L)
+    takeoff = takeoff_target(params, c.apex, c.speed, switcher_config.takeoff_time, rule,
+                             horizon=switcher_config.takeoff_horizon,
+                             initial_com_speed=c.speed)
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", make_nezha_station(c.station, meshcat=meshcat))
+    plant = station.GetSubsystemByName("plant")
+    projection = builder.AddNamedSystem("projection", StateProjection(plant, c.station))
+    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    L_stand = standing_leg_length(plant, projection)
+    landing_target(params, c.speed, 0.0, L_stand)  # raises if it cannot stand there
+
+    def landing(t_touchdown: float) -> StanceTarget:
+        return landing_target(params, c.speed, t_touchdown + stance_config.landing_horizon,
+                              L_stand)
+
+    switcher = builder.AddNamedSystem(
+        "phase_switcher",
+        PhaseSwitcher(dataclasses.replace(
+            switcher_config, landing_duration=stance_config.landing_horizon)))
+    load = builder.AddNamedSystem("wheel_load_estimator", WheelLoadEstimator(plant))
+    targets = builder.AddNamedSystem("stance_target_selector",
+                                     StanceTargetSelector(takeoff, landing))
+    stance = builder.AddNamedSystem("stance_planner", StancePlannerSystem(params, stance_config))
+    flight = builder.AddNamedSystem(
+        "flight_planner",
+        FlightPlannerSystem(params, c.flight_planner,
+                            terrain=lambda x: terrain_height(c.station, x)))
+    t_ramp = np.linspace(0.0, c.approach_time, 11)
+    ramp = 0.5 * (1 - np.cos(np.pi * t_ramp / c.approach_time))  # smooth 0 -> 1
+    approach = reference_from_samples(
+        np.append(t_ramp, switcher_config.jump_start_time),
+        leg_length=np.full(12, L_stand), forward_speed=c.speed * np.append(ramp, 1.0),
+        version=0)
+    after = constant_reference(leg_length=L_stand, forward_speed=c.speed, version=1)
+    selector = builder.AddNamedSystem("reference_selector", ReferenceSelector(approach, after))
+
+    state = projection.GetOutputPort("wslip_state")
+    builder.Connect(state, switcher.GetInputPort("wslip_state"))
+    builder.Connect(station.GetOutputPort("state"), load.GetInputPort("plant_state"))
+    builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))
+    for port in ("phase", "event_times"):
+        builder.Connect(switcher.GetOutputPort(port), targets.GetInputPort(port))
+        builder.Connect(switcher.GetOutputPort(port), selector.GetInputPort(port))
+    builder.Connect(targets.GetOutputPort("stance_target"), stance.GetInputPort("stance_target"))
+    builder.Connect(state, stance.GetInputPort("wslip_state"))
+    builder.Connect(switcher.GetOutputPort("takeoff_state"), flight.GetInputPort("takeoff_state"))
+    builder.Connect(stance.GetOutputPort("stance_plan"), selector.GetInputPort("stance_plan"))
+    builder.Connect(flight.GetOutputPort("flight_plan"), selector.GetInputPort("flight_plan"))
+    controllers = add_stance_controllers(builder, station, projection,
+                                         selector.GetOutputPort("reference"), c.controllers)
+    builder.Connect(controllers.mux.GetOutputPort("actuation"), load.GetInputPort("actuation"))
+
+    for name, port in (("state", station.GetOutputPort("state")),
+                       ("wslip_state", state),
+                       ("twip_state", projection.GetOutputPort("twip_state")),
+                       ("com_state", projection.GetOutputPort("com_state")),
+                       ("wheel_heights", projection.GetOutputPort("wheel_heights")),
+                       ("actuation", controllers.mux.GetOutputPort("actuation")),
+                       ("phase", switcher.GetOutputPort("phase_index")),
+                       ("wheel_load", load.GetOutputPort("wheel_load"))):
+        builder.ExportOutput(port, name)
+    for name in ("event_times", "faults", "takeoff_state"):
+        builder.ExportOutput(switcher.GetOutputPort(name), name)
+    builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
+    builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
+    builder.ExportOutput(flight.GetOutputPort("flight_plan"), "flight_plan")
+    builder.ExportInput(station.GetInputPort("applied_spatial_force"), "applied_spatial_force")
+    if log:
+        sampler = builder.AddNamedSystem("reference_sampler", ReferenceSampler())
+        builder.Connect(selector.GetOutputPort("reference"), sampler.get_input_port())
+        record = builder.AddNamedSystem(
+            "plan_record", PlanRecord(StancePlan.placeholder(params)))
+        builder.Connect(stance.GetOutputPort("stance_plan"), record.get_input_port())
+        monitor = builder.AddNamedSystem("contact_monitor", ContactMonitor(plant))
+        builder.Connect(station.GetOutputPort("contact_results"), monitor.get_input_port())
+        ports = dict(
+            state=station.GetOutputPort("state"), wslip_state=state,
+            twip_state=projection.GetOutputPort("twip_state"),
+            com_state=projection.GetOutputPort("com_state"),
+            wheel_heights=projection.GetOutputPort("wheel_heights"),
+            actuation=controllers.mux.GetOutputPort("actuation"),
+            phase=switcher.GetOutputPort("phase_index"),
+            wheel_load=load.GetOutputPort("wheel_load"),
+            reference=sampler.get_output_port(), contacts=monitor.get_output_port(),
+            plans=record.get_output_port())
+        for name in LOGGED:
+            period = 0.04 if name == "plans" else LOG_PERIOD
+            logger = LogVectorOutput(ports[name], builder, publish_period=period)
+            logger.set_name(f"{name}_log")
+    diagram = builder.Build()
+    diagram.set_name("jump")
+    duration = (switcher_config.takeoff_time + switcher_config.takeoff_window + 1.5
+                + stance_config.landing_horizon + c.balance_after)
+    return JumpDiagram(diagram=diagram, params=params, takeoff_target=takeoff,
+                       standing_leg_length=L_stand, duration=duration)

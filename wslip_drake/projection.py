@@ -30,9 +30,11 @@ import math
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from wslip_drake.station import (
+    ACTUATOR_NAMES,
     BASE_BODY,
     M_B_BODIES,
     THIGH_BODIES,
@@ -275,3 +277,71 @@ class StateProjection(LeafSystem):
         out[_SLICES["wheel_heights"]] = wheel_heights
         out[_SLICES["wheel_rates"]] = [j.get_angular_rate(ctx) for j in self._wheel_joints]
         value.set_value(out)
+
+
+class WheelLoadEstimator(LeafSystem):
+    """Estimated ground load on the wheels from the hip and knee torques.
+
+    .. pydrake_system::
+
+        name: WheelLoadEstimator
+        input_ports:
+        - plant_state
+        - actuation
+        output_ports:
+        - wheel_load
+
+    A robot knows its joint torques, not its contact forces. Per leg, the
+    statics tau_c + J^T F = 0 (J: the wheel axle's translational Jacobian in
+    the torso frame w.r.t. that leg's hip and knee rates, its x and z rows)
+    give the ground force F at the axle that the commanded torques hold; the
+    output is the sum of both legs' F_z (torso frame, upward positive) [N].
+    It neglects the legs' own weight and inertia (shanks and wheels, m_w),
+    so it reads about m_b g standing, drops towards zero when the wheels
+    leave the ground, and jumps at touchdown: the phase switcher's cue.
+    ``actuation`` is the commanded 6-vector in the station's actuator order.
+    """
+
+    def __init__(self, plant):
+        super().__init__()
+        self._plant = plant
+        self._instance = nezha_instance(plant)
+        self._plant_context = plant.CreateDefaultContext()
+        self._torso = plant.GetBodyByName(BASE_BODY, self._instance).body_frame()
+        self._legs = []
+        for side in ("left", "right"):
+            axle = plant.GetBodyByName(f"{side}_wheel", self._instance).body_frame()
+            columns = [plant.GetJointByName(f"{side}_{j}", self._instance).velocity_start()
+                       for j in ("hip", "knee")]
+            rows = [ACTUATOR_NAMES.index(f"{side}_{j}") for j in ("hip", "knee")]
+            self._legs.append((axle, columns, rows))
+        n_state = plant.num_multibody_states(self._instance)
+        self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
+        self._actuation = self.DeclareVectorInputPort("actuation", len(ACTUATOR_NAMES))
+        self._load = self.DeclareVectorOutputPort(
+            "wheel_load", BasicVector(1), self._calc_load,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def get_plant_state_input_port(self):
+        return self._plant_state
+
+    def get_actuation_input_port(self):
+        return self._actuation
+
+    def get_wheel_load_output_port(self):
+        return self._load
+
+    def _calc_load(self, context, output):
+        plant, ctx = self._plant, self._plant_context
+        plant.SetPositionsAndVelocities(ctx, self._instance, self._plant_state.Eval(context))
+        u = self._actuation.Eval(context)
+        load = 0.0
+        for axle, columns, rows in self._legs:
+            J = plant.CalcJacobianTranslationalVelocity(
+                ctx, JacobianWrtVariable.kV, axle, np.zeros(3), self._torso, self._torso)
+            J_leg = J[[0, 2]][:, columns]  # (x, z) rows, (hip, knee) columns
+            # Least squares: near a straight knee J_leg is singular and the
+            # torque there says nothing about the load.
+            F = -np.linalg.lstsq(J_leg.T, u[rows], rcond=1e-2)[0]
+            load += F[1]
+        output.SetAtIndex(0, float(load))

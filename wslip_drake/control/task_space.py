@@ -72,9 +72,11 @@ configuration on the controller's own (nominal) plant context:
   the opposed knees chatter to the torque bounds with them on).
 
 Flight (reference mode FLIGHT): the same QP tracks the flight plan's leg
-length L_f*(t) with the flight model above and without D_c (the observer,
-frozen through the flight by ``flight_mode``, holds a stance estimate). The
-wheels get a speed loop so
+length L_f*(t) (and, with ``flight_tilt_task``, in place of the torso pitch,
+the leg tilt theta: the reference's tilt, the angle to land at; the hips
+swing the legs and the torso pitch is left free), with the flight model
+above and without D_c (the observer, frozen through the flight by
+``flight_mode``, holds a stance estimate). The wheels get a speed loop so
 they meet the ground at its speed: the wheel's spin about its axle in world
 goes to omega* = c_xdot / r (c_xdot the robot CoM's velocity along the
 heading), ``wheel_speed_command`` is that as a wheel joint rate (omega* minus
@@ -174,6 +176,10 @@ class TaskSpaceConfig:
     wheel_speed_gain: float = bounded(0.2, 0.0, None)
     # Flight wheel torque bound [N m] (the wheel motors' 10 N m).
     wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
+    # In flight, track the reference's leg tilt with the hips instead of
+    # holding the torso pitch (the paper holds the torso; the tilt then
+    # follows from the angular momentum).
+    flight_tilt_task: bool = False
 
     def validate(self, path: str = "") -> None:
         """Cross-field checks; errors name ``path.field``."""
@@ -609,6 +615,15 @@ class TaskSpaceController(LeafSystem):
         p_ref = np.array([sample.leg_length, 0.0, 0.0, 0.0])
         pdot_ref = np.array([sample.leg_length_rate, 0.0, 0.0, 0.0])
         pdd_ref = np.array([sample.leg_length_accel, 0.0, 0.0, 0.0])
+        if mode == ControlMode.FLIGHT and self._config.flight_tilt_task:
+            # In flight no wheel torque can tilt the robot: the hips swing the
+            # legs instead. The second task becomes the leg tilt theta = phi +
+            # gamma(q_c) with the torso pitch phi exogenous (free), tracking the
+            # reference's tilt (the landing angle), so its row is +dgamma/dq_c.
+            kin.jacobian[1] *= -1.0
+            kin.bias[1] *= -1.0
+            p[1], pdot[1] = wslip[3], wslip[7]
+            p_ref[1], pdot_ref[1] = sample.tilt, sample.tilt_rate
         # Eq. (stancecontrolPD).
         rdd = pdd_ref + self._kp * (p_ref - p) + self._kd * (pdot_ref - pdot)
         # qdd = H^-1 (tau - G) + D  =>  J qdd + b - rdd = A tau - c.

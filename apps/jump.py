@@ -1,0 +1,198 @@
+#!/usr/bin/env python3
+"""Nezha jumps: drive up to speed, jump to a CoM apex, land, balance for 2 s.
+
+    python apps/jump.py                          # 1.0 m apex at 0.5 m/s into runs/jump-<time>/
+    python apps/jump.py --apex 0.9 --speed 0 --out DIR
+    python apps/jump.py --slope-deg 5 --meshcat  # land on a 5 deg upward slope, watch live
+
+Writes into the output folder:
+  jump.html          the Meshcat recording, one self-contained file (plays offline)
+  trajectories.png   base and wheel paths, tilt, leg length vs plan, torques vs limits, phases
+  log.npz            t, q, v, u, phase, position_names, velocity_names (and more channels)
+  summary.json       success, apex, times, limits, planner solve times, phases, faults
+
+Exit status: 0 for a successful jump, 1 for a failed one, 2 for bad input
+(one line naming the argument and its allowed range; nothing written).
+"""
+
+import json
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from pydrake.geometry import StartMeshcat  # noqa: E402
+
+from wslip_drake.cli import (  # noqa: E402
+    ArgumentParser,
+    UsageError,
+    check_flag,
+    prepare_out_dir,
+    run_app,
+)
+from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
+from wslip_drake.config_loader import add_config_arguments  # noqa: E402
+from wslip_drake.jump import simulate_jump, summarize_jump  # noqa: E402
+from wslip_drake.phase_switcher import Phase  # noqa: E402
+from wslip_drake.robot_wslip import robot_wslip_params  # noqa: E402
+from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
+from wslip_drake.visualization import save_recording, set_default_camera, write_atomic  # noqa: E402
+from wslip_drake.wslip.targets import InfeasibleTargetError, max_apex_height, takeoff_state  # noqa: E402
+
+PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
+                Phase.LANDING_STANCE: "#d9f0d3"}
+
+
+def place_slope(config: JumpConfig, slope_deg: float) -> float:
+    """Start the slope halfway between the predicted take-off and landing points."""
+    s = config.switcher
+    x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
+                                + 0.5 * s.takeoff_horizon)
+    params = robot_wslip_params(min_leg_length=config.min_leg_length)
+    state = takeoff_state(params, config.apex, config.speed, config.takeoff)
+    flight_time = 2.0 * state.com_vz / params.g
+    start_x = x_takeoff + 0.5 * config.speed * flight_time
+    config.station.terrain.kind = "slope"
+    config.station.terrain.slope_deg = slope_deg
+    config.station.terrain.start_x = start_x
+    return start_x
+
+
+def plot_jump(log, summary, config, path) -> None:
+    t = log.t
+    fig, axes = plt.subplots(5, 1, figsize=(9, 13), sharex=False)
+    ax = axes[0]
+    names = log.position_names
+    base = [names.index(f"torso_{k}") for k in ("x", "y", "z")]
+    ax.plot(log.q[base[0]], log.q[base[2]], label="floating base (torso origin)")
+    ax.plot(log.wslip[0], log.wslip[1], label="wheel centre (axle midpoint)")
+    ax.plot(log.com[0], log.com[2], "--", label="whole-body CoM")
+    ax.axhline(config.apex, color="k", lw=0.8, ls=":", label=f"desired apex {config.apex:g} m")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("paths in the sagittal plane")
+    for ax in axes[1:]:
+        start = 0
+        for k in range(1, len(t) + 1):
+            if k == len(t) or log.phase[k] != log.phase[start]:
+                color = PHASE_COLORS.get(Phase(int(log.phase[start])))
+                if color:
+                    ax.axvspan(t[start], t[min(k, len(t) - 1)], color=color, lw=0)
+                start = k
+        ax.grid(alpha=0.3)
+    axes[1].plot(t, np.degrees(log.twip[0]), label="tilt theta")
+    axes[1].plot(t, np.degrees(log.reference[1]), "--", label="reference")
+    axes[1].set_ylabel("tilt [deg]")
+    axes[2].plot(t, log.wslip[2], label="leg length L")
+    axes[2].plot(t, log.reference[0], "--", label="plan L*")
+    axes[2].set_ylabel("L [m]")
+    for k, name in enumerate(ACTUATOR_NAMES):
+        ax = axes[3] if "wheel" in name else axes[4]
+        ax.plot(t, log.u[k], lw=0.9, label=name)
+    for ax, limit in ((axes[3], 10.0), (axes[4], 60.0)):
+        ax.axhline(limit, color="k", lw=0.8, ls=":")
+        ax.axhline(-limit, color="k", lw=0.8, ls=":")
+    axes[3].set_ylabel("wheel torque [N m]")
+    axes[4].set_ylabel("hip/knee torque [N m]")
+    axes[4].set_xlabel("time [s] (bands: take-off stance, flight, landing stance)")
+    for ax in axes[1:]:
+        ax.legend(loc="upper left", fontsize=8, ncol=3)
+    verdict = "success" if summary["success"] else "FAILED"
+    fig.suptitle(f"jump: apex {summary['achieved_com_apex_m']:.3f} m (desired "
+                 f"{config.apex:g} m) at {config.speed:g} m/s, {verdict}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--apex", type=float, default=None,
+                        help="desired whole-body CoM apex above the take-off ground [m] "
+                             "(default 1.0)")
+    parser.add_argument("--speed", type=float, default=None,
+                        help="forward speed at take-off and after landing [m/s] (default 0.5)")
+    parser.add_argument("--slope-deg", type=float, default=None,
+                        help="land on a ground inclined by this angle (upward positive), "
+                             "starting between take-off and landing [deg]")
+    parser.add_argument("--meshcat", action="store_true",
+                        help="also show the run live in Meshcat (prints its URL), at real time")
+    parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
+    add_config_arguments(parser)
+    args = parser.parse_args()
+
+    config = load_app_config(JumpConfig, args)
+    if args.speed is not None:
+        config.speed = check_flag(args.speed, "--speed", -1.5, 1.5)
+    if args.apex is not None:
+        config.apex = check_flag(args.apex, "--apex", 0.0, None, lo_open=True)
+    params = robot_wslip_params(min_leg_length=config.min_leg_length,
+                                force_margin=config.leg_force_margin,
+                                torque_margin=config.wheel_torque_margin)
+    rule = config.takeoff
+    try:
+        takeoff_state(params, config.apex, config.speed, rule)
+    except InfeasibleTargetError as e:
+        rule.min_leg_length = config.min_leg_length
+        top = max_apex_height(params, rule)
+        raise UsageError(f"--apex: {config.apex:g} m cannot be reached ({e.limit} limit); "
+                         f"allowed range ({_lowest_apex(params):.2f}, {top:.3f}] m") from None
+    slope_at = None
+    if args.slope_deg is not None:
+        check_flag(args.slope_deg, "--slope-deg", -10.0, 10.0)
+        slope_at = place_slope(config, args.slope_deg)
+    out = prepare_out_dir(args.out, "jump")  # all input checked: now write
+
+    meshcat = StartMeshcat()
+    set_default_camera(meshcat, target=(config.speed * 2.0, 0.0, 0.6), distance=3.2)
+    if args.meshcat:
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    log = simulate_jump(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0)
+    summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    if slope_at is not None:
+        summary["slope"] = dict(angle_deg=args.slope_deg, start_x_m=slope_at)
+
+    save_recording(meshcat, out / "jump.html")
+    plot_jump(log, summary, config, out / "trajectories.png")
+    tmp = out / ".log.tmp.npz"
+    np.savez_compressed(
+        tmp, t=log.t, q=log.q, v=log.v, u=log.u, phase=log.phase,
+        position_names=np.array(log.position_names), velocity_names=np.array(log.velocity_names),
+        actuator_names=np.array(ACTUATOR_NAMES), wslip=log.wslip, twip=log.twip, com=log.com,
+        wheel_heights=log.wheel_heights, reference=log.reference, event_times=log.event_times)
+    tmp.replace(out / "log.npz")
+    write_atomic(out / "summary.json", json.dumps(_finite(summary), indent=2))
+    verdict = "success" if summary["success"] else "FAILED: " + "; ".join(
+        summary["failure_reasons"])
+    print(f"apex {summary['achieved_com_apex_m']:.3f} m (desired {config.apex:g} m), flight "
+          f"{summary['flight_time_s']:.3f} s, {verdict}")
+    if slope_at is not None:
+        print(f"slope of {args.slope_deg:g} deg starts at x = {slope_at:.2f} m")
+    print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
+    return 0 if summary["success"] else 1
+
+
+def _lowest_apex(params) -> float:
+    """The CoM height at the take-off pose: an apex must be above it."""
+    return params.wheel_radius + params.m_b / params.M * params.L0
+
+
+def _finite(value):
+    """``value`` with NumPy scalars as Python numbers and NaN as null (valid JSON)."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+if __name__ == "__main__":
+    run_app(main)
