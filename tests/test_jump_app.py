@@ -1,0 +1,150 @@
+"""apps/jump.py end to end: a short jump from rest, checked from log.npz with
+an independent MultibodyPlant (CoM apex, flight interval, ground contacts,
+balance), against summary.json and the success rule."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+
+from wslip_drake.station import (
+    M_B_BODIES,
+    WHEEL_BODIES,
+    WHEEL_RADIUS,
+    StationConfig,
+    add_nezha,
+    add_terrain,
+)
+
+APEX, SPEED = 0.9, 0.0
+
+
+@pytest.fixture(scope="module")
+def jump_run(tmp_path_factory):
+    from conftest import run_app
+
+    out = tmp_path_factory.mktemp("jump") / "run"
+    result = run_app("jump", "--apex", APEX, "--speed", SPEED, "--out", out)
+    return result, out
+
+
+@pytest.fixture(scope="module")
+def reference_plant():
+    """The robot and flat ground in a fresh plant + scene graph (not the app's)."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    add_nezha(plant)
+    add_terrain(plant, StationConfig())
+    plant.Finalize()
+    diagram = builder.Build()
+    return diagram, plant, scene_graph
+
+
+def test_writes_all_outputs_and_exit_matches_success(jump_run):
+    result, out = jump_run
+    for name in ("jump.html", "trajectories.png", "log.npz", "summary.json"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("success", "fell", "desired_apex_m", "achieved_com_apex_m", "takeoff_time_s",
+                "touchdown_time_s", "flight_time_s", "max_abs_tilt_deg", "max_abs_torque_nm",
+                "planner_solve_ms", "phases"):
+        assert key in summary, key
+    assert result.returncode == (0 if summary["success"] else 1), result.stderr
+    assert summary["success"], summary["failure_reasons"]
+    names = [p["name"] for p in summary["phases"]]
+    assert names == ["BALANCE", "TAKEOFF_STANCE", "FLIGHT", "LANDING_STANCE", "BALANCE"]
+
+
+def test_log_recomputed_with_an_independent_plant(jump_run, reference_plant):
+    _, out = jump_run
+    summary = json.loads((out / "summary.json").read_text())
+    data = np.load(out / "log.npz")
+    diagram, plant, scene_graph = reference_plant
+    assert list(data["position_names"]) == list(plant.GetPositionNames(
+        add_model_instance_prefix=False))
+    t, q, v = data["t"], data["q"], data["v"]
+    root = diagram.CreateDefaultContext()
+    context = plant.GetMyContextFromRoot(root)
+    sg_context = scene_graph.GetMyContextFromRoot(root)
+    inspector = scene_graph.model_inspector()
+    wheel_bodies = {plant.GetBodyByName(n).index() for n in WHEEL_BODIES}
+    world = plant.world_body().index()
+
+    com_z, axle_z, other_contact = [], [], False
+    for k in range(0, len(t), 5):
+        plant.SetPositions(context, q[:, k])
+        com_z.append(plant.CalcCenterOfMassPositionInWorld(context)[2])
+        axle_z.append([plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(n))
+                       .translation()[2] for n in WHEEL_BODIES])
+        query = scene_graph.get_query_output_port().Eval(sg_context)
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.005):
+            bodies = [plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index()
+                      for g in (pair.id_A, pair.id_B)]
+            if world in bodies and not wheel_bodies & set(bodies) and pair.distance < 0.0:
+                other_contact = True
+    ts = t[::5]
+    com_z, axle_z = np.array(com_z), np.array(axle_z).T
+
+    # Flight interval: both axles at least 2 cm above their rest height.
+    up = np.all(axle_z - WHEEL_RADIUS >= 0.02, axis=0)
+    assert up.any()
+    first, last = ts[np.argmax(up)], ts[len(up) - 1 - np.argmax(up[::-1])]
+    assert last - first >= 0.05
+    assert summary["takeoff_time_s"] - 0.03 <= first <= summary["takeoff_time_s"] + 0.08
+    assert summary["touchdown_time_s"] - 0.08 <= last <= summary["touchdown_time_s"] + 0.03
+    # The CoM apex, above the (flat) take-off ground.
+    in_flight = (ts >= summary["takeoff_time_s"]) & (ts <= summary["touchdown_time_s"])
+    assert np.max(com_z[in_flight]) == pytest.approx(summary["achieved_com_apex_m"], abs=5e-3)
+    # Only the wheels touch the ground.
+    assert not other_contact
+
+    # Balanced 2 s after touchdown: tilt of the m_b CoM over the axle midpoint,
+    # and the axle midpoint's speed, from the plant directly.
+    i = int(np.searchsorted(t, summary["touchdown_time_s"] + 2.0))
+    i = min(i, len(t) - 1)
+    plant.SetPositions(context, q[:, i])
+    plant.SetVelocities(context, v[:, i])
+    indices = [plant.GetBodyByName(n).index() for n in M_B_BODIES]
+    c = plant.CalcSpatialInertia(context, plant.world_frame(), indices).get_com()
+    axles = [plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(n)).translation()
+             for n in WHEEL_BODIES]
+    velocities = [plant.EvalBodySpatialVelocityInWorld(context, plant.GetBodyByName(n))
+                  .translational() for n in WHEEL_BODIES]
+    w, w_dot = 0.5 * (axles[0] + axles[1]), 0.5 * (velocities[0] + velocities[1])
+    R = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("torso")).rotation().matrix()
+    heading = np.array([R[0, 0], R[1, 0], 0.0]) / math.hypot(R[0, 0], R[1, 0])
+    leg = c - w
+    tilt = math.degrees(math.atan2(leg @ heading, leg[2]))
+    assert abs(tilt) < 5.0
+    assert abs(w_dot @ heading - SPEED) < 0.1
+
+
+def test_commanded_torques_within_limits(jump_run):
+    _, out = jump_run
+    data = np.load(out / "log.npz")
+    limits = [60.0 if "wheel" not in n else 10.0 for n in data["actuator_names"]]
+    assert np.all(np.abs(data["u"]) <= np.array(limits)[:, None] + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--apex", "-1"], "--apex: -1 is outside the allowed range (0, inf)"),
+        (["--apex", "3.0"], "--apex: 3 m cannot be reached (leg_force limit); allowed range"),
+        (["--speed", "9"], "--speed: 9 is outside the allowed range [-1.5, 1.5]"),
+        (["--speed", "inf"], "--speed: must be a finite number"),
+        (["--slope-deg", "30"], "--slope-deg: 30 is outside the allowed range [-10, 10]"),
+        (["--config-text", "controllers: {tvlqr: {q: [1.0]}}"], "controllers.tvlqr.q"),
+        (["--config-text", "apex: {"], "malformed YAML"),
+    ],
+)
+def test_bad_input(app_runner, tmp_path, args, needle):
+    out = tmp_path / "never"
+    result = app_runner("jump", *args, "--out", out)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0], result.stderr
+    assert not out.exists()
