@@ -15,6 +15,7 @@ Exit status: 0 for a successful jump, 1 for a failed one, 2 for bad input
 (one line naming the argument and its allowed range; nothing written).
 """
 
+import dataclasses
 import json
 import math
 
@@ -51,7 +52,7 @@ def place_slope(config: JumpConfig, slope_deg: float) -> float:
     x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
                                 + 0.5 * s.takeoff_horizon)
     params = robot_wslip_params(min_leg_length=config.min_leg_length)
-    state = takeoff_state(params, config.apex, config.speed, config.takeoff)
+    state = takeoff_state(params, config.template_apex(), config.speed, config.takeoff)
     flight_time = 2.0 * state.com_vz / params.g
     start_x = x_takeoff + 0.5 * config.speed * flight_time
     config.station.terrain.kind = "slope"
@@ -133,14 +134,14 @@ def main() -> int:
     params = robot_wslip_params(min_leg_length=config.min_leg_length,
                                 force_margin=config.leg_force_margin,
                                 torque_margin=config.wheel_torque_margin)
-    rule = config.takeoff
+    rule = dataclasses.replace(config.takeoff, min_leg_length=config.min_leg_length)
     try:
-        takeoff_state(params, config.apex, config.speed, rule)
+        takeoff_state(params, config.template_apex(), config.speed, rule)
     except InfeasibleTargetError as e:
-        rule.min_leg_length = config.min_leg_length
-        top = max_apex_height(params, rule)
+        top = config.robot_apex(max_apex_height(params, rule))
+        low = config.robot_apex(_lowest_apex(params))
         raise UsageError(f"--apex: {config.apex:g} m cannot be reached ({e.limit} limit); "
-                         f"allowed range ({_lowest_apex(params):.2f}, {top:.3f}] m") from None
+                         f"allowed range ({low:.2f}, {top:.3f}] m") from None
     slope_at = None
     if args.slope_deg is not None:
         check_flag(args.slope_deg, "--slope-deg", -10.0, 10.0)

@@ -85,6 +85,17 @@ class JumpConfig:
     # Deepest crouch the planners may use [m] (W-SLIP leg length); it overrides
     # stance_planner.min_leg_length and takeoff.min_leg_length.
     min_leg_length: float = bounded(0.45, 0.38, 0.7)
+    # Whole-body/W-SLIP mismatch correction. The robot's CoM apex a_r comes out
+    # as apex_fit_offset + apex_fit_slope * a_t for a template (W-SLIP) apex
+    # target a_t, so the planners aim at a_t = (apex - offset) / slope. Fitted
+    # by least squares on jumps that are not the paper's cases (template 0.85 m
+    # at 1.5 m/s, 0.9 m at 0 and 0.5 m/s, 1.0 m at 0, 0.5 and 1.0 m/s: robot
+    # 0.909, 0.983, 0.983, 1.145, 1.146, 1.145 m; residuals < 4 mm). The robot
+    # over-jumps the template: its legs overshoot the planned take-off Ldot.
+    # (0, 1) turns the correction off.
+    apex_fit_offset: float = bounded(-0.449, -2.0, 2.0)
+    # See apex_fit_offset.
+    apex_fit_slope: float = bounded(1.594, 0.1, 10.0)
     # Fraction of the robot's leg force kept for the controllers' feedback.
     leg_force_margin: float = bounded(0.1, 0.0, 0.9)
     # Fraction of the wheel torque (2 x 10 N m) kept for the TV-LQR's feedback.
@@ -110,6 +121,15 @@ class JumpConfig:
     # predicts; -40 deg/s lands it near upright (measured at 1.0 m and 0.5 m/s:
     # -10 deg/s touched down at +21 deg and fell, -40 at -2 deg, -80 at -22 deg).
     takeoff: TakeoffRule = field(default_factory=lambda: TakeoffRule(thetad_deg_s=-40.0))
+
+    def template_apex(self, apex: float | None = None) -> float:
+        """The W-SLIP apex the planners aim at for a robot apex (default ``apex``)."""
+        apex = self.apex if apex is None else apex
+        return (apex - self.apex_fit_offset) / self.apex_fit_slope
+
+    def robot_apex(self, template_apex: float) -> float:
+        """The robot apex the correction predicts for a W-SLIP apex."""
+        return self.apex_fit_offset + self.apex_fit_slope * template_apex
 
     def validate(self, path: str) -> None:
         prefix = f"{path}." if path else ""

@@ -319,7 +319,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     stance_config = dataclasses.replace(
         c.stance_planner, min_leg_length=min_L, takeoff_horizon=switcher_config.takeoff_horizon)
     rule = dataclasses.replace(c.takeoff, min_leg_length=min_L)
-    takeoff = takeoff_target(params, c.apex, c.speed, switcher_config.takeoff_time, rule,
+    takeoff = takeoff_target(params, c.template_apex(), c.speed, switcher_config.takeoff_time, rule,
                              horizon=switcher_config.takeoff_horizon,
                              initial_com_speed=c.speed)
     builder = DiagramBuilder()
