@@ -88,6 +88,18 @@ def test_full_sequence_with_early_and_late_touchdowns(lift_delay, v_up):
     assert faults == Fault.NONE
 
 
+def test_leg_loads_while_falling_are_not_a_touchdown():
+    """Legs extending before landing load the joints: no touchdown while falling."""
+    zdot, t_land = _ballistic(CONFIG.takeoff_time, 2.0)
+
+    def load(t):
+        return 0.0 if t < CONFIG.takeoff_time else 150.0  # loaded all through the flight
+
+    _, _, events, _ = _run(CONFIG, zdot, load, t_land + 0.1)
+    assert events[2] >= t_land - 0.3 / 9.81  # not before |zdot| < 0.3 m/s near the ground
+    assert events[2] == pytest.approx(t_land + 2 * H, abs=1.5 * H)
+
+
 def test_apex_and_takeoff_zero_velocity_do_not_count_as_touchdown():
     """zdot crosses zero at the wheel's apex: not armed yet, so no touchdown."""
     zdot, t_land = _ballistic(CONFIG.takeoff_time, 1.5)

@@ -84,8 +84,11 @@ class PhaseSwitcherConfig:
     touchdown_speed_tol: float = bounded(0.05, 0.0, None, lo_open=True)
     # Consecutive ticks a touchdown cue must hold.
     touchdown_hold_ticks: int = bounded(3, 1, 100)
-    # Estimated wheel load above this is the second touchdown cue [N].
+    # Estimated wheel load above this is the second touchdown cue [N] ...
     touchdown_load_threshold: float = bounded(60.0, 0.0, None, lo_open=True)
+    # ... when |wheel vertical velocity| is also below this [m/s]: in flight the
+    # legs' own motion loads the joints too (a falling wheel is not landed).
+    touchdown_load_speed_tol: float = bounded(0.3, 0.0, None, lo_open=True)
     # Duration of the landing stance before balancing again [s].
     landing_duration: float = bounded(0.8, 0.05, 10.0)
     # Update period [s] (500 Hz, the controllers' rate).
@@ -227,7 +230,9 @@ class PhaseSwitcher(LeafSystem):
             if zdot < c.touchdown_arm_speed:
                 s[_ARMED] = 1
             if s[_ARMED]:
-                cue = abs(zdot) < c.touchdown_speed_tol or load > c.touchdown_load_threshold
+                cue = abs(zdot) < c.touchdown_speed_tol or (
+                    load > c.touchdown_load_threshold
+                    and abs(zdot) < c.touchdown_load_speed_tol)
                 s[_HOLD] = s[_HOLD] + 1 if cue else 0
                 if s[_HOLD] >= c.touchdown_hold_ticks:
                     new_phase, s[_T_TOUCHDOWN] = Phase.LANDING_STANCE, t
