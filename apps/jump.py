@@ -35,7 +35,7 @@ from wslip_drake.cli import (  # noqa: E402
 )
 from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
-from wslip_drake.jump import simulate_jump, summarize_jump  # noqa: E402
+from wslip_drake.jump import place_slope, simulate_jump, summarize_jump  # noqa: E402
 from wslip_drake.phase_switcher import Phase  # noqa: E402
 from wslip_drake.robot_wslip import robot_wslip_params  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
@@ -44,21 +44,6 @@ from wslip_drake.wslip.targets import InfeasibleTargetError, max_apex_height, ta
 
 PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
                 Phase.LANDING_STANCE: "#d9f0d3"}
-
-
-def place_slope(config: JumpConfig, slope_deg: float) -> float:
-    """Start the slope halfway between the predicted take-off and landing points."""
-    s = config.switcher
-    x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
-                                + 0.5 * s.takeoff_horizon)
-    params = robot_wslip_params(min_leg_length=config.min_leg_length)
-    state = takeoff_state(params, config.template_apex(), config.speed, config.takeoff)
-    flight_time = 2.0 * state.com_vz / params.g
-    start_x = x_takeoff + 0.5 * config.speed * flight_time
-    config.station.terrain.kind = "slope"
-    config.station.terrain.slope_deg = slope_deg
-    config.station.terrain.start_x = start_x
-    return start_x
 
 
 def plot_jump(log, summary, config, path) -> None:

@@ -23,8 +23,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from wslip_drake.config import JumpConfig
 from wslip_drake.control.references import TrackingReference, constant_reference
 from wslip_drake.phase_switcher import Fault, Phase
+from wslip_drake.robot_wslip import robot_wslip_params
 from wslip_drake.station import WHEEL_BODIES, WHEEL_RADIUS, nezha_instance, terrain_height
 from wslip_drake.wslip.plans import StancePlan
+from wslip_drake.wslip.targets import takeoff_state
 
 #: Wheel clearance the success rule asks for [m] and for how long [s].
 CLEARANCE, MIN_AIRTIME = 0.02, 0.05
@@ -272,6 +274,26 @@ def summarize_jump(log: JumpLog, config: JumpConfig, actuator_names) -> dict:
         wall_time_s=log.wall_time,
         realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
     )
+
+
+def place_slope(config: JumpConfig, slope_deg: float) -> float:
+    """Put a slope of ``slope_deg`` into ``config``'s terrain, starting halfway
+    between the predicted take-off and landing points; returns its start x.
+
+    Take-off x: the approach ramp's distance plus half the take-off stance at
+    ``speed``; landing: a ballistic flight of 2 c_z dot / g at ``speed``.
+    """
+    s = config.switcher
+    x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
+                                + 0.5 * s.takeoff_horizon)
+    params = robot_wslip_params(min_leg_length=config.min_leg_length)
+    state = takeoff_state(params, config.template_apex(), config.speed, config.takeoff)
+    flight_time = 2.0 * state.com_vz / params.g
+    start_x = x_takeoff + 0.5 * config.speed * flight_time
+    config.station.terrain.kind = "slope"
+    config.station.terrain.slope_deg = slope_deg
+    config.station.terrain.start_x = start_x
+    return start_x
 
 
 def with_overrides(config: JumpConfig, **fields) -> JumpConfig:

@@ -1,0 +1,160 @@
+#!/usr/bin/env python3
+"""Run the paper's jumps on the whole-body robot and tabulate them.
+
+    python apps/reproduce_paper.py --out DIR [--workers 2] [--no-uncorrected]
+
+The cases (paper Sec. VI-C, Figs. jump14 and jumps): CoM apex 0.8 m at
+1.5 m/s, 1.0 m at 0.5 m/s, 1.2 m at 1.0 m/s, 1.4 m from rest, and a landing on
+a 5 deg upward slope (1.0 m at 0.5 m/s). Each runs with the default
+configuration (with its whole-body/W-SLIP apex correction) and, unless
+``--no-uncorrected``, once more without the correction, to show what it buys.
+
+Writes ``paper_jumps.md`` (the table), ``paper_jumps.json`` (the summaries)
+and ``paper_jumps.png`` (CoM paths and apex errors).
+"""
+
+import dataclasses
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wslip_drake.cli import ArgumentParser, check_flag, prepare_out_dir, run_app  # noqa: E402
+from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
+from wslip_drake.config_loader import add_config_arguments  # noqa: E402
+from wslip_drake.visualization import write_atomic  # noqa: E402
+
+#: (name, apex [m], speed [m/s], slope [deg] or None)
+CASES = (
+    ("0.8 m at 1.5 m/s", 0.8, 1.5, None),
+    ("1.0 m at 0.5 m/s", 1.0, 0.5, None),
+    ("1.2 m at 1.0 m/s", 1.2, 1.0, None),
+    ("1.4 m from rest", 1.4, 0.0, None),
+    ("5 deg slope landing", 1.0, 0.5, 5.0),
+)
+
+
+def _run_case(job):
+    """One jump in a worker process: (name, corrected, summary, CoM path)."""
+    name, apex, speed, slope, corrected, base = job
+    from wslip_drake.jump import place_slope, simulate_jump, summarize_jump
+    from wslip_drake.station import ACTUATOR_NAMES
+    from wslip_drake.wslip.targets import InfeasibleTargetError
+
+    config = dataclasses.replace(base, apex=apex, speed=speed)
+    if not corrected:
+        config = dataclasses.replace(config, apex_fit_offset=0.0, apex_fit_slope=1.0)
+    if slope is not None:
+        config = dataclasses.replace(config, station=dataclasses.replace(
+            config.station, terrain=dataclasses.replace(config.station.terrain)))
+        place_slope(config, slope)
+    try:
+        log = simulate_jump(config)
+    except InfeasibleTargetError as e:
+        return name, corrected, dict(success=False, failure_reasons=[str(e)],
+                                     achieved_com_apex_m=math.nan, flight_time_s=math.nan,
+                                     desired_apex_m=apex, speed_m_s=speed), None
+    summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    step = max(1, len(log.t) // 600)
+    path = np.vstack([log.com[0, ::step], log.com[2, ::step]])
+    return name, corrected, summary, path
+
+
+def _fmt(x, spec=".3f"):
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def write_table(results, path):
+    lines = [
+        "| case | desired apex [m] | speed [m/s] | achieved apex [m] | error [m] | error [%] "
+        "| flight [s] | success | without correction: apex [m] (error) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, apex, speed, _ in CASES:
+        s = results.get((name, True), {})
+        u = results.get((name, False))
+        achieved = s.get("achieved_com_apex_m", math.nan)
+        err = achieved - apex
+        ok = "yes" if s.get("success") else "no: " + "; ".join(s.get("failure_reasons", []))
+        raw = "not run"
+        if u is not None:
+            ua = u.get("achieved_com_apex_m", math.nan)
+            raw = f"{_fmt(ua)} ({_fmt(ua - apex, '+.3f')})"
+        lines.append(
+            f"| {name} | {apex:g} | {speed:g} | {_fmt(achieved)} | {_fmt(err, '+.3f')} | "
+            f"{_fmt(100 * err / apex, '+.1f')} | {_fmt(s.get('flight_time_s', math.nan))} | "
+            f"{ok} | {raw} |")
+    n_ok = sum(1 for name, *_ in CASES if results.get((name, True), {}).get("success"))
+    lines.append("")
+    lines.append(f"{n_ok} of {len(CASES)} cases succeed.")
+    write_atomic(path, "\n".join(lines) + "\n")
+    return "\n".join(lines)
+
+
+def plot(results, paths, path):
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for name, apex, _, _ in CASES:
+        p = paths.get((name, True))
+        if p is not None:
+            line, = ax0.plot(p[0] - p[0, 0], p[1], label=name)
+            ax0.axhline(apex, color=line.get_color(), lw=0.7, ls=":")
+    ax0.set_xlabel("CoM travel [m]")
+    ax0.set_ylabel("CoM height [m]")
+    ax0.set_title("whole-body CoM paths (dotted: desired apex)")
+    ax0.legend(fontsize=8)
+    ax0.grid(alpha=0.3)
+    x = np.arange(len(CASES))
+    for k, (corrected, label) in enumerate(((True, "with correction"),
+                                            (False, "without correction"))):
+        errs = [100 * (results.get((n, corrected), {}).get("achieved_com_apex_m", math.nan) - a)
+                / a for n, a, _, _ in CASES]
+        ax1.bar(x + (k - 0.5) * 0.38, errs, width=0.38, label=label)
+    ax1.axhspan(-5, 5, color="0.9", zorder=0, label="±5 %")
+    ax1.set_xticks(x, [n for n, *_ in CASES], rotation=20, fontsize=8)
+    ax1.set_ylabel("apex error [%]")
+    ax1.set_title("achieved vs desired CoM apex")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
+    parser.add_argument("--workers", type=int, default=2, help="parallel jumps, in [1, 64]")
+    parser.add_argument("--no-uncorrected", action="store_true",
+                        help="skip the runs without the apex correction")
+    add_config_arguments(parser)
+    args = parser.parse_args()
+    base = load_app_config(JumpConfig, args)
+    workers = int(check_flag(args.workers, "--workers", 1, 64))
+    out = prepare_out_dir(args.out, "paper")
+    jobs = [(name, apex, speed, slope, corrected, base)
+            for corrected in ((True,) if args.no_uncorrected else (True, False))
+            for name, apex, speed, slope in CASES]
+    results, paths = {}, {}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for name, corrected, summary, path in pool.map(_run_case, jobs):
+            results[(name, corrected)] = summary
+            paths[(name, corrected)] = path
+            tag = "" if corrected else " (no correction)"
+            print(f"{name}{tag}: apex {_fmt(summary.get('achieved_com_apex_m', math.nan))} m, "
+                  f"{'success' if summary.get('success') else 'failed'}", flush=True)
+    table = write_table(results, out / "paper_jumps.md")
+    plot(results, paths, out / "paper_jumps.png")
+    write_atomic(out / "paper_jumps.json", json.dumps(
+        {f"{n}{'' if c else ' (no correction)'}": s for (n, c), s in results.items()},
+        indent=2, default=float))
+    print(table)
+    return 0 if all(results.get((n, True), {}).get("success") for n, *_ in CASES) else 1
+
+
+if __name__ == "__main__":
+    run_app(main)
