@@ -197,7 +197,8 @@ class StateProjection(LeafSystem):
         R_WB = plant.EvalBodyPoseInWorld(ctx, self._base).rotation().matrix()
         w_WB = plant.EvalBodySpatialVelocityInWorld(ctx, self._base).rotational()
         psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
-        Rdot = np.cross(w_WB, R_WB.T).T  # [w]x R, column by column
+        wx, wy, wz = w_WB
+        Rdot = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]) @ R_WB  # [w]x R
         psidot = (R_WB[0, 0] * Rdot[1, 0] - R_WB[1, 0] * Rdot[0, 0]) / (
             R_WB[0, 0] ** 2 + R_WB[1, 0] ** 2)
         c, s = math.cos(psi), math.sin(psi)
@@ -233,7 +234,8 @@ class StateProjection(LeafSystem):
 
         # Leg vector in H and its rate relative to H.
         leg = R_WH.T @ (p_C - p_W)
-        leg_dot = R_WH.T @ (v_C - v_W) - np.cross([0.0, 0.0, psidot], leg)
+        # minus psidot z x leg, with z x (a, b, c) = (-b, a, 0)
+        leg_dot = R_WH.T @ (v_C - v_W) - psidot * np.array([-leg[1], leg[0], 0.0])
         L = float(np.linalg.norm(leg))
         rho2 = leg[0] ** 2 + leg[2] ** 2
         ground_z, ground_slope = self._ground(p_W[0])
