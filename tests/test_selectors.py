@@ -118,7 +118,7 @@ def test_switcher_latches_the_takeoff_state():
     switcher.get_wheel_load_input_port().FixValue(context, [0.0])
     sim.AdvanceTo(0.405)
     record = switcher.get_takeoff_state_output_port().Eval(context)
-    assert record[0] == pytest.approx(0.4, abs=0.0021)
+    assert record[0] == pytest.approx(0.39, abs=1e-9)  # the first tick that sees the lift-off
     np.testing.assert_array_equal(record[1:], x_to)
     # Later states do not overwrite it.
     switcher.get_wslip_state_input_port().FixValue(context, -x_to)
