@@ -18,11 +18,9 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
-    ConstantValueSource,
     ConstantVectorSource,
     LogVectorOutput,
 )
@@ -31,6 +29,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from wslip_drake.config import ControllerConfig, JumpConfig, ViewRobotConfig
 from wslip_drake.control.observers import SuperTwistingObserver
 from wslip_drake.control.references import (
+    ReferenceSource,
     TrackingReference,
     constant_reference,
     reference_from_samples,
@@ -152,8 +151,7 @@ def make_stance_control_diagram(
     builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
     if reference is None:
         reference = constant_reference(leg_length=standing_leg_length(plant, projection))
-    source = builder.AddNamedSystem(
-        "reference", ConstantValueSource(AbstractValue.Make(reference)))
+    source = builder.AddNamedSystem("reference", ReferenceSource(reference))
     controllers = add_stance_controllers(builder, station, projection,
                                          source.get_output_port(), controller_config)
     builder.ExportOutput(station.GetOutputPort("state"), "state")
@@ -206,8 +204,9 @@ def make_view_robot_diagram(config: ViewRobotConfig | None = None, *, meshcat=No
     reference = reference_from_samples(
         times, leg_length=np.full(len(times), standing_leg_length(plant, projection)),
         forward_speed=command[0], yaw_rate=command[1])
-    source = builder.AddNamedSystem(
-        "reference", ConstantValueSource(AbstractValue.Make(reference)))
+    # A ConstantValueSource would deep-copy this plan at every time step;
+    # ReferenceSource computes its output once.
+    source = builder.AddNamedSystem("reference", ReferenceSource(reference))
     controllers = add_stance_controllers(builder, station, projection,
                                          source.get_output_port(), config.controllers)
     actuation = controllers.mux.GetOutputPort("actuation")

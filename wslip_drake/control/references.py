@@ -25,6 +25,8 @@ import enum
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
 
@@ -72,6 +74,13 @@ class TrackingReference:
     wheel_torque: PiecewisePolynomial
     # A number that changes whenever the plan changes (gain recomputation key).
     version: int = 0
+
+    # Immutable: copies (Drake clones abstract values) share the trajectories.
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
 
     @property
     def t_start(self) -> float:
@@ -166,3 +175,30 @@ def reference_from_samples(
         wheel_torque=spline(wheel_torque),
         version=version,
     )
+
+
+class ReferenceSource(LeafSystem):
+    """Holds one :class:`TrackingReference` on an abstract output.
+
+    .. pydrake_system::
+
+        name: ReferenceSource
+        output_ports:
+        - reference
+
+    The output depends on nothing (not even time), so its cache entry is
+    computed once and every consumer gets the same object. (A
+    ``ConstantValueSource``'s output depends on time: at every time step it
+    deep-copies the Python value, ~1 ms for a 10 s plan in 10 ms splines.)
+    The reference is a constant of the system, like ConstantValueSource's.
+    """
+
+    def __init__(self, reference: TrackingReference):
+        super().__init__()
+        self._value = reference
+        self.DeclareAbstractOutputPort(
+            "reference", lambda: AbstractValue.Make(reference), self._calc,
+            prerequisites_of_calc={self.nothing_ticket()})
+
+    def _calc(self, context, output):
+        output.set_value(self._value)

@@ -1,0 +1,177 @@
+"""Controller-stack timing: one 500 Hz tick, and the closed loop's real-time factor.
+
+1. A drive simulation (``wslip_drake.drive``, the default schedule: balance,
+   1 m/s, 1 rad/s turn, 0.1 m squat; ``--duration`` s, default 10) gives its
+   real-time factor (simulated / wall time of ``AdvanceTo``) and the plant
+   states it passed through.
+2. The passive plant: the station alone with zero actuation, same length
+   (the robot falls over and lies on the ground), for scale.
+3. The tick: those recorded states (logged at 100 Hz; ``--ticks`` of them,
+   evenly spread) are replayed through the controller stack on an
+   initialised context of the closed-loop diagram, at their own times. One
+   tick = set the plant state (invalidating every cache downstream),
+   evaluate the state projection, the four controllers' periodic discrete
+   updates (TV-LQR, task-space QP, both super-twisting observers; all from
+   the same pre-tick context, as the Simulator does), write them, and
+   evaluate the ``actuation`` the plant reads. The 25 Hz TV-LQR gain update
+   is not part of the tick (it only recomputes when the plan changes; here
+   the plan is swept once at start). Each part is timed too.
+
+If the tick's median is above the 0.3 ms target, the replay is run again
+under cProfile and the functions with the most own time are printed.
+
+Targets: tick <= 0.3 ms; closed-loop wall time <= 3x the passive plant's.
+Not a test. Last line: one JSON object.
+"""
+
+import cProfile
+import io
+import json
+import pstats
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from wslip_drake.cli import ArgumentParser, check_flag, run_app
+from wslip_drake.drive import (
+    DriveConfig,
+    drive_reference,
+    make_drive_diagram,
+    nominal_leg_length,
+    simulate_drive,
+)
+from wslip_drake.station import make_nezha_station
+
+TICK_TARGET_MS = 0.3
+RATIO_TARGET = 3.0
+CONTROLLERS = ("tvlqr", "task_space", "twip_observer", "upper_body_observer")
+
+
+def passive_wall_time(duration: float) -> float:
+    station = make_nezha_station()
+    simulator = Simulator(station)
+    station.GetInputPort("actuation").FixValue(simulator.get_mutable_context(), np.zeros(6))
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    return time.perf_counter() - start
+
+
+class TickReplay:
+    """The closed-loop diagram's controllers on one context, stepped by hand."""
+
+    def __init__(self, config: DriveConfig):
+        reference = drive_reference(config, nominal_leg_length(config.station))
+        self.diagram, _ = make_drive_diagram(config, reference)
+        self.simulator = Simulator(self.diagram)
+        self.simulator.Initialize()  # the TV-LQR's gain sweep, the first control update
+        self.context = self.simulator.get_mutable_context()
+        diagram = self.diagram
+        self.plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+        self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
+        self.projection = diagram.GetSubsystemByName("projection")
+        self.projection_context = self.projection.GetMyContextFromRoot(self.context)
+        self.leaves = [diagram.GetSubsystemByName(n) for n in CONTROLLERS]
+        self.leaf_contexts = [s.GetMyMutableContextFromRoot(self.context) for s in self.leaves]
+        mux = diagram.GetSubsystemByName("actuation_mux")
+        self.actuation = mux.GetOutputPort("actuation")
+        self.actuation_context = mux.GetMyContextFromRoot(self.context)
+
+    def tick(self, t: float, x: np.ndarray, parts: dict | None = None) -> None:
+        clock = time.perf_counter
+        t0 = clock()
+        self.context.SetTime(t)
+        self.plant.SetPositionsAndVelocities(self.plant_context, x)
+        t1 = clock()
+        self.projection.GetOutputPort("wslip_state").Eval(self.projection_context)
+        t2 = clock()
+        updates, stamps = [], [t2]
+        for leaf, context in zip(self.leaves, self.leaf_contexts, strict=True):
+            updates.append(leaf.EvalUniquePeriodicDiscreteUpdate(context))
+            stamps.append(clock())
+        for context, update in zip(self.leaf_contexts, updates, strict=True):
+            context.SetDiscreteState(update)
+        t3 = clock()
+        self.actuation.Eval(self.actuation_context)
+        t4 = clock()
+        if parts is not None:
+            parts["set state"].append(t1 - t0)
+            parts["projection"].append(t2 - t1)
+            for name, a, b in zip(CONTROLLERS, stamps[:-1], stamps[1:], strict=True):
+                parts[name].append(b - a)
+            parts["write state"].append(t3 - stamps[-1])
+            parts["actuation"].append(t4 - t3)
+            parts["tick"].append(t4 - t0)
+
+
+def main() -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=10.0,
+                        help="simulated seconds of the drive and the passive run (default 10)")
+    parser.add_argument("--ticks", type=int, default=1000,
+                        help="ticks to replay, at most the drive's 100 Hz states (default 1000)")
+    args = parser.parse_args()
+    duration = check_flag(args.duration, "--duration", 0.0, 60.0, lo_open=True)
+    ticks = int(check_flag(args.ticks, "--ticks", 10, 100000))
+
+    config = DriveConfig(duration=duration)
+    print(f"drive simulation ({duration:g} s: balance, drive, turn, squat) ...", flush=True)
+    log = simulate_drive(config)
+    drive_wall = log.wall_time
+    print(f"  wall {drive_wall:.2f} s, real-time factor {duration / drive_wall:.3f}")
+    passive_wall = passive_wall_time(duration)
+    print(f"passive plant ({duration:g} s, zero actuation): wall {passive_wall:.2f} s, "
+          f"real-time factor {duration / passive_wall:.3f}")
+
+    replay = TickReplay(config)
+    index = np.linspace(0, len(log.t) - 1, min(ticks, len(log.t))).astype(int)
+    for k in index[:50]:  # warm-up
+        replay.tick(log.t[k], log.state[:, k])
+    parts = {name: [] for name in ("set state", "projection", *CONTROLLERS, "write state",
+                                   "actuation", "tick")}
+    for k in index:
+        replay.tick(log.t[k], log.state[:, k], parts)
+    ms = {name: 1e3 * np.asarray(v) for name, v in parts.items()}
+    print(f"tick ({len(index)} replayed states), median / 95th percentile [ms]:")
+    for name, v in ms.items():
+        print(f"  {name:20s} {np.median(v):7.3f} {np.percentile(v, 95):7.3f}")
+    tick_median = float(np.median(ms["tick"]))
+    tick_p95 = float(np.percentile(ms["tick"], 95))
+
+    if tick_median > TICK_TARGET_MS:
+        print(f"tick median {tick_median:.3f} ms > {TICK_TARGET_MS} ms: cProfile of the "
+              f"replay (own time per tick) ...")
+        replay = TickReplay(config)
+        profiler = cProfile.Profile()
+        profiler.enable()
+        for k in index:
+            replay.tick(log.t[k], log.state[:, k])
+        profiler.disable()
+        stream = io.StringIO()
+        stats = pstats.Stats(profiler, stream=stream)
+        stats.sort_stats("tottime").print_stats(25)
+        print(stream.getvalue())
+
+    result = dict(
+        tick_median_ms=round(tick_median, 4),
+        tick_p95_ms=round(tick_p95, 4),
+        tick_parts_median_ms={name: round(float(np.median(v)), 4) for name, v in ms.items()
+                              if name != "tick"},
+        drive_rtf=round(duration / drive_wall, 4),
+        passive_rtf=round(duration / passive_wall, 4),
+        closed_loop_over_passive=round(drive_wall / passive_wall, 3),
+        drive_wall_s=round(drive_wall, 3),
+        passive_wall_s=round(passive_wall, 3),
+        duration_s=duration,
+        tick_target_ms=TICK_TARGET_MS,
+        ratio_target=RATIO_TARGET,
+        tick_ok=tick_median <= TICK_TARGET_MS,
+        ratio_ok=drive_wall / passive_wall <= RATIO_TARGET,
+    )
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    run_app(main)
