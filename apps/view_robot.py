@@ -9,8 +9,8 @@ Writes into the output folder:
   view_robot.html   the Meshcat recording, one self-contained file (plays offline)
   demo.png          tilt, speed and yaw rate against the commands, wheel torques
 
-The demo's controller is a simple balancing controller written for it (joint
-PD + wheel LQR); the paper's controllers are in wslip_drake/control/.
+The demo runs the paper's tracking controllers (TV-LQR, observers, task-space QP)
+on a balance / roll / turn / stop schedule.
 """
 
 import matplotlib
@@ -49,7 +49,7 @@ def plot_demo(log, path) -> None:
     axes[3].legend(loc="upper right")
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle("view_robot: rolling demo (simple demo controller)")
+    fig.suptitle("view_robot: rolling demo (the paper's tracking controllers)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
