@@ -68,11 +68,14 @@ def L0():
 
 def _run(duration, reference, **kwargs):
     config = DriveConfig(duration=duration)
-    for name in ("push_newtons", "push_time", "push_duration", "use_observers"):
+    for name in ("push_newtons", "push_time", "push_duration", "use_observers",
+                 "compensate_unmatched"):
         if name in kwargs:
             value = kwargs.pop(name)
             if name == "use_observers":
                 config.controllers.use_observers = value
+            elif name == "compensate_unmatched":
+                config.controllers.tvlqr.compensate_unmatched = value
             else:
                 setattr(config, name, value)
     return simulate_drive(config, reference=reference, **kwargs)
@@ -154,8 +157,11 @@ MISMATCH_WINDOW = (3.0, 4.0)
 @pytest.fixture(scope="module")
 def mismatch(L0):
     """Driving at 1 m/s with the mismatch, observers off and on."""
-    return {name: _run(4.0, _drive_reference(L0, 4.0), use_observers=on, **MISMATCH)
+    runs = {name: _run(4.0, _drive_reference(L0, 4.0), use_observers=on, **MISMATCH)
             for name, on in (("off", False), ("on", True))}
+    runs["paper"] = _run(4.0, _drive_reference(L0, 4.0), use_observers=True,
+                         compensate_unmatched=False, **MISMATCH)
+    return runs
 
 
 #: A matched disturbance: 0.5 N m extra in each wheel motor.
@@ -314,22 +320,19 @@ def test_observers_cut_leg_length_error_under_torso_mismatch(mismatch):
     assert v_off > 0.02  # and so is the speed drift
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "The torso's CoM shift is an unmatched T-WIP disturbance (a gravity moment on "
-    "the pendulum alone, D_w along A_c's tilt column); eq. (wheelcontrol)'s "
-    "-B_c^+ D_w cancels only its part in range(B_c), so the speed error stays "
-    "-(A_c - B_c K)^-1 (I - B_c B_c^+) D_w (test below). Measured: 11.7 % off, "
-    "10.0 % on."))
 def test_observers_cut_speed_drift_under_torso_mismatch(mismatch):
+    """With the unmatched part of D_w compensated by a steady lean (TvlqrConfig
+    compensate_unmatched, the default), the observers cut the speed drift too."""
     v_off = _mismatch_errors(mismatch["off"])[1]
     v_on = _mismatch_errors(mismatch["on"])[1]
     assert v_on * 3.0 <= v_off
 
 
 def test_speed_drift_with_observers_is_the_unmatched_part(mismatch, plant, L0):
-    """The steady speed error with observers on is what eq. (wheelcontrol)
-    leaves of the estimated D_w: e = -(A - B K)^-1 (I - B B^+) D_w."""
-    log = mismatch["on"]
+    """With the paper's law alone (compensate_unmatched off), the steady speed
+    error with observers on is what eq. (wheelcontrol) leaves of the estimated
+    D_w: e = -(A - B K)^-1 (I - B B^+) D_w."""
+    log = mismatch["paper"]
     w = _window(log, *MISMATCH_WINDOW)
     D = np.mean(log.wheel_disturbance[:, _window(log, *MISMATCH_WINDOW, log.t_command)], axis=1)
     controller = TvlqrWheelController(plant)

@@ -142,7 +142,14 @@ def _outputs(controller, context):
             for name in ("wheel_torque", "twip_error", "observer_model_rate")]
 
 
-def test_output_is_eq_wheelcontrol_by_hand(plant, controller):
+@pytest.fixture(scope="module")
+def paper_controller(plant):
+    """The paper's law exactly: no steady-lean compensation of unmatched D_w."""
+    return TvlqrWheelController(plant, TvlqrConfig(compensate_unmatched=False))
+
+
+def test_output_is_eq_wheelcontrol_by_hand(plant, paper_controller):
+    controller = paper_controller
     tau_star = 1.5
     ref = constant_reference(leg_length=L_NODE, forward_speed=0.5, yaw_rate=0.2,
                              tilt=0.02, wheel_torque=tau_star)
@@ -174,6 +181,37 @@ def test_output_is_eq_wheelcontrol_by_hand(plant, controller):
     Simulator(controller, context).Initialize()
     np.testing.assert_allclose(_outputs(controller, context)[0], tau_ff - K @ e_ref,
                                rtol=1e-6, atol=1e-8)
+
+
+def test_unmatched_compensation_reaches_a_steady_state(plant, controller):
+    """With the extension, e_c = (lean, 0, 0, 0) and the commanded torque make
+    eq. (twip) stationary under a disturbance outside range(B_c) (a small one,
+    inside the lean bound), and a matched D_w gets the paper's -B_c^+ D_w."""
+    from wslip_drake.control.twip import twip_linearization
+
+    ref = constant_reference(leg_length=L_NODE, forward_speed=0.5)
+    p = twip_params_from_plant(plant, L_NODE)
+    x_ref = np.array([-math.atan2(p.com_x, p.com_z), 0.0, 0.5, 0.0])
+    A, B = twip_linearization(p, x_ref, np.zeros(2))
+    D = 0.05 * A[:, 0]  # a gravity moment on the pendulum alone: unmatched
+    assert np.linalg.norm(D - B @ np.linalg.pinv(B) @ D) > 1e-3
+    # The steady state the controller aims at: A dx + B du + D = 0.
+    lean = float(np.linalg.lstsq(np.column_stack([A[:, 0], B]), -D, rcond=None)[0][0])
+    x_ss = x_ref + np.array([lean, 0.0, 0.0, 0.0])
+    context = _fixed_context(controller, x_ss, ref, D)
+    Simulator(controller, context).Initialize()
+    tau, e, _ = _outputs(controller, context)
+    np.testing.assert_allclose(A @ e + B @ tau + D, 0.0, atol=1e-9)
+    # Matched: the paper's law, with no lean.
+    D_matched = B @ np.array([0.3, -0.1])
+    x = x_ref + np.array([0.01, 0.0, 0.02, 0.0])
+    paper = TvlqrWheelController(plant, TvlqrConfig(compensate_unmatched=False))
+    outs = []
+    for c in (controller, paper):
+        ctx = _fixed_context(c, x, ref, D_matched)
+        Simulator(c, ctx).Initialize()
+        outs.append(_outputs(c, ctx)[0])
+    np.testing.assert_allclose(outs[0], outs[1], atol=1e-9)
 
 
 def test_saturates_each_wheel_and_models_the_applied_torque(controller):

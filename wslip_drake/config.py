@@ -70,6 +70,19 @@ class ViewRobotConfig:
     yaw_rate: float = bounded(0.5, -2.0, 2.0)
 
 
+def _jump_controllers() -> ControllerConfig:
+    config = ControllerConfig()
+    config.tvlqr.compensate_unmatched = False
+    # In flight the wheels steer the leg tilt to upright at touchdown (reaction
+    # wheels, task_space "Flight tilt by the wheels"): the torso held level
+    # cannot (the hips move theta by ~0.05 rad per rad of torso pitch), and
+    # the take-off leaves up to 1 kg m^2/s of angular momentum that tips the
+    # legs by up to 40 deg over a 0.7 s flight. Measured: 1.2 m at 1.0 m/s
+    # touched down at +13.6 deg and fell without it, at -0.2 deg with it.
+    config.task_space.flight_wheel_tilt = True
+    return config
+
+
 @dataclass
 class JumpConfig:
     """``apps/jump.py``: drive up to speed, jump, land, balance."""
@@ -102,8 +115,11 @@ class JumpConfig:
     wheel_torque_margin: float = bounded(0.2, 0.0, 0.9)
     # The simulated robot and terrain.
     station: StationConfig = field(default_factory=StationConfig)
-    # The tracking controllers.
-    controllers: ControllerConfig = field(default_factory=ControllerConfig)
+    # The tracking controllers. The TV-LQR's steady-lean compensation of
+    # unmatched disturbances is off here: in a jump D_w is dominated by the
+    # push's and the landing's transients, and leaning against them lost the
+    # landing (1.0 m at 0.5 m/s: success without it, a fall with it).
+    controllers: ControllerConfig = field(default_factory=lambda: _jump_controllers())
     # The stance planner (take-off and landing).
     stance_planner: StancePlannerConfig = field(default_factory=StancePlannerConfig)
     # The flight planner. L_max stays 5 cm short of Nezha's straight leg (W-SLIP

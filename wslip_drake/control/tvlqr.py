@@ -80,6 +80,12 @@ from wslip_drake.control.twip import TwipConfig, TwipModel
 _CONSTANT_TOL = 1e-12
 
 
+#: Largest steady lean the unmatched compensation may add [rad]. A torso 20%
+#: heavier with its CoM 2 cm forward needs about 3 deg at 1 m/s; 2 deg left a
+#: 6% speed error there.
+MAX_LEAN = math.radians(6.0)
+
+
 @dataclass
 class TvlqrConfig:
     """Weights, rates and limits of the TV-LQR wheel controller."""
@@ -104,6 +110,9 @@ class TvlqrConfig:
     wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
     # Track the whole pendulum's CoM at theta* (theta_ref = theta* - com_offset_angle).
     track_pendulum_com: bool = True
+    # Extension (False = the paper's -B_c^+ D_w): also cancel the part of D_w
+    # outside range(B_c) with a steady lean. See TvlqrWheelController.
+    compensate_unmatched: bool = True
     # Leg-length table of the T-WIP model.
     twip: TwipConfig = field(default_factory=TwipConfig)
 
@@ -415,6 +424,29 @@ class TvlqrWheelController(LeafSystem):
             self._control(context, self.gain_schedule(context)))
         return EventStatus.Succeeded()
 
+    @staticmethod
+    def _unmatched_compensation(K, A, B, e, D) -> np.ndarray:
+        """dtau = du - K (e - dx), with the steady offset (dx, du) that cancels D.
+
+        The paper's -B_c^+ D_w cancels only the part of D_w in range(B_c): a
+        torso heavier or off-centre than modelled (a gravity moment on the
+        pendulum alone, along A_c's tilt column) then leaves a steady speed
+        error -(A_c - B_c K)^-1 (I - B_c B_c^+) D_w. Here the tilt may take a
+        steady offset too: dx = (dtheta, 0, 0, 0) and du solve, in least
+        squares, A_c dx + B_c du = -D_w (the steady state of eq. twip with
+        e_c = dx), so the speed and yaw rate still go to their references and
+        the robot leans against the disturbance. For a matched D_w this is
+        dtheta = 0, du = -B_c^+ D_w: the paper's law.
+        """
+        M = np.column_stack([A[:, 0], B])
+        lean = float(np.linalg.lstsq(M, -D, rcond=1e-9)[0][0])
+        # A steady lean, not a transient one: bounded, so the observer's fast
+        # transients (a jump's push) do not tilt the reference.
+        lean = min(max(lean, -MAX_LEAN), MAX_LEAN)
+        du = -np.linalg.pinv(B) @ (D + A[:, 0] * lean)
+        dx = np.array([lean, 0.0, 0.0, 0.0])
+        return du - K @ (e - dx)
+
     def _control(self, context, schedule: GainSchedule) -> np.ndarray:
         """[wheel torque (2), e_c (4), A e_c + B dtau (4)] at the context's time."""
         t = context.get_time()
@@ -428,6 +460,8 @@ class TvlqrWheelController(LeafSystem):
             D = (self._disturbance.Eval(context) if self._disturbance.HasValue(context)
                  else np.zeros(4))
             dtau = -K @ e - B_pinv @ D
+            if self._config.compensate_unmatched:
+                dtau = self._unmatched_compensation(K, A, B, e, D)
         limit = self._config.wheel_torque_limit
         tau = np.clip(tau_ff + dtau, -limit, limit)
         rate = A @ e + B @ (tau - tau_ff)
