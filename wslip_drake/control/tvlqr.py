@@ -425,7 +425,7 @@ class TvlqrWheelController(LeafSystem):
         return EventStatus.Succeeded()
 
     @staticmethod
-    def _unmatched_compensation(K, A, B, e, D) -> np.ndarray:
+    def _unmatched_compensation(K, A, B, B_pinv, e, D) -> np.ndarray:
         """dtau = du - K (e - dx), with the steady offset (dx, du) that cancels D.
 
         The paper's -B_c^+ D_w cancels only the part of D_w in range(B_c): a
@@ -438,12 +438,15 @@ class TvlqrWheelController(LeafSystem):
         the robot leans against the disturbance. For a matched D_w this is
         dtheta = 0, du = -B_c^+ D_w: the paper's law.
         """
-        M = np.column_stack([A[:, 0], B])
-        lean = float(np.linalg.lstsq(M, -D, rcond=1e-9)[0][0])
+        # Least squares in (lean, du): project range(B_c) out, P = I - B B^+.
+        a = A[:, 0]
+        Pa, PD = a - B @ (B_pinv @ a), D - B @ (B_pinv @ D)
+        norm2 = float(Pa @ Pa)
+        lean = -float(Pa @ PD) / norm2 if norm2 > 1e-12 else 0.0
         # A steady lean, not a transient one: bounded, so the observer's fast
         # transients (a jump's push) do not tilt the reference.
         lean = min(max(lean, -MAX_LEAN), MAX_LEAN)
-        du = -np.linalg.pinv(B) @ (D + A[:, 0] * lean)
+        du = -B_pinv @ (D + a * lean)
         dx = np.array([lean, 0.0, 0.0, 0.0])
         return du - K @ (e - dx)
 
@@ -461,7 +464,7 @@ class TvlqrWheelController(LeafSystem):
                  else np.zeros(4))
             dtau = -K @ e - B_pinv @ D
             if self._config.compensate_unmatched:
-                dtau = self._unmatched_compensation(K, A, B, e, D)
+                dtau = self._unmatched_compensation(K, A, B, B_pinv, e, D)
         limit = self._config.wheel_torque_limit
         tau = np.clip(tau_ff + dtau, -limit, limit)
         rate = A @ e + B @ (tau - tau_ff)
