@@ -60,7 +60,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
-from wslip_drake.config import ControllerConfig
+from wslip_drake.config import ControllerConfig, whole_plan_controllers
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.control.references import (
     ReferenceSource,
@@ -86,12 +86,6 @@ SQUAT_TAPER = 0.5
 PHASES = dict(drive=0.08, turn=0.3, stop=0.5, squat=0.55, squat_end=0.75)
 
 
-def _drive_controllers() -> ControllerConfig:
-    config = ControllerConfig()
-    config.tvlqr.horizon = 60.0
-    return config
-
-
 @dataclass
 class DriveConfig:
     """``apps/drive.py``: balance, drive, turn, squat and an optional push."""
@@ -99,7 +93,7 @@ class DriveConfig:
     # The simulated robot and its terrain.
     station: StationConfig = field(default_factory=StationConfig)
     # The paper's tracking controllers; tvlqr.horizon is 60 s here (module doc).
-    controllers: ControllerConfig = field(default_factory=_drive_controllers)
+    controllers: ControllerConfig = field(default_factory=whole_plan_controllers)
     # Simulated time [s]; the phases scale with it (module docstring).
     duration: float = bounded(10.0, 0.0, 60.0, lo_open=True)
     # Forward speed of the drive and turn phases [m/s].
