@@ -45,7 +45,7 @@ class ControllerConfig:
     use_observers: bool = True
 
 
-def _whole_plan_controllers() -> ControllerConfig:
+def whole_plan_controllers() -> ControllerConfig:
     """Controllers whose TV-LQR horizon (60 s, its largest) covers a whole demo
     plan, so its Riccati sweep runs once instead of at every 25 Hz gain tick."""
     config = ControllerConfig()
@@ -61,7 +61,7 @@ class ViewRobotConfig:
     station: StationConfig = field(default_factory=StationConfig)
     # The paper's tracking controllers (Sec. V) that balance and drive it; the
     # TV-LQR sweeps the whole demo plan at once (up to its 60 s horizon).
-    controllers: ControllerConfig = field(default_factory=_whole_plan_controllers)
+    controllers: ControllerConfig = field(default_factory=whole_plan_controllers)
     # Simulated time of the demo [s].
     duration: float = bounded(6.0, 0.0, 120.0)
     # Forward speed commanded in the rolling part of the demo [m/s].
