@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
+from scipy.integrate import quad, solve_ivp
 
 from wslip_drake.wslip.model import WslipParams, com, com_velocity
 from wslip_drake.wslip.plans import PlanKind
@@ -13,6 +13,7 @@ from wslip_drake.wslip.targets import (
     TakeoffRule,
     crouch_needed,
     landing_target,
+    leg_work,
     max_apex_height,
     max_takeoff_leg_rate,
     takeoff_apex_height,
@@ -119,3 +120,84 @@ def test_landing_target():
     with pytest.raises(InfeasibleTargetError) as info:
         landing_target(P, 0.0, 1.0, L_stand=1.5)  # m_b g + K (1.5 - L0) = 390 N
     assert info.value.limit == "leg_force"
+
+
+# ------------------------------------------------- total leg force limit F_tot(L)
+
+# Actuator 200 N (the spring on top) and a total limit that crosses it at L = 0.54 m.
+PT = WslipParams(total_leg_force_at_L0=430.0, total_leg_force_slope=500.0)
+
+
+def _leg_force(p, L):
+    """The largest force along the leg at L: min(F + K (L0 - L), F_tot(L)), by hand."""
+    force = p.leg_force_max + p.K * (p.L0 - L)
+    if p.total_leg_force_at_L0 > 0:
+        force = min(force, p.total_leg_force_at_L0 + p.total_leg_force_slope * (L - p.L0))
+    return force
+
+
+def _pushed_leg_rate(p, L_from, L_to):
+    """Ldot at L_to of m_b Ldd = _leg_force(L) - m_b g from rest at L_from (solve_ivp)."""
+    ev = lambda t, y: y[0] - L_to  # noqa: E731
+    ev.terminal, ev.direction = True, 1
+    rhs = lambda t, y: [y[1], _leg_force(p, y[0]) / p.m_b - p.g]  # noqa: E731
+    sol = solve_ivp(rhs, (0, 5), [L_from, 0.0], events=ev, rtol=1e-12, atol=1e-12,
+                    max_step=1e-3)
+    return sol.y_events[0][0][1]
+
+
+def test_total_leg_force_limit_helper():
+    assert P.total_leg_force_limit(0.5) == math.inf and not P.has_total_leg_force_limit
+    assert np.all(np.isinf(P.total_leg_force_limit(np.array([0.4, 0.6]))))
+    assert PT.has_total_leg_force_limit
+    assert PT.total_leg_force_limit(0.59) == pytest.approx(430.0 - 100.0)
+    np.testing.assert_allclose(PT.total_leg_force_limit(np.array([0.79, 0.69])), [430.0, 380.0])
+    assert PT.total_leg_force(0.6, 0.1) == pytest.approx(418.0 * 0.29)
+
+
+@pytest.mark.parametrize("L_from, L_to", [(0.42, 0.79), (0.6, 0.79), (0.42, 0.5), (0.3, 0.7)])
+def test_leg_work_matches_quadrature(L_from, L_to):
+    for p in (P, PT):
+        # (points: a hint where the two force lines cross, 200 + 418 d = 430 - 500 d.)
+        ref, _ = quad(lambda L: _leg_force(p, L) - p.m_b * p.g, L_from, L_to,  # noqa: B023
+                      points=[0.79 - 230.0 / 918.0], epsabs=1e-12, limit=200)
+        assert leg_work(p, L_from, L_to) == pytest.approx(ref, rel=1e-10)
+    assert leg_work(PT, 0.7, 0.6) == 0.0
+
+
+def test_energy_bound_with_the_total_limit():
+    for L_c in (0.42, 0.45, 0.6):
+        assert max_takeoff_leg_rate(PT, 0.79, L_c) == pytest.approx(
+            _pushed_leg_rate(PT, L_c, 0.79), rel=1e-7)
+    # The total limit only removes force: a lower apex than the actuator bound alone.
+    assert max_apex_height(PT) < max_apex_height(P)
+    # crouch_needed is the inverse: from it, full force reaches the requested rate.
+    L_c = crouch_needed(PT, 0.79, 3.42)
+    assert 0.4 < L_c < 0.5
+    assert _pushed_leg_rate(PT, L_c, 0.79) == pytest.approx(3.42, rel=1e-7)
+    with pytest.raises(ValueError):
+        crouch_needed(WslipParams(total_leg_force_at_L0=100.0), 0.79, 3.42)
+
+
+def test_beyond_the_total_limit_raises_with_the_largest_apex():
+    rule = TakeoffRule()
+    best = max_apex_height(PT, rule)
+    # Independent: the apex of the ballistic flight from the integrated take-off rate.
+    Ld = _pushed_leg_rate(PT, rule.min_leg_length, PT.L0)
+    _, cz = com(PT, 0.0, PT.wheel_radius, PT.L0, TH)
+    _, czd = com_velocity(PT, 0.0, 0.0, PT.L0, TH, Ld, THD)
+    assert best == pytest.approx(_ballistic_apex(cz, czd), abs=1e-6)
+    takeoff_state(PT, best - 1e-6, 0.0, rule)
+    with pytest.raises(InfeasibleTargetError) as info:
+        takeoff_state(PT, best + 0.01, 0.0, rule)
+    assert info.value.limit == "leg_force"
+    assert info.value.max_feasible_apex == pytest.approx(best)
+    assert "total leg force limit" in str(info.value) and f"{best:.3f}" in str(info.value)
+
+
+def test_landing_target_with_the_total_limit():
+    landing_target(PT, 0.0, 1.0, L_stand=0.6)  # m_b g = 93 N <= F_tot(0.6) = 335 N
+    weak = WslipParams(total_leg_force_at_L0=100.0, total_leg_force_slope=500.0)
+    with pytest.raises(InfeasibleTargetError) as info:
+        landing_target(weak, 0.0, 1.0, L_stand=0.6)  # F_tot(0.6) = 5 N
+    assert info.value.limit == "leg_force" and "total leg force" in str(info.value)

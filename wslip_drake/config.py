@@ -96,21 +96,30 @@ class JumpConfig:
     # Simulated time after the estimated touchdown [s]; success is judged 2 s after it.
     balance_after: float = bounded(2.0, 2.0, 30.0)
     # Deepest crouch the planners may use [m] (W-SLIP leg length); it overrides
-    # stance_planner.min_leg_length and takeoff.min_leg_length.
-    min_leg_length: float = bounded(0.45, 0.38, 0.7)
+    # stance_planner.min_leg_length and takeoff.min_leg_length. 0.40 m, 1.5 cm
+    # above the knee stop (L = 0.385 m): the longer push is what the 1.4 m
+    # jump needs. From rest the stance planner reaches a template apex of
+    # 1.04 m with 0.45 m and 10% force margins (robot: 1.21 m), 1.15 m with
+    # 0.40 m and the margins below (robot: 1.34 m).
+    min_leg_length: float = bounded(0.40, 0.38, 0.7)
     # Whole-body/W-SLIP mismatch correction. The robot's CoM apex a_r comes out
     # as apex_fit_offset + apex_fit_slope * a_t for a template (W-SLIP) apex
     # target a_t, so the planners aim at a_t = (apex - offset) / slope. Fitted
     # by least squares on jumps that are not the paper's cases (template 0.85 m
-    # at 1.5 m/s, 0.9 m at 0 and 0.5 m/s, 1.0 m at 0, 0.5 and 1.0 m/s: robot
-    # 0.909, 0.983, 0.983, 1.145, 1.146, 1.145 m; residuals < 4 mm). The robot
+    # at 1.5 m/s, 0.9 m at 0 and 0.5 m/s, 1.0 m at 0, 0.5 and 1.0 m/s, 1.08 m
+    # at 0.5 m/s: robot 0.904, 0.978, 0.978, 1.136, 1.135, 1.135, 1.259 m;
+    # residuals < 2.1 mm; with this file's other defaults). The robot
     # over-jumps the template: its legs overshoot the planned take-off Ldot.
-    # (0, 1) turns the correction off.
-    apex_fit_offset: float = bounded(-0.449, -2.0, 2.0)
+    # A request beyond the stance planner's reach is capped there (the jump
+    # diagram), so it comes out lower. (0, 1) turns the correction off.
+    apex_fit_offset: float = bounded(-0.418, -2.0, 2.0)
     # See apex_fit_offset.
-    apex_fit_slope: float = bounded(1.594, 0.1, 10.0)
+    apex_fit_slope: float = bounded(1.553, 0.1, 10.0)
     # Fraction of the robot's leg force kept for the controllers' feedback.
-    leg_force_margin: float = bounded(0.1, 0.0, 0.9)
+    # 5% (and the stance planner's own 3% on top): the 1.4 m jump from rest
+    # reaches 1.338 m (5% and 5%: 1.324 m; 10% and 10%: 1.27 m); the lower
+    # jumps stay below the limit anyway.
+    leg_force_margin: float = bounded(0.05, 0.0, 0.9)
     # Fraction of the wheel torque (2 x 10 N m) kept for the TV-LQR's feedback.
     wheel_torque_margin: float = bounded(0.2, 0.0, 0.9)
     # The simulated robot and terrain.
@@ -120,8 +129,10 @@ class JumpConfig:
     # push's and the landing's transients, and leaning against them lost the
     # landing (1.0 m at 0.5 m/s: success without it, a fall with it).
     controllers: ControllerConfig = field(default_factory=lambda: _jump_controllers())
-    # The stance planner (take-off and landing).
-    stance_planner: StancePlannerConfig = field(default_factory=StancePlannerConfig)
+    # The stance planner (take-off and landing); its force margin is 3% (see
+    # leg_force_margin).
+    stance_planner: StancePlannerConfig = field(
+        default_factory=lambda: StancePlannerConfig(force_margin=0.03))
     # The flight planner. L_max stays 5 cm short of Nezha's straight leg (W-SLIP
     # L 0.891 m): the leg still extends at take-off, and a knee driven into its
     # stop kicks the torso.
@@ -131,12 +142,18 @@ class JumpConfig:
     switcher: PhaseSwitcherConfig = field(
         default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))
     # How the take-off state follows from apex and speed (paper: 0.79 m, 5 deg,
-    # -9.91 deg/s). The take-off tilt rate is -40 deg/s for the robot: with the
-    # torso held level in flight (paper Sec. V), the robot's leg tilt drifts by
-    # its own angular momentum, about +30 deg/s more than the W-SLIP's I thetadot
-    # predicts; -40 deg/s lands it near upright (measured at 1.0 m and 0.5 m/s:
-    # -10 deg/s touched down at +21 deg and fell, -40 at -2 deg, -80 at -22 deg).
-    takeoff: TakeoffRule = field(default_factory=lambda: TakeoffRule(thetad_deg_s=-40.0))
+    # -9.91 deg/s). For the robot 2 deg and -20 deg/s, chosen for its angular
+    # momentum H about the CoM at take-off, which tips the legs in flight
+    # (torso held level) by about H T_f / 0.9 kg m^2 and which the wheels can
+    # absorb only up to ~0.4 kg m^2/s (flight tilt by the wheels). The push's
+    # last ~30 ms (leg force ~500 N) act behind the CoM by m_b/M L sin(theta_TO):
+    # measured from rest at a 1.27 m apex, H = +0.99 at 5 deg, -0.14 at 2 deg,
+    # -0.47 at 0 deg (-40 deg/s). The rate then centres H on non-paper jumps
+    # (0.9 m at 0 and 1.0 m/s, 1.1 and 1.3 m at 0.5 m/s, wheels off): at
+    # -40 deg/s H = -0.43 to -0.21 (touchdown -19 to -9 deg), at -20 deg/s
+    # -0.24 to +0.07 (-8.6 to +4.9 deg).
+    takeoff: TakeoffRule = field(
+        default_factory=lambda: TakeoffRule(theta_deg=2.0, thetad_deg_s=-20.0))
 
     def template_apex(self, apex: float | None = None) -> float:
         """The W-SLIP apex the planners aim at for a robot apex (default ``apex``)."""

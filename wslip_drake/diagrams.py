@@ -50,7 +50,7 @@ from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
 from wslip_drake.wslip.flight_planner import FlightPlannerSystem
 from wslip_drake.wslip.model import WslipParams
 from wslip_drake.wslip.plans import StancePlan, StanceTarget
-from wslip_drake.wslip.stance_planner import StancePlannerSystem
+from wslip_drake.wslip.stance_planner import StancePlanner, StancePlannerSystem
 from wslip_drake.wslip.targets import landing_target, takeoff_target
 
 
@@ -308,7 +308,10 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
 
     Raises ``targets.InfeasibleTargetError`` (naming the limit and the largest
     feasible apex) before anything is built if the requested jump cannot be
-    planned within the robot's limits.
+    planned within the robot's limits. A request within that (necessary)
+    energy bound but beyond what the stance planner reaches from the jump
+    start is capped at the planner's reach: the take-off target (and the
+    jump) is then lower than asked.
     """
     c = config
     min_L = c.min_leg_length
@@ -328,6 +331,37 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
     L_stand = standing_leg_length(plant, projection)
     landing_target(params, c.speed, 0.0, L_stand)  # raises if it cannot stand there
+
+    # Aim no higher than the stance planner reaches from the jump start
+    # (rolling at the commanded speed at the standing leg length). The energy
+    # bound above is only necessary: beyond the planner's reach every take-off
+    # plan fails, and the controllers then follow a failed plan whose crouch
+    # goes below the knee limit (measured with min_leg_length 0.45 m and 10%
+    # force margins: 1.4 m from rest, template 1.16 m against a reach of
+    # 1.04 m, crouched into the knee stop, reached 1.16 m and fell). Like the
+    # paper's 1.4 m jump, such a request comes out lower than desired.
+    planner = StancePlanner(params, stance_config)
+    start_state = np.array([0.0, params.wheel_radius, L_stand, 0.0, c.speed, 0.0, 0.0, 0.0])
+    t_jump = switcher_config.jump_start_time
+
+    def reachable(template_apex: float) -> bool:
+        target = takeoff_target(params, template_apex, c.speed, switcher_config.takeoff_time,
+                                rule, horizon=switcher_config.takeoff_horizon,
+                                initial_com_speed=c.speed)
+        return planner.plan(t_jump, start_state, target).diagnostics.success
+
+    if not reachable(c.template_apex()):
+        # Bisection to 1 mm between 1 cm above the take-off CoM height and the
+        # request; then 5 mm below the reach, for the approach's small tilt and
+        # speed errors at the jump start.
+        low = params.wheel_radius + params.m_b / params.M * params.L0 + 0.01
+        high = c.template_apex()
+        while high - low > 1e-3:
+            mid = 0.5 * (low + high)
+            low, high = (mid, high) if reachable(mid) else (low, mid)
+        takeoff = takeoff_target(params, low - 5e-3, c.speed, switcher_config.takeoff_time,
+                                 rule, horizon=switcher_config.takeoff_horizon,
+                                 initial_com_speed=c.speed)
 
     def landing(t_touchdown: float) -> StanceTarget:
         return landing_target(params, c.speed, t_touchdown + stance_config.landing_horizon,

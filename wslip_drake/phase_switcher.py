@@ -379,7 +379,8 @@ class ReferenceSelector(LeafSystem):
     - BALANCE before the jump: ``approach`` (balance, drive up to speed);
     - TAKEOFF_STANCE / LANDING_STANCE: the stance plan of that kind (the
       planner keeps the last valid plan; until one of the right kind exists,
-      the phase's fallback: ``approach`` for take-off, ``after`` for landing);
+      the phase's fallback: ``approach`` for take-off, ``after`` for landing;
+      a landing plan must have met the limits, ``diagnostics.success``);
     - FLIGHT: the flight plan (while none exists, the last stance plan's
       terminal values are held by the controllers' end-of-plan rule);
     - BALANCE after the jump (or after a lost take-off): ``after`` (roll at
@@ -437,7 +438,13 @@ class ReferenceSelector(LeafSystem):
         elif phase in (Phase.TAKEOFF_STANCE, Phase.LANDING_STANCE):
             plan = self._stance_plan.Eval(context)
             kind = PlanKind.TAKEOFF if phase == Phase.TAKEOFF_STANCE else PlanKind.LANDING
-            if not plan.is_empty and plan.kind == kind:
+            # A landing plan only if it met the limits: the planner publishes its
+            # latest attempt while it has no valid plan at all, and a failed
+            # landing attempt asks for any wheel torque (seen: 100 N m after a
+            # hard landing), which the controllers would chase into a fall.
+            usable = not plan.is_empty and plan.kind == kind and (
+                phase == Phase.TAKEOFF_STANCE or plan.diagnostics.success)
+            if usable:
                 ref = reference_from_stance_plan(plan, self._version(phase, plan.t_start))
             elif phase == Phase.TAKEOFF_STANCE:
                 ref = self._approach
