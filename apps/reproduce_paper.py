@@ -85,6 +85,8 @@ def write_table(results, path):
         if u is not None:
             ua = u.get("achieved_com_apex_m", math.nan)
             raw = f"{_fmt(ua)} ({_fmt(ua - apex, '+.3f')})"
+            if math.isnan(ua) and u.get("failure_reasons"):
+                raw = "not planned: " + u["failure_reasons"][0].split(";")[0]
         lines.append(
             f"| {name} | {apex:g} | {speed:g} | {_fmt(achieved)} | {_fmt(err, '+.3f')} | "
             f"{_fmt(100 * err / apex, '+.1f')} | {_fmt(s.get('flight_time_s', math.nan))} | "
