@@ -44,6 +44,7 @@ from wslip_drake.station import (
     TerrainConfig,
     nezha_instance,
     terrain_height,
+    terrain_segments,
     terrain_slope,
 )
 
@@ -80,6 +81,27 @@ def _slices():
 
 
 _SLICES, _N_ALL = _slices()
+# _calc_all writes this layout by index.
+assert [(s.start, s.stop) for s in _SLICES.values()] == [
+    (0, 8), (8, 12), (12, 18), (18, 20), (20, 22), (22, 23), (23, 25), (25, 27)]
+
+
+def _height(segments, x: float) -> float:
+    """station.terrain_height on the profile's ``terrain_segments``."""
+    for x0, x1, z0, z1 in segments:
+        if x < x1:
+            if x1 == x0:
+                return z0
+            return z0 + (z1 - z0) * (max(x, x0) - x0) / (x1 - x0)
+    return segments[-1][3]
+
+
+def _slope(segments, x: float) -> float:
+    """station.terrain_slope on the profile's ``terrain_segments``."""
+    for x0, x1, z0, z1 in segments:
+        if x < x1:
+            return (z1 - z0) / (x1 - x0)
+    return 0.0
 
 
 class StateProjection(LeafSystem):
@@ -134,6 +156,14 @@ class StateProjection(LeafSystem):
         self._wheels = [body(name) for name in WHEEL_BODIES]
         self._thigh_frames = [body(name).body_frame() for name in THIGH_BODIES]
         self._wheel_joints = [plant.GetJointByName(n, self._instance) for n in WHEEL_JOINT_NAMES]
+        # Constants of the scratch context's (default) parameters.
+        ctx = self._plant_context
+        self._m_b_data = [(b, b.get_mass(ctx)) for b in self._m_b_bodies]
+        self._m_b_indices = [b.index() for b in self._m_b_bodies]
+        self._world = plant.world_frame()
+        self._leg_frames = [(thigh, wheel.body_frame())
+                            for thigh, wheel in zip(self._thigh_frames, self._wheels, strict=True)]
+        self._instances = [self._instance]
 
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
@@ -189,96 +219,91 @@ class StateProjection(LeafSystem):
         return terrain_height(self._terrain, x), terrain_slope(self._terrain, x)
 
     def _calc_all(self, context, value) -> None:
+        # Scalar arithmetic on Python floats (3-vectors: numpy's per-call
+        # overhead dominates); the same formulas as the module doc.
         plant, ctx = self._plant, self._plant_context
         plant.SetPositionsAndVelocities(ctx, self._instance, self._plant_state.Eval(context))
         out = np.zeros(_N_ALL)
+        terrain = self._terrain
 
         # Heading frame H from the torso's yaw.
         R_WB = plant.EvalBodyPoseInWorld(ctx, self._base).rotation().matrix()
-        w_WB = plant.EvalBodySpatialVelocityInWorld(ctx, self._base).rotational()
-        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
-        wx, wy, wz = w_WB
-        Rdot = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]) @ R_WB  # [w]x R
-        psidot = (R_WB[0, 0] * Rdot[1, 0] - R_WB[1, 0] * Rdot[0, 0]) / (
-            R_WB[0, 0] ** 2 + R_WB[1, 0] ** 2)
+        wx, wy, wz = plant.EvalBodySpatialVelocityInWorld(ctx, self._base).rotational()
+        r00, r10, r20 = R_WB[0, 0], R_WB[1, 0], R_WB[2, 0]
+        psi = math.atan2(r10, r00)
+        # d/dt R = [w]x R, its (0, 0) and (1, 0) entries.
+        rdot00 = -wz * r10 + wy * r20
+        rdot10 = wz * r00 - wx * r20
+        psidot = (r00 * rdot10 - r10 * rdot00) / (r00 ** 2 + r10 ** 2)
         c, s = math.cos(psi), math.sin(psi)
-        R_WH = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
         # Wheel point and the m_b CoM.
-        p_W = np.zeros(3)
-        v_W = np.zeros(3)
-        wheel_heights, wheel_p, wheel_v = [], [], []
-        for wheel in self._wheels:
-            p = plant.EvalBodyPoseInWorld(ctx, wheel).translation()
-            v = plant.EvalBodySpatialVelocityInWorld(ctx, wheel).translational()
-            p_W += 0.5 * p
-            v_W += 0.5 * v
-            wheel_p.append(p)
-            wheel_v.append(v)
-            wheel_heights.append(p[2] - self._ground(p[0])[0])
+        (plx, ply, plz), (prx, pry, prz) = [
+            plant.EvalBodyPoseInWorld(ctx, wheel).translation() for wheel in self._wheels]
+        (vlx, vly, vlz), (vrx, vry, vrz) = [
+            plant.EvalBodySpatialVelocityInWorld(ctx, wheel).translational()
+            for wheel in self._wheels]
+        pWx, pWy, pWz = 0.5 * plx + 0.5 * prx, 0.5 * ply + 0.5 * pry, 0.5 * plz + 0.5 * prz
+        vWx, vWy, vWz = 0.5 * vlx + 0.5 * vrx, 0.5 * vly + 0.5 * vry, 0.5 * vlz + 0.5 * vrz
+        if terrain is None:
+            wheel_heights = (plz, prz)
+            ground_z = ground_slope = 0.0
+        else:
+            segments = terrain_segments(terrain)
+            wheel_heights = (plz - _height(segments, plx), prz - _height(segments, prx))
+            ground_z, ground_slope = _height(segments, pWx), _slope(segments, pWx)
         # Yaw rate of the axle line (left axle minus right axle, on the ground
         # plane): the T-WIP's psidot. The torso's own yaw rate differs from it
         # transiently when a differential wheel torque scissors the legs, and
         # feeding that back destabilises the yaw loop.
-        a, a_dot = wheel_p[0] - wheel_p[1], wheel_v[0] - wheel_v[1]
-        axle_yaw_rate = (a[0] * a_dot[1] - a[1] * a_dot[0]) / (a[0] ** 2 + a[1] ** 2)
-        mass, p_C, v_C = 0.0, np.zeros(3), np.zeros(3)
-        for body in self._m_b_bodies:
-            m = body.get_mass(ctx)
-            X = plant.EvalBodyPoseInWorld(ctx, body)
-            p_C += m * (X @ body.CalcCenterOfMassInBodyFrame(ctx))
+        ax, ay = plx - prx, ply - pry
+        axle_yaw_rate = (ax * (vly - vry) - ay * (vlx - vrx)) / (ax ** 2 + ay ** 2)
+        mass, v_C = 0.0, np.zeros(3)
+        for body, m in self._m_b_data:
             v_C += m * body.CalcCenterOfMassTranslationalVelocityInWorld(ctx)
             mass += m
-        p_C /= mass
-        v_C /= mass
+        pCx, pCy, pCz = plant.CalcSpatialInertia(ctx, self._world, self._m_b_indices).get_com()
+        vCx, vCy, vCz = v_C / mass
 
-        # Leg vector in H and its rate relative to H.
-        leg = R_WH.T @ (p_C - p_W)
-        # minus psidot z x leg, with z x (a, b, c) = (-b, a, 0)
-        leg_dot = R_WH.T @ (v_C - v_W) - psidot * np.array([-leg[1], leg[0], 0.0])
-        L = float(np.linalg.norm(leg))
-        rho2 = leg[0] ** 2 + leg[2] ** 2
-        ground_z, ground_slope = self._ground(p_W[0])
-        h_x = R_WH[:, 0]
-        wslip = WslipState(np.zeros(8))
-        wslip.x = p_W @ h_x
-        wslip.z = p_W[2] - ground_z
-        wslip.L = L
-        wslip.theta = math.atan2(leg[0], leg[2])
-        wslip.xdot = v_W @ h_x
-        wslip.zdot = v_W[2] - ground_slope * v_W[0]
-        wslip.Ldot = (leg @ leg_dot) / L
-        wslip.thetadot = (leg[2] * leg_dot[0] - leg[0] * leg_dot[2]) / rho2
-        out[_SLICES["wslip_state"]] = wslip[:]
+        # Leg vector in H (R_WH^T (p_C - p_W)) and its rate relative to H,
+        # R_WH^T (v_C - v_W) - psidot z x leg, with z x (a, b, c) = (-b, a, 0).
+        dx, dy, lz = pCx - pWx, pCy - pWy, pCz - pWz
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        ex, ey, ldz = vCx - vWx, vCy - vWy, vCz - vWz
+        ldx = c * ex + s * ey + psidot * ly
+        ldy = -s * ex + c * ey - psidot * lx
+        L = math.sqrt(lx * lx + ly * ly + lz * lz)
+        rho2 = lx ** 2 + lz ** 2
+        theta = math.atan2(lx, lz)
+        thetadot = (lz * ldx - lx * ldz) / rho2
+        xdot = vWx * c + vWy * s
+        out[0:8] = (pWx * c + pWy * s, pWz - ground_z, L, theta, xdot,
+                    vWz - ground_slope * vWx, (lx * ldx + ly * ldy + lz * ldz) / L, thetadot)
+        out[8:12] = (theta, thetadot, xdot, axle_yaw_rate)
 
-        twip = TwipState(np.zeros(4))
-        twip.tilt = wslip.theta
-        twip.tilt_rate = wslip.thetadot
-        twip.forward_speed = wslip.xdot
-        twip.yaw_rate = axle_yaw_rate
-        out[_SLICES["twip_state"]] = twip[:]
-
-        instances = [self._instance]
-        out[_SLICES["com_state"]] = np.concatenate([
-            plant.CalcCenterOfMassPositionInWorld(ctx, instances),
-            plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, instances),
-        ])
+        instances = self._instances
+        out[12:15] = plant.CalcCenterOfMassPositionInWorld(ctx, instances)
+        out[15:18] = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, instances)
 
         # Hip axis (thigh frame's y axis through its origin) to wheel axle.
-        lengths, rates = [], []
-        for thigh, wheel in zip(self._thigh_frames, self._wheels, strict=True):
-            wheel_frame = wheel.body_frame()
+        i = 18
+        for thigh, wheel_frame in self._leg_frames:
             p = wheel_frame.CalcPose(ctx, thigh).translation()
             v = wheel_frame.CalcSpatialVelocity(ctx, thigh, thigh).translational()
             d = math.hypot(p[0], p[2])
-            lengths.append(d)
-            rates.append((p[0] * v[0] + p[2] * v[2]) / d)
-        out[_SLICES["leg_lengths"]] = lengths
-        out[_SLICES["leg_length_rates"]] = rates
-        out[_SLICES["heading"]] = [psi]
-        out[_SLICES["wheel_heights"]] = wheel_heights
-        out[_SLICES["wheel_rates"]] = [j.get_angular_rate(ctx) for j in self._wheel_joints]
+            out[i] = d
+            out[i + 2] = (p[0] * v[0] + p[2] * v[2]) / d
+            i += 1
+        out[22] = psi
+        out[23:25] = wheel_heights
+        out[25] = self._wheel_joints[0].get_angular_rate(ctx)
+        out[26] = self._wheel_joints[1].get_angular_rate(ctx)
         value.set_value(out)
+
+
+#: WheelLoadEstimator's lstsq cutoff, and (2x it) where its 2x2 closed form is used.
+_LOAD_RCOND = 1e-2
+_LOAD_RCOND_SAFE = 2e-2
 
 
 class WheelLoadEstimator(LeafSystem):
@@ -317,6 +342,7 @@ class WheelLoadEstimator(LeafSystem):
                        for j in ("hip", "knee")]
             rows = [ACTUATOR_NAMES.index(f"{side}_{j}") for j in ("hip", "knee")]
             self._legs.append((axle, columns, rows))
+        self._origin = np.zeros(3)
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
         self._actuation = self.DeclareVectorInputPort("actuation", len(ACTUATOR_NAMES))
@@ -340,10 +366,22 @@ class WheelLoadEstimator(LeafSystem):
         load = 0.0
         for axle, columns, rows in self._legs:
             J = plant.CalcJacobianTranslationalVelocity(
-                ctx, JacobianWrtVariable.kV, axle, np.zeros(3), self._torso, self._torso)
-            J_leg = J[[0, 2]][:, columns]  # (x, z) rows, (hip, knee) columns
-            # Least squares: near a straight knee J_leg is singular and the
-            # torque there says nothing about the load.
-            F = -np.linalg.lstsq(J_leg.T, u[rows], rcond=1e-2)[0]
-            load += F[1]
+                ctx, JacobianWrtVariable.kV, axle, self._origin, self._torso, self._torso)
+            # J_leg: (x, z) rows, (hip, knee) columns; F solves J_leg^T F = -tau.
+            (a, b), (c, d) = J[0, columns], J[2, columns]
+            # J_leg^T = [[a, c], [b, d]]; its singular values s1 >= s2 from
+            # s1^2 + s2^2 = |J|_F^2 and s1 s2 = |det|.
+            det = a * d - b * c
+            sum2 = a * a + b * b + c * c + d * d
+            s1 = math.sqrt(0.5 * (sum2 + math.sqrt(max(sum2 * sum2 - 4.0 * det * det, 0.0))))
+            if s1 > 0.0 and abs(det) / s1 > _LOAD_RCOND_SAFE * s1:
+                # Well inside lstsq's rcond: the exact solution (Cramer).
+                t0, t1 = u[rows[0]], u[rows[1]]
+                load -= (a * t1 - b * t0) / det
+            else:
+                # Least squares: near a straight knee J_leg is singular and the
+                # torque there says nothing about the load.
+                J_leg = J[[0, 2]][:, columns]
+                F = -np.linalg.lstsq(J_leg.T, u[rows], rcond=_LOAD_RCOND)[0]
+                load += F[1]
         output.SetAtIndex(0, float(load))

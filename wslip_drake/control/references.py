@@ -92,8 +92,15 @@ class TrackingReference:
 
     def sample(self, t: float) -> ReferenceSample:
         """Evaluate at absolute time t with explicit end-of-plan handling."""
-        inside = self.t_start <= t <= self.t_end
-        tc = min(max(t, self.t_start), self.t_end)
+        # Every consumer samples the same reference at the same time within a
+        # tick: the latest sample is kept (the reference and its samples are
+        # immutable, so sharing it is safe).
+        cached = self.__dict__.get("_last_sample")
+        if cached is not None and cached[0] == t:
+            return cached[1]
+        t_start, t_end = self.leg_length.start_time(), self.leg_length.end_time()
+        inside = t_start <= t <= t_end
+        tc = min(max(t, t_start), t_end)
 
         def val(pp):
             return float(pp.value(tc)[0, 0])
@@ -103,10 +110,11 @@ class TrackingReference:
                 return 0.0
             return float(pp.EvalDerivative(tc, k)[0, 0])
 
-        return ReferenceSample(
-            leg_length=val(self.leg_length),
-            leg_length_rate=der(self.leg_length, 1),
-            leg_length_accel=der(self.leg_length, 2),
+        leg_length = self.leg_length
+        sample = ReferenceSample(
+            leg_length=val(leg_length),
+            leg_length_rate=der(leg_length, 1),
+            leg_length_accel=der(leg_length, 2),
             tilt=val(self.tilt),
             tilt_rate=der(self.tilt, 1),
             forward_speed=val(self.forward_speed),
@@ -114,6 +122,8 @@ class TrackingReference:
             yaw_rate=val(self.yaw_rate),
             wheel_torque=val(self.wheel_torque),
         )
+        object.__setattr__(self, "_last_sample", (t, sample))
+        return sample
 
 
 def _constant(value: float, t0: float, t1: float) -> PiecewisePolynomial:

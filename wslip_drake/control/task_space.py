@@ -135,6 +135,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from scipy.linalg.lapack import dgesv as _dgesv
+from scipy.linalg.lapack import dposv as _dposv
 
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
@@ -469,6 +471,23 @@ class TaskSpaceController(LeafSystem):
         self._total_mass = plant.CalcTotalMass(ctx, [self._instance])
         self._gravity = float(np.linalg.norm(plant.gravity_field().gravity_vector()))
         self._origin = np.zeros((3, 1))
+        # Precomputed indices and per-call scratch (overwritten every call).
+        self._v_rows = self._nq + self._v_idx
+        self._v_ix = np.ix_(self._v_idx, self._v_idx)
+        self._jac_scratch = np.empty((4, 4))
+        self._wheel_scratch = np.empty(5)
+        self._instances = [self._instance]
+        self._shank_wheel = list(zip(self._shank_bodies, self._wheel_bodies, strict=True))
+        nv = plant.num_velocities()
+        self._J_axles = np.empty((5, nv))
+        # Right-hand sides of the mass-matrix solves: S^T (the joints' unit
+        # columns), and in stance (S^T, J_a^T) (J_a written every tick).
+        self._rhs_flight = np.zeros((nv, 4), order="F")
+        self._rhs_flight[self._v_idx, np.arange(4)] = 1.0
+        self._rhs_stance = np.zeros((nv, 9), order="F")
+        self._rhs_stance[:, :4] = self._rhs_flight
+        # F_z of each wheel in the stance gravity model: m g / 2.
+        self._half_weight = 0.5 * self._total_mass * self._gravity
 
         # The flight tilt model (only used with flight_wheel_tilt).
         self._tilt_model = flight_tilt_model(plant) if config.flight_wheel_tilt else None
@@ -590,105 +609,134 @@ class TaskSpaceController(LeafSystem):
         self._set_scratch(plant_state)
         return self._task_kinematics(plant_state)
 
-    def _task_kinematics(self, plant_state) -> TaskKinematics:
-        # The scratch context holds plant_state.
+    def _task_kinematics(self, plant_state, R_WB=None) -> TaskKinematics:
+        # The scratch context holds plant_state (R_WB: the torso's rotation
+        # in world there, if already at hand).
         plant, ctx, T = self._plant, self._ctx, self._torso_frame
         kV = JacobianWrtVariable.kV
-        v_c = np.asarray(plant_state)[self._nq + self._v_idx]
+        plant_state = np.asarray(plant_state)
+        v_c = plant_state[self._v_rows]
         cols = self._v_idx
+        origin = self._origin
 
-        def point(frame, p_B):
-            X = plant.CalcRelativeTransform(ctx, T, frame)
-            p = X @ p_B[:, 0]
-            J = plant.CalcJacobianTranslationalVelocity(ctx, kV, frame, p_B, T, T)[:, cols]
-            a = plant.CalcBiasTranslationalAcceleration(ctx, kV, frame, p_B, T, T)[:, 0]
-            return p, J, a
-
-        axles = [point(f, self._origin) for f in self._wheel_frames]
+        # The axles (wheel frame origins) in T.
+        (p_l, J_l_ax, a_l_ax), (p_r, J_r_ax, a_r_ax) = [
+            (plant.CalcRelativeTransform(ctx, T, frame).translation(),
+             plant.CalcJacobianTranslationalVelocity(ctx, kV, frame, origin, T, T)[:, cols],
+             plant.CalcBiasTranslationalAcceleration(ctx, kV, frame, origin, T, T)[:, 0])
+            for frame in self._wheel_frames]
+        # The m_b CoM C in T (the torso's part is fixed in T).
         p_C = self._p_C_fixed.copy()
         J_C = np.zeros((3, 4))
         a_C = np.zeros(3)
         for frame, p_cm, m in self._m_b_moving:
-            p, J, a = point(frame, p_cm)
-            p_C += m * p
-            J_C += m * J
-            a_C += m * a
+            X = plant.CalcRelativeTransform(ctx, T, frame)
+            p_C += m * (X.rotation().matrix() @ p_cm[:, 0] + X.translation())
+            J_C += m * plant.CalcJacobianTranslationalVelocity(ctx, kV, frame, p_cm, T, T)[:, cols]
+            a_C += m * plant.CalcBiasTranslationalAcceleration(ctx, kV, frame, p_cm, T, T)[:, 0]
         p_C /= self._m_b
         J_C /= self._m_b
         a_C /= self._m_b
-        p_W = 0.5 * (axles[0][0] + axles[1][0])
-        J_W = 0.5 * (axles[0][1] + axles[1][1])
-        a_W = 0.5 * (axles[0][2] + axles[1][2])
 
         # Leg vector l in T, its rate and acceleration bias.
-        leg, J_l, a_l = p_C - p_W, J_C - J_W, a_C - a_W
+        leg = p_C - 0.5 * (p_l + p_r)
+        J_l = J_C - 0.5 * (J_l_ax + J_r_ax)
+        a_l = a_C - 0.5 * (a_l_ax + a_r_ax)
         ldot = J_l @ v_c
-        L = float(np.linalg.norm(leg))
-        u = leg / L
-        Ldot = float(u @ ldot)
+        lx, ly, lz = leg
+        ldx, ldy, ldz = ldot
+        L = math.sqrt(lx * lx + ly * ly + lz * lz)
+        ux, uy, uz = lx / L, ly / L, lz / L
+        Ldot = ux * ldx + uy * ldy + uz * ldz
+        jac = self._jac_scratch
         # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
-        J_L = u @ J_l
-        b_L = float(u @ a_l) + (ldot @ ldot - Ldot * Ldot) / L
+        jac[0] = ux * J_l[0] + uy * J_l[1] + uz * J_l[2]
+        b_L = (ux * a_l[0] + uy * a_l[1] + uz * a_l[2]
+               + (ldx * ldx + ldy * ldy + ldz * ldz - Ldot * Ldot) / L)
         # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
-        lx, lz = leg[0], leg[2]
         rho2 = lx * lx + lz * lz
-        gdot = (lz * ldot[0] - lx * ldot[2]) / rho2
-        J_g = (lz * J_l[0] - lx * J_l[2]) / rho2
+        gdot = (lz * ldx - lx * ldz) / rho2
+        jac[1] = -((lz * J_l[0] - lx * J_l[2]) / rho2)
         b_g = ((lz * a_l[0] - lx * a_l[2]) / rho2
-               - 2.0 * gdot * (lx * ldot[0] + lz * ldot[2]) / rho2)
-        phi, phidot = self._torso_pitch(plant_state)
+               - 2.0 * gdot * (lx * ldx + lz * ldz) / rho2)
+        phi, phidot = self._torso_pitch(plant_state, R_WB)
         # Left minus right axle, x and z in T.
-        J_d = axles[0][1] - axles[1][1]
-        a_d = axles[0][2] - axles[1][2]
-        d = axles[0][0] - axles[1][0]
-
-        jac = np.vstack([J_L, -J_g, J_d[0], J_d[2]])
-        bias = np.array([b_L, -b_g, a_d[0], a_d[2]])
-        value = np.array([L, phi, d[0], d[2]])
+        jac[2] = J_l_ax[0] - J_r_ax[0]
+        jac[3] = J_l_ax[2] - J_r_ax[2]
+        jac = jac.copy()
+        bias = np.array([b_L, -b_g, a_l_ax[0] - a_r_ax[0], a_l_ax[2] - a_r_ax[2]])
+        value = np.array([L, phi, p_l[0] - p_r[0], p_l[2] - p_r[2]])
         rate = jac @ v_c
         rate[1] = phidot
         return TaskKinematics(value=value, rate=rate, jacobian=jac, bias=bias)
 
-    def _torso_pitch(self, plant_state):
-        """Torso pitch phi about the heading frame's y axis and its rate."""
-        R_WB = self._plant.EvalBodyPoseInWorld(
+    def _torso_rotation(self) -> np.ndarray:
+        """R_WB of the torso on the scratch context."""
+        return self._plant.EvalBodyPoseInWorld(
             self._ctx, self._torso_frame.body()).rotation().matrix()
+
+    def _torso_pitch(self, plant_state, R_WB=None):
+        """Torso pitch phi about the heading frame's y axis and its rate."""
+        if R_WB is None:
+            R_WB = self._torso_rotation()
         psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
         c, s = math.cos(psi), math.sin(psi)
-        R_HW = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-        R_HB = R_HW @ R_WB
-        phi = math.atan2(R_HB[0, 2], R_HB[2, 2])
-        w_WB = np.asarray(plant_state)[self._nq:self._nq + 3]
-        return phi, float((R_HW @ w_WB)[1])
+        # R_HB = R_HW R_WB with R_HW = [[c, s, 0], [-s, c, 0], [0, 0, 1]]: its
+        # (0, 2) and (2, 2) entries; and the y row of R_HW w_WB.
+        phi = math.atan2(c * R_WB[0, 2] + s * R_WB[1, 2], R_WB[2, 2])
+        nq = self._nq
+        return phi, -s * plant_state[nq] + c * plant_state[nq + 1]
 
     def CalcJointModel(self, plant_state, mode: ControlMode = ControlMode.STANCE) -> JointModel:
         """H_c and G_c of eq. (wbcmodel) at ``plant_state`` (see the module doc)."""
         self._set_scratch(plant_state)
         return self._joint_model(mode)
 
-    def _joint_model(self, mode: ControlMode) -> JointModel:
-        # The scratch context holds the plant state.
+    @staticmethod
+    def _solve_mass(M, rhs):
+        """M^-1 rhs (M the mass matrix: symmetric positive definite)."""
+        _, X, info = _dposv(M, rhs)
+        if info != 0:  # (not seen) the general solve
+            X = np.linalg.inv(M) @ rhs
+        return X
+
+    def _joint_model(self, mode: ControlMode, R_WB=None) -> JointModel:
+        # The scratch context holds the plant state (R_WB: the torso's
+        # rotation in world there, if already at hand).
         plant, ctx, W = self._plant, self._ctx, self._world_frame
-        Minv = np.linalg.inv(plant.CalcMassMatrix(ctx))
+        M = plant.CalcMassMatrix(ctx)
         stance = mode == ControlMode.STANCE
+        v = self._v_idx
         if stance:
-            J_a = np.vstack([
-                plant.CalcJacobianTranslationalVelocity(
-                    ctx, JacobianWrtVariable.kV, f, self._origin, W, W)
-                for f in self._wheel_frames])
+            if R_WB is None:
+                R_WB = self._torso_rotation()
+            kV = JacobianWrtVariable.kV
+            J_left, J_right = [
+                plant.CalcJacobianTranslationalVelocity(ctx, kV, f, self._origin, W, W)
+                for f in self._wheel_frames]
             # The axle velocities in the torso frame T, less the right axle's
             # y_T row: the legs move in T's x-z plane, so at symmetric poses
             # both axles' y_T rates are equal and that row is redundant.
-            R_TW = plant.EvalBodyPoseInWorld(
-                ctx, self._torso_frame.body()).rotation().inverse().matrix()
-            J = np.vstack([R_TW @ J_a[:3], (R_TW @ J_a[3:])[[0, 2]]])
-            MJ = Minv @ J.T
-            P = Minv - MJ @ np.linalg.solve(J @ MJ, MJ.T)
+            R_TW = R_WB.T
+            J = self._J_axles
+            np.matmul(R_TW, J_left, out=J[:3])
+            np.matmul(R_TW[0::2], J_right, out=J[3:])
+            # Only the joint block of P = M^-1 - MJ (J MJ)^-1 MJ^T is needed:
+            # M^-1 (S^T, J^T) in one Cholesky solve (S selects the joints).
+            rhs = self._rhs_stance
+            rhs[:, 4:] = J.T
+            X = self._solve_mass(M, rhs)
+            MJ = X[:, 4:]
+            MJ_c = MJ[v]
+            _, _, Y, info = _dgesv(J @ MJ, MJ_c.T)  # (LAPACK's LU solve, as numpy's)
+            if info != 0:
+                Y = np.linalg.solve(J @ MJ, MJ_c.T)  # (raises as before)
+            A = X[v, :4] - MJ_c @ Y
         else:
-            P = Minv
-        A = P[np.ix_(self._v_idx, self._v_idx)]
+            A = self._solve_mass(M, self._rhs_flight)[v]
         # Mobility (inverse inertia) of each mirror mode, v_k^T A v_k.
-        mobility = np.maximum(np.einsum("ik,ij,jk->k", _MODES, A, _MODES), 1e-9)
+        mobility = (_MODES * (A @ _MODES)).sum(axis=0)
+        np.maximum(mobility, 1e-9, out=mobility)
         if self._config.inertia_model == "joint_diagonal":
             # Diagonal in the joints, each joint at its common-mode inertia.
             common = np.concatenate([mobility[:2], mobility[:2]])
@@ -698,46 +746,55 @@ class TaskSpaceController(LeafSystem):
             # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T.
             H = (_MODES / mobility) @ _MODES.T
             Hinv = (_MODES * mobility) @ _MODES.T
-        gravity = np.zeros(4)
         if stance:
-            # The statics of each leg below its joints, loaded by the ground.
-            tau_g = plant.CalcGravityGeneralizedForces(ctx)
-            F = np.tile([0.0, 0.0, 0.5 * self._total_mass * self._gravity], 2)
-            gravity = -(tau_g + J_a.T @ F)[self._v_idx]
+            # The statics of each leg below its joints, loaded by the ground
+            # (F = (0, 0, m g / 2) at each axle: J_a^T F).
+            tau_g = plant.CalcGravityGeneralizedForces(ctx)[v]
+            f = self._half_weight
+            gravity = -(tau_g + (f * J_left[2, v] + f * J_right[2, v]))
             # The hips' common part from the statics of the torso above them:
             # both hips share its gravity moment about their common axis.
             # (The leg-side value differs from it by the whole robot's moment
             # imbalance while the wheels balance it dynamically.)
-            X_WT = plant.EvalBodyPoseInWorld(ctx, self._torso_frame.body())
-            r_x = (X_WT.rotation() @ self._torso_com)[0]
+            r_x = R_WB[0] @ self._torso_com
             common = 0.5 * self._torso_mass * self._gravity * r_x
             hl, hr = self._hip_rows
             half_difference = 0.5 * (gravity[hl] - gravity[hr])
             gravity[hl], gravity[hr] = common + half_difference, common - half_difference
+        else:
+            gravity = np.zeros(4)
         return JointModel(inertia=H, inertia_inverse=Hinv, gravity=gravity,
                           mode_inertia=1.0 / mobility)
 
     def CalcQp(self, context) -> TaskSpaceQp:
         """The reduced QP for the inputs in ``context`` (this system's context)."""
-        x = self._plant_state.Eval(context)
-        wslip = self._wslip_state.Eval(context)
-        reference: TrackingReference = self._reference.Eval(context)
+        return self._calc_qp(context, self._plant_state.Eval(context),
+                             self._wslip_state.Eval(context), self._reference.Eval(context))
+
+    def _calc_qp(self, context, x, wslip, reference: TrackingReference,
+                 R_WB=None) -> TaskSpaceQp:
+        # x, wslip, reference: this system's inputs in context. Sets the
+        # scratch context to x.
         mode = reference.mode
         sample = reference.sample(context.get_time())
+        stance = mode == ControlMode.STANCE
         # D_c (its compensated modes) in stance only: the observer holds its
         # stance estimate through a flight, where it does not apply.
-        D = np.zeros(4)
-        if mode == ControlMode.STANCE and self._disturbance.HasValue(context):
+        if stance and self._disturbance.HasValue(context):
             D = self._D_share @ self._disturbance.Eval(context)
+        else:
+            D = np.zeros(4)
         self._set_scratch(x)
-        model = self._joint_model(mode)
-        kin = self._task_kinematics(x)
+        if R_WB is None:
+            R_WB = self._torso_rotation()
+        model = self._joint_model(mode, R_WB)
+        kin = self._task_kinematics(x, R_WB)
         p, pdot = kin.value.copy(), kin.rate.copy()
         p[0], pdot[0] = wslip[2], wslip[6]  # measured L, Ldot (W-SLIP state)
         p_ref = np.array([sample.leg_length, 0.0, 0.0, 0.0])
         pdot_ref = np.array([sample.leg_length_rate, 0.0, 0.0, 0.0])
         pdd_ref = np.array([sample.leg_length_accel, 0.0, 0.0, 0.0])
-        if mode == ControlMode.FLIGHT and self._config.flight_tilt_task:
+        if not stance and self._config.flight_tilt_task:
             # In flight no wheel torque can tilt the robot: the hips swing the
             # legs instead. The second task becomes the leg tilt theta = phi +
             # gamma(q_c) with the torso pitch phi exogenous (free), tracking the
@@ -755,7 +812,7 @@ class TaskSpaceController(LeafSystem):
         return TaskSpaceQp(A=A, c=c, weights=self._w.copy(),
                            regularization=self._config.torque_regularization,
                            limit=self._limit, task_accel=rdd, kinematics=kin, model=model,
-                           disturbance=np.asarray(D, dtype=float).copy())
+                           disturbance=D)
 
     def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:
         """Solves ``qp`` with the controller's DAQP workspace.
@@ -765,15 +822,17 @@ class TaskSpaceController(LeafSystem):
         """
         WA = qp.A * qp.weights[:, None]
         np.matmul(qp.A.T, WA, out=self._qp_H)
-        self._qp_H[np.diag_indices(4)] += qp.regularization
+        self._qp_H.flat[::5] += qp.regularization  # the diagonal
         np.matmul(-WA.T, qp.c, out=self._qp_f)
-        finite = bool(np.all(np.isfinite(self._qp_H)) and np.all(np.isfinite(self._qp_f)))
+        # (A finite sum has only finite terms; otherwise check each.)
+        finite = (math.isfinite(self._qp_H.sum() + self._qp_f.sum())
+                  or bool(np.isfinite(self._qp_H).all() and np.isfinite(self._qp_f).all()))
         flag, tau = QP_NOT_FINITE, None
         if finite:
             self._qp.update(H=self._qp_H, f=self._qp_f)
             tau, _, flag, _ = self._qp.solve()
             tau = np.asarray(tau, dtype=float)
-            if not np.all(np.isfinite(tau)):
+            if not (math.isfinite(tau.sum()) or np.isfinite(tau).all()):
                 flag = QP_NOT_FINITE
         ok = flag >= QP_OK
         if not ok:
@@ -788,7 +847,11 @@ class TaskSpaceController(LeafSystem):
     # Events and outputs.
 
     def _update(self, context, discrete_state):
-        qp = self.CalcQp(context)
+        # Each input is evaluated once per tick.
+        x = self._plant_state.Eval(context)
+        wslip = self._wslip_state.Eval(context)
+        reference = self._reference.Eval(context)
+        qp = self._calc_qp(context, x, wslip, reference)
         tau, flag, ok = self.SolveQp(qp)
         status = context.get_discrete_state(self._xd_status).get_value()
         failures = status[1] + (0.0 if ok else 1.0)
@@ -797,20 +860,22 @@ class TaskSpaceController(LeafSystem):
         discrete_state.get_mutable_vector(self._xd_model_rate).SetFromVector(
             model.inertia_inverse @ (tau - model.gravity))
         discrete_state.get_mutable_vector(self._xd_status).SetFromVector([flag, failures])
-        reference = self._reference.Eval(context)
         flight = reference.mode == ControlMode.FLIGHT
-        x = self._plant_state.Eval(context)
+        # (The scratch context holds x since _calc_qp.)
         command, rate = self._wheel_speed(x)
-        wheel_tau = np.zeros(2)
+        wheel = self._wheel_scratch
+        wheel[0] = 1.0 if flight else 0.0
         if flight:
             c = self._config
             if self._tilt_model is not None:
                 command = command + self.CalcFlightWheelTiltOffset(
-                    context.get_time(), reference, x, self._wslip_state.Eval(context), command)
-            wheel_tau = np.clip(c.wheel_speed_gain * (command - rate),
-                                -c.wheel_torque_limit, c.wheel_torque_limit)
-        discrete_state.get_mutable_vector(self._xd_wheel).SetFromVector(
-            np.concatenate([[1.0 if flight else 0.0], wheel_tau, command]))
+                    context.get_time(), reference, x, wslip, command)
+            wheel[1:3] = np.clip(c.wheel_speed_gain * (command - rate),
+                                 -c.wheel_torque_limit, c.wheel_torque_limit)
+        else:
+            wheel[1:3] = 0.0
+        wheel[3:5] = command
+        discrete_state.get_mutable_vector(self._xd_wheel).SetFromVector(wheel)
         return EventStatus.Succeeded()
 
     def CalcFlightWheelTiltOffset(self, t: float, reference: TrackingReference, plant_state,
@@ -882,17 +947,16 @@ class TaskSpaceController(LeafSystem):
         spin about the same axis. The scratch context holds plant_state.
         """
         plant, ctx = self._plant, self._ctx
-        R_WB = plant.EvalBodyPoseInWorld(ctx, self._torso_frame.body()).rotation().matrix()
+        R_WB = self._torso_rotation()
         psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
-        h_x = np.array([math.cos(psi), math.sin(psi), 0.0])
-        c_dot = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, [self._instance])
-        omega = float(c_dot @ h_x) / WHEEL_RADIUS
+        c_dot = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, self._instances)
+        omega = (c_dot[0] * math.cos(psi) + c_dot[1] * math.sin(psi)) / WHEEL_RADIUS
         command = np.empty(2)
-        for i, (shank, wheel) in enumerate(zip(self._shank_bodies, self._wheel_bodies,
-                                               strict=True)):
+        for i, (shank, wheel) in enumerate(self._shank_wheel):
             axis = plant.EvalBodyPoseInWorld(ctx, wheel).rotation().matrix()[:, 1]
             w_shank = plant.EvalBodySpatialVelocityInWorld(ctx, shank).rotational()
-            command[i] = omega - float(w_shank @ axis)
+            command[i] = omega - (w_shank[0] * axis[0] + w_shank[1] * axis[1]
+                                  + w_shank[2] * axis[2])
         rates = np.asarray(plant_state)[self._nq + self._wheel_v_idx]
         return command, rates
 
@@ -936,8 +1000,10 @@ class ActuationMux(LeafSystem):
         super().__init__()
         self._joint = self.DeclareVectorInputPort("joint_torque", 4)
         self._wheel = self.DeclareVectorInputPort("wheel_torque", 2)
-        self._joint_rows = [ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES]
-        self._wheel_rows = [ACTUATOR_NAMES.index(n) for n in WHEEL_JOINT_NAMES]
+        self._joint_rows = np.array([ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES])
+        self._wheel_rows = np.array([ACTUATOR_NAMES.index(n) for n in WHEEL_JOINT_NAMES])
+        self._u = np.zeros(len(ACTUATOR_NAMES))
+        assert sorted([*self._joint_rows, *self._wheel_rows]) == list(range(len(ACTUATOR_NAMES)))
         self._actuation = self.DeclareVectorOutputPort(
             "actuation", BasicVector(len(ACTUATOR_NAMES)), self._calc,
             prerequisites_of_calc={self.all_input_ports_ticket()})
@@ -952,7 +1018,7 @@ class ActuationMux(LeafSystem):
         return self._actuation
 
     def _calc(self, context, output):
-        u = np.zeros(len(ACTUATOR_NAMES))
+        u = self._u  # scratch, every entry overwritten (SetFromVector copies)
         u[self._joint_rows] = self._joint.Eval(context)
         u[self._wheel_rows] = self._wheel.Eval(context)
         output.SetFromVector(u)

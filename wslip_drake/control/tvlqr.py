@@ -68,6 +68,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.math import ContinuousAlgebraicRiccatiEquation
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from scipy.linalg import solve_continuous_are
 
@@ -139,7 +140,15 @@ class TvlqrConfig:
 
 def lqr_gain(A, B, Q, R):
     """Infinite-horizon gain K = R^-1 B^T S and S of the CARE."""
-    S = solve_continuous_are(A, B, Q, R)
+    # Drake's CARE (the same S to round-off) is ~1000x faster here than
+    # scipy's, whose small triangular solves stall in OpenBLAS threading
+    # on this machine; scipy stays as the fallback.
+    try:
+        S = ContinuousAlgebraicRiccatiEquation(A, B, Q, R)
+    except (RuntimeError, ValueError):
+        S = None
+    if S is None or not np.all(np.isfinite(S)):
+        S = solve_continuous_are(A, B, Q, R)
     return np.linalg.solve(R, B.T @ S), S
 
 
@@ -149,6 +158,15 @@ def _quadratic(nodes, frac):
     w0 = 2.0 * (frac - 0.5) * (frac - 1.0)
     wm = -4.0 * frac * (frac - 1.0)
     w1 = 2.0 * frac * (frac - 0.5)
+    # At the three nodes themselves (every point with one substep per
+    # interval) the weights are exactly one 1 and two 0s: the node's value.
+    if w0 == 0.0 and w1 == 0.0 and wm == 1.0:
+        return tuple(Xm for _, Xm, _ in nodes)
+    if wm == 0.0:
+        if w0 == 1.0 and w1 == 0.0:
+            return tuple(X0 for X0, _, _ in nodes)
+        if w1 == 1.0 and w0 == 0.0:
+            return tuple(X1 for _, _, X1 in nodes)
     return tuple(w0 * X0 + wm * Xm + w1 * X1 for X0, Xm, X1 in nodes)
 
 
@@ -370,6 +388,31 @@ class TvlqrWheelController(LeafSystem):
         tau = np.full(2, 0.5 * sample.wheel_torque)
         return x_ref, L, tau
 
+    def _reference_states(self, reference: TrackingReference, times):
+        """:meth:`reference_state` of ``reference.sample(t)`` at each of
+        ``times`` (x_ref (4, N), L (N), tau (2, N)), evaluated per channel
+        (the same values as sampling one time after another)."""
+        times = np.asarray(times, dtype=float)
+        t_start, t_end = reference.t_start, reference.t_end
+        inside = (t_start <= times) & (times <= t_end)
+        tc = np.minimum(np.maximum(times, t_start), t_end)
+
+        def val(pp):
+            return pp.vector_values(tc)[0]
+
+        def der(pp, k):
+            if pp.get_number_of_segments() == 0:
+                return np.zeros(len(tc))
+            return np.where(inside, pp.derivative(k).vector_values(tc)[0], 0.0)
+
+        L = val(reference.leg_length)
+        x_ref = np.array([val(reference.tilt), der(reference.tilt, 1),
+                          val(reference.forward_speed), val(reference.yaw_rate)])
+        if self._config.track_pendulum_com:
+            x_ref[0] -= np.interp(L, self._model.leg_lengths, self._offset_table)
+        tau = np.tile(0.5 * val(reference.wheel_torque), (2, 1))
+        return x_ref, L, tau
+
     def compute_schedule(self, reference: TrackingReference, t0: float,
                          count: int = 0) -> GainSchedule:
         """The gain schedule for ``reference`` from time t0 (see the module docstring)."""
@@ -388,10 +431,7 @@ class TvlqrWheelController(LeafSystem):
         t_f = min(reference.t_end, t0 + c.horizon)
         n = max(1, math.ceil((t_f - t0) / c.riccati_step - 1e-9))
         fine = np.linspace(t0, t_f, 2 * n + 1)  # nodes and interval midpoints
-        samples = [self.reference_state(reference.sample(t)) for t in fine]
-        x_ref = np.array([s[0] for s in samples]).T
-        L = np.array([s[1] for s in samples])
-        tau = np.array([s[2] for s in samples]).T
+        x_ref, L, tau = self._reference_states(reference, fine)
         A, B = self._model.linearize(x_ref, L, tau)
         A_nodes, B_nodes = A[0::2], B[0::2]
         times = fine[0::2]
@@ -462,10 +502,16 @@ class TvlqrWheelController(LeafSystem):
         else:
             D = (self._disturbance.Eval(context) if self._disturbance.HasValue(context)
                  else np.zeros(4))
-            dtau = -K @ e - B_pinv @ D
             if self._config.compensate_unmatched:
                 dtau = self._unmatched_compensation(K, A, B, B_pinv, e, D)
+            else:
+                dtau = -K @ e - B_pinv @ D
         limit = self._config.wheel_torque_limit
-        tau = np.clip(tau_ff + dtau, -limit, limit)
-        rate = A @ e + B @ (tau - tau_ff)
-        return np.concatenate([tau, e, rate])
+        out = np.empty(10)
+        tau = out[:2]
+        tau[:] = tau_ff + dtau
+        tau[0] = min(max(tau[0], -limit), limit)
+        tau[1] = min(max(tau[1], -limit), limit)
+        out[2:6] = e
+        out[6:10] = A @ e + B @ (tau - tau_ff)
+        return out
