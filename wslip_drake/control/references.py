@@ -92,12 +92,6 @@ class TrackingReference:
 
     def sample(self, t: float) -> ReferenceSample:
         """Evaluate at absolute time t with explicit end-of-plan handling."""
-        # Every consumer samples the same reference at the same time within a
-        # tick: the latest sample is kept (the reference and its samples are
-        # immutable, so sharing it is safe).
-        cached = self.__dict__.get("_last_sample")
-        if cached is not None and cached[0] == t:
-            return cached[1]
         t_start, t_end = self.leg_length.start_time(), self.leg_length.end_time()
         inside = t_start <= t <= t_end
         tc = min(max(t, t_start), t_end)
@@ -122,7 +116,6 @@ class TrackingReference:
             yaw_rate=val(self.yaw_rate),
             wheel_torque=val(self.wheel_torque),
         )
-        object.__setattr__(self, "_last_sample", (t, sample))
         return sample
 
 
