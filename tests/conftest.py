@@ -22,3 +22,11 @@ def run_app(app: str, *args, timeout=600):
 @pytest.fixture
 def app_runner():
     return run_app
+
+
+@pytest.fixture(scope="module")
+def plant():
+    """Nezha alone in a continuous-time plant (tests may define their own)."""
+    from wslip_drake.robot_wslip import nezha_plant
+
+    return nezha_plant()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pydrake.geometry import Role
 from pydrake.math import RigidTransform
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import RevoluteJoint
 from pydrake.systems.framework import DiagramBuilder
 
@@ -27,14 +27,6 @@ from wslip_drake.wslip.model import WslipParams
 
 LINKS = ("torso", "left_thigh", "left_shank", "left_wheel",
          "right_thigh", "right_shank", "right_wheel")
-
-
-@pytest.fixture(scope="module")
-def plant():
-    plant = MultibodyPlant(0.0)
-    add_nezha(plant)
-    plant.Finalize()
-    return plant
 
 
 def set_legs(plant, context, hip, knee, base=None):

@@ -10,7 +10,6 @@ import math
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import LinearQuadraticRegulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -29,20 +28,11 @@ from wslip_drake.projection import StateProjection
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     STANDING_JOINT_ANGLES,
-    add_nezha,
     make_nezha_station,
 )
 
 L_NODE = 0.70  # a node of the T-WIP table: the model there is exact
 STANDING_L = 0.7276
-
-
-@pytest.fixture(scope="module")
-def plant():
-    plant = MultibodyPlant(0.0)
-    add_nezha(plant)
-    plant.Finalize()
-    return plant
 
 
 @pytest.fixture(scope="module")

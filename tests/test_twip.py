@@ -58,14 +58,6 @@ R = 0.08
 STANDING_L = 0.7276  # models/README.md
 
 
-@pytest.fixture(scope="module")
-def plant():
-    plant = MultibodyPlant(0.0)
-    add_nezha(plant)
-    plant.Finalize()
-    return plant
-
-
 class ConstrainedNezha:
     """Rigid-leg Nezha rolling without slip: the multibody reference."""
 

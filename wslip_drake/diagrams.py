@@ -83,6 +83,17 @@ class StanceControllers:
     mux: ActuationMux
 
 
+def add_station(builder, station_config: StationConfig, *, meshcat=None):
+    """Add the station ("station") and its state projection ("projection"),
+    connected; returns (station, its plant, projection)."""
+    station = builder.AddNamedSystem(
+        "station", make_nezha_station(station_config, meshcat=meshcat))
+    plant = station.GetSubsystemByName("plant")
+    projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
+    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    return station, plant, projection
+
+
 def add_stance_controllers(builder, station, projection, reference_port,
                            config: ControllerConfig) -> StanceControllers:
     """Add and wire the tracking controllers of Sec. V (see the module docstring).
@@ -144,11 +155,7 @@ def make_stance_control_diagram(
     station_config = station_config or StationConfig()
     controller_config = controller_config or ControllerConfig()
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem(
-        "station", make_nezha_station(station_config, meshcat=meshcat))
-    plant = station.GetSubsystemByName("plant")
-    projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
-    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    station, plant, projection = add_station(builder, station_config, meshcat=meshcat)
     if reference is None:
         reference = constant_reference(leg_length=standing_leg_length(plant, projection))
     source = builder.AddNamedSystem("reference", ReferenceSource(reference))
@@ -187,11 +194,7 @@ def make_view_robot_diagram(config: ViewRobotConfig | None = None, *, meshcat=No
     :class:`TrackingReference` at the standing leg length."""
     config = config or ViewRobotConfig()
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_nezha_station(config.station,
-                                                                   meshcat=meshcat))
-    plant = station.GetSubsystemByName("plant")
-    projection = builder.AddNamedSystem("projection", StateProjection(plant, config.station))
-    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    station, plant, projection = add_station(builder, config.station, meshcat=meshcat)
     T = max(config.duration, 1e-3)
     steps = demo_command_schedule(config)
     times = np.linspace(0.0, T, max(2, int(np.ceil(T / 0.01)) + 1))
@@ -325,10 +328,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
                              horizon=switcher_config.takeoff_horizon,
                              initial_com_speed=c.speed)
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_nezha_station(c.station, meshcat=meshcat))
-    plant = station.GetSubsystemByName("plant")
-    projection = builder.AddNamedSystem("projection", StateProjection(plant, c.station))
-    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    station, plant, projection = add_station(builder, c.station, meshcat=meshcat)
     L_stand = standing_leg_length(plant, projection)
     landing_target(params, c.speed, 0.0, L_stand)  # raises if it cannot stand there
 

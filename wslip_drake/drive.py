@@ -67,7 +67,7 @@ from wslip_drake.control.references import (
     TrackingReference,
     reference_from_samples,
 )
-from wslip_drake.diagrams import add_stance_controllers, standing_leg_length
+from wslip_drake.diagrams import add_stance_controllers, add_station, standing_leg_length
 from wslip_drake.projection import StateProjection
 from wslip_drake.station import (
     BASE_BODY,
@@ -349,11 +349,7 @@ def make_drive_diagram(config: DriveConfig, reference: TrackingReference, *, mes
     ``command_log_period``.
     """
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_nezha_station(config.station,
-                                                                   meshcat=meshcat))
-    plant = station.GetSubsystemByName("plant")
-    projection = builder.AddNamedSystem("projection", StateProjection(plant, config.station))
-    builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
+    station, plant, projection = add_station(builder, config.station, meshcat=meshcat)
     source = builder.AddNamedSystem("reference", ReferenceSource(reference))
     controllers = add_stance_controllers(builder, station, projection,
                                          source.GetOutputPort("reference"), config.controllers)
