@@ -1,6 +1,7 @@
 """apps/drive.py: a short run writes its recording and plot; bad input writes nothing."""
 
 import pytest
+from conftest import assert_usage_error
 from matplotlib.image import imread
 
 
@@ -49,9 +50,4 @@ def test_short_drive_with_a_push_writes_recording_and_plot(app_runner, tmp_path)
 def test_bad_input_is_one_line_exit_2_nothing_written(app_runner, tmp_path, args, needle):
     out = tmp_path / "never"
     result = app_runner("drive", *args, "--out", out)
-    assert result.returncode == 2, result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    assert needle in lines[0]
-    assert "Traceback" not in result.stderr
-    assert not out.exists()
+    assert_usage_error(result, needle, out)

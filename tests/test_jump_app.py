@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import assert_usage_error
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -144,7 +145,4 @@ def test_commanded_torques_within_limits(jump_run):
 def test_bad_input(app_runner, tmp_path, args, needle):
     out = tmp_path / "never"
     result = app_runner("jump", *args, "--out", out)
-    assert result.returncode == 2, result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and needle in lines[0], result.stderr
-    assert not out.exists()
+    assert_usage_error(result, needle, out)

@@ -9,10 +9,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import LegPdAndWheels
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import LinearQuadraticRegulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, LogVectorOutput
 from scipy.integrate import solve_ivp
 
@@ -26,8 +27,6 @@ from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, plan_is
 from wslip_drake.control.twip import twip_params_from_plant
 from wslip_drake.projection import StateProjection
 from wslip_drake.station import (
-    ACTUATOR_NAMES,
-    STANDING_JOINT_ANGLES,
     make_nezha_station,
 )
 
@@ -277,39 +276,13 @@ def test_config_yaml_and_validation():
 # Closed loop in the 3-D contact station.
 
 
-class _LegPdAndWheels(LeafSystem):
-    """Hip/knee PD at the standing angles (kp 600, kd 10) plus the wheel torques."""
-
-    def __init__(self, plant, kp=600.0, kd=10.0):
-        super().__init__()
-        self._nq, self._kp, self._kd = plant.num_positions(), kp, kd
-        self._rows = [(i, name, plant.GetJointByName(name))
-                      for i, name in enumerate(ACTUATOR_NAMES)]
-        self._state = self.DeclareVectorInputPort("plant_state",
-                                                  self._nq + plant.num_velocities())
-        self._wheels = self.DeclareVectorInputPort("wheel_torque", 2)
-        self.DeclareVectorOutputPort("actuation", 6, self._calc)
-
-    def _calc(self, context, output):
-        x = self._state.Eval(context)
-        w = self._wheels.Eval(context)
-        u = np.zeros(6)
-        for i, name, joint in self._rows:
-            if name.endswith("wheel"):
-                u[i] = w[0] if name.startswith("left") else w[1]
-            else:
-                q, v = x[joint.position_start()], x[self._nq + joint.velocity_start()]
-                u[i] = self._kp * (STANDING_JOINT_ANGLES[name] - q) - self._kd * v
-        output.SetFromVector(u)
-
-
 def _closed_loop(ref, duration):
     builder = DiagramBuilder()
     station = builder.AddSystem(make_nezha_station())
     plant = station.GetSubsystemByName("plant")
     projection = builder.AddSystem(StateProjection(plant))
     controller = builder.AddSystem(TvlqrWheelController(plant))
-    legs = builder.AddSystem(_LegPdAndWheels(plant))
+    legs = builder.AddSystem(LegPdAndWheels(plant))
     source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(ref)))
     builder.Connect(station.GetOutputPort("state"), projection.get_plant_state_input_port())
     builder.Connect(station.GetOutputPort("state"), legs.GetInputPort("plant_state"))

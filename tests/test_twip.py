@@ -24,11 +24,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import LegPdAndWheels
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from scipy.linalg import null_space
 
@@ -44,7 +45,6 @@ from wslip_drake.control.twip import (
 )
 from wslip_drake.projection import StateProjection, TwipState, WslipState
 from wslip_drake.station import (
-    ACTUATOR_NAMES,
     BASE_BODY,
     LEG_JOINT_NAMES,
     M_B_BODIES,
@@ -270,39 +270,12 @@ def test_vectorised_linearisation_and_table(plant):
         np.testing.assert_allclose(B[k], B_k, rtol=0.01, atol=0.01 * np.max(np.abs(B_k)))
 
 
-class _LegPdAndWheels(LeafSystem):
-    """Hip/knee PD at the standing angles plus given wheel torques."""
-
-    def __init__(self, plant, kp=600.0, kd=10.0):
-        super().__init__()
-        nq = plant.num_positions()
-        self._rows = [(i, name, plant.GetJointByName(name))
-                      for i, name in enumerate(ACTUATOR_NAMES)]
-        self._nq, self._kp, self._kd = nq, kp, kd
-        self._state = self.DeclareVectorInputPort("plant_state", nq + plant.num_velocities())
-        self._wheels = self.DeclareVectorInputPort("wheel_torque", 2)
-        self.DeclareVectorOutputPort("actuation", 6, self._calc)
-
-    def _calc(self, context, output):
-        x = self._state.Eval(context)
-        w = self._wheels.Eval(context)
-        u = np.zeros(6)
-        for i, name, joint in self._rows:
-            if name.endswith("wheel"):
-                u[i] = w[0] if name.startswith("left") else w[1]
-            else:
-                q = x[joint.position_start()]
-                v = x[self._nq + joint.velocity_start()]
-                u[i] = self._kp * (STANDING_JOINT_ANGLES[name] - q) - self._kd * v
-        output.SetFromVector(u)
-
-
 def _station_response(tau, duration=0.02):
     builder = DiagramBuilder()
     station = builder.AddSystem(make_nezha_station())
     plant = station.GetSubsystemByName("plant")
     projection = builder.AddSystem(StateProjection(plant))
-    legs = builder.AddSystem(_LegPdAndWheels(plant))
+    legs = builder.AddSystem(LegPdAndWheels(plant))
     wheels = builder.AddSystem(ConstantVectorSource(np.asarray(tau, dtype=float)))
     builder.Connect(station.GetOutputPort("state"), projection.get_plant_state_input_port())
     builder.Connect(station.GetOutputPort("state"), legs.GetInputPort("plant_state"))

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import assert_usage_error
 from matplotlib.image import imread
 
 from wslip_drake.visualization import screenshot_html
@@ -59,12 +60,7 @@ def test_blank_scene_has_no_robot_pixels(tmp_path):
 def test_bad_input_is_one_line_exit_2_nothing_written(app_runner, tmp_path, args, needle):
     out = tmp_path / "never"
     result = app_runner("view_robot", *args, "--out", out)
-    assert result.returncode == 2
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    assert needle in lines[0]
-    assert "Traceback" not in result.stderr
-    assert not out.exists()
+    assert_usage_error(result, needle, out)
 
 
 def test_demo_log_rolls_and_turns():
