@@ -3,7 +3,9 @@
 
     python apps/roa.py                       # 11 x 11 grid per slice, into runs/roa-<time>/
     python apps/roa.py --resolution 21 --workers 4 --out /tmp/roa
+    python apps/roa.py --resolution 21 --workers 4 --out /tmp/roa --resume   # after a Ctrl-C
     python apps/roa.py --resolution 2 --thetas 0,15 --workers 1
+    python apps/roa.py --executor dask --scheduler tcp://host:8786 --out /tmp/roa
 
 Initial states: x = 0, xdot = 0, L = 0.6 m at the wheel on flat ground, theta
 on the slices (default -30, -15, 0, 15, 30 deg), thetadot in [-30, 30] deg/s
@@ -15,23 +17,37 @@ the ground's normal force would go negative), toward the take-off state
 commanded take-off time. Success: at the (first) take-off, |theta - 5 deg| <=
 1 deg, |Ldot - 3.42| <= 0.05 m/s and |L - 0.79| <= 0.01 m.
 
-Writes roa.png (one panel per slice) and roa.npz (theta_deg, thetadot_deg_s,
-ldot_m_s, boolean success[slice, thetadot, ldot], and the take-off errors),
-and prints the success fraction per slice.
+One case per grid point (run_id ``i03_j07_k10``: slice, thetadot and Ldot
+indices) through the shared sweep runner (``wslip_drake/sweep.py``: a local
+process pool, a thread pool or a dask.distributed cluster). Each finished run
+is appended to runs.csv at once, so an interrupted sweep keeps its rows and
+``--resume`` runs only the rest; roa.npz and roa.png are then made from all
+rows of runs.csv, so a resumed sweep gives the same npz as an uninterrupted one.
+
+Writes runs.csv (one row per grid point), roa.png (one panel per slice) and
+roa.npz (theta_deg, thetadot_deg_s, ldot_m_s, boolean success[slice,
+thetadot, ldot], and the take-off errors), and prints the success fraction per
+slice.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import threading
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from wslip_drake.cli import ArgumentParser, UsageError, check_flag, prepare_out_dir, run_app
+from wslip_drake.sweep import (
+    SweepResult,
+    add_sweep_arguments,
+    check_sweep_arguments,
+    open_executor,
+    run_sweep,
+    worker_cached,
+)
 
 THETA_RANGE_DEG = (-30.0, 30.0)
 THETADOT_RANGE_DEG_S = (-30.0, 30.0)
@@ -43,8 +59,13 @@ TOL_THETA_DEG = 1.0
 TOL_LDOT = 0.05
 TOL_L = 0.01
 RESOLUTION_RANGE = (2, 201)
-WORKERS_RANGE = (1, 256)
 TAKEOFF_TIME_RANGE = (0.2, 5.0)
+RUNS_CSV = "runs.csv"
+# runs.csv columns: the case (grid indices, initial state, commanded take-off time),
+# then the outcome (TrialResult); the sweep runner adds "error".
+FIELDNAMES = ("run_id", "i", "j", "k", "theta_deg", "thetadot_deg_s", "ldot_m_s",
+              "takeoff_time_cmd_s", "success", "takeoff_time_s", "err_theta_deg",
+              "err_ldot_m_s", "err_L_m", "end_reason")
 
 
 @dataclass(frozen=True)
@@ -62,19 +83,16 @@ class TrialResult:
     end_reason: str
 
 
-_local = threading.local()
+def _make_jump_diagram(takeoff_time: float):
+    from wslip_drake.wslip.closed_loop import JumpConfig, make_wslip_jump_diagram
+
+    return make_wslip_jump_diagram(jump_config=JumpConfig(takeoff_time=takeoff_time),
+                                   log=False)
 
 
 def _jump_diagram(takeoff_time: float):
     """One closed-loop diagram per worker (process or thread), built on first use."""
-    from wslip_drake.wslip.closed_loop import JumpConfig, make_wslip_jump_diagram
-
-    jump = getattr(_local, "jump", None)
-    if jump is None or _local.takeoff_time != takeoff_time:
-        jump = make_wslip_jump_diagram(jump_config=JumpConfig(takeoff_time=takeoff_time),
-                                       log=False)
-        _local.jump, _local.takeoff_time = jump, takeoff_time
-    return jump
+    return worker_cached(("roa_jump", takeoff_time), lambda: _make_jump_diagram(takeoff_time))
 
 
 def run_trial(theta_deg: float, thetadot_deg_s: float, ldot: float,
@@ -120,36 +138,63 @@ def _parse_thetas(text: str) -> list[float]:
     return values
 
 
-def make_executor(kind: str, workers: int) -> Executor:
-    if kind == "thread":
-        return ThreadPoolExecutor(max_workers=workers)
-    return ProcessPoolExecutor(max_workers=workers)
+def run_id(i: int, j: int, k: int, width: int = 2) -> str:
+    """``i03_j07_k10``: zero-padded, so the text order is the grid order."""
+    return f"i{i:0{width}d}_j{j:0{width}d}_k{k:0{width}d}"
 
 
-def compute_roa(thetas, thetadots, ldots, takeoff_time: float, workers: int,
-                executor: str = "process", progress: bool = True) -> dict[str, np.ndarray]:
-    from tqdm import tqdm
+def make_cases(thetas, thetadots, ldots, takeoff_time: float) -> list[dict]:
+    """One case per grid point (slice i, thetadot j, Ldot k)."""
+    width = max(2, len(str(max(len(thetas), len(thetadots), len(ldots)) - 1)))
+    return [
+        dict(run_id=run_id(i, j, k, width), i=i, j=j, k=k, theta_deg=float(th),
+             thetadot_deg_s=float(thd), ldot_m_s=float(ld),
+             takeoff_time_cmd_s=float(takeoff_time))
+        for i, th in enumerate(thetas)
+        for j, thd in enumerate(thetadots)
+        for k, ld in enumerate(ldots)
+    ]
 
-    shape = (len(thetas), len(thetadots), len(ldots))
+
+def run_case(case: dict) -> dict:
+    """The sweep runner's run_case: one grid point -> one runs.csv row."""
+    res = run_trial(case["theta_deg"], case["thetadot_deg_s"], case["ldot_m_s"],
+                    case["takeoff_time_cmd_s"])
+    return dict(success=res.success, takeoff_time_s=res.takeoff_time,
+                err_theta_deg=res.err_theta_deg, err_ldot_m_s=res.err_ldot, err_L_m=res.err_L,
+                end_reason=res.end_reason)
+
+
+def _number(value) -> float:
+    """A float from a parsed CSV field; empty (an error row) -> NaN."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return math.nan
+    return float(value)
+
+
+def arrays_from_rows(rows, shape: tuple[int, int, int]) -> dict[str, np.ndarray]:
+    """success[i, j, k], takeoff_error[i, j, k, (theta deg, Ldot, L)], takeoff_time[i, j, k]."""
     success = np.zeros(shape, dtype=bool)
     errors = np.full(shape + (3,), np.nan)
     t_takeoff = np.full(shape, np.nan)
-    jobs = {}
-    with make_executor(executor, workers) as pool:
-        for i, th in enumerate(thetas):
-            for j, thd in enumerate(thetadots):
-                for k, ld in enumerate(ldots):
-                    fut = pool.submit(run_trial, float(th), float(thd), float(ld), takeoff_time)
-                    jobs[fut] = (i, j, k)
-        with tqdm(total=len(jobs), desc="roa", unit="run", disable=not progress) as bar:
-            for fut in as_completed(jobs):
-                i, j, k = jobs[fut]
-                res = fut.result()
-                success[i, j, k] = res.success
-                errors[i, j, k] = (res.err_theta_deg, res.err_ldot, res.err_L)
-                t_takeoff[i, j, k] = res.takeoff_time
-                bar.update(1)
+    for row in rows:
+        idx = (row["i"], row["j"], row["k"])
+        success[idx] = row["success"] is True  # an error row has "" here
+        errors[idx] = (_number(row["err_theta_deg"]), _number(row["err_ldot_m_s"]),
+                       _number(row["err_L_m"]))
+        t_takeoff[idx] = _number(row["takeoff_time_s"])
     return dict(success=success, takeoff_error=errors, takeoff_time=t_takeoff)
+
+
+def compute_roa(thetas, thetadots, ldots, takeoff_time: float, *, executor: Executor,
+                csv_path: str | Path, resume: bool = False,
+                progress: bool = True) -> tuple[dict[str, np.ndarray], SweepResult]:
+    """Run the grid on ``executor`` (rows into ``csv_path``); the arrays from all rows."""
+    cases = make_cases(thetas, thetadots, ldots, takeoff_time)
+    result = run_sweep(cases, run_case, csv_path=csv_path, fieldnames=FIELDNAMES,
+                       executor=executor, resume=resume, progress=progress, desc="roa")
+    shape = (len(thetas), len(thetadots), len(ldots))
+    return arrays_from_rows(result.rows, shape), result
 
 
 def caption(takeoff_time: float) -> str:
@@ -204,30 +249,32 @@ def main() -> int:
                         help=f"grid points per axis for thetadot and Ldot, in "
                              f"[{RESOLUTION_RANGE[0]}, {RESOLUTION_RANGE[1]}] (default 11)")
     parser.add_argument("--out", default=None,
-                        help="output folder (default: a fresh runs/roa-<time>/)")
-    parser.add_argument("--workers", type=int, default=max(1, min(4, os.cpu_count() or 1)),
-                        help=f"parallel workers, in [{WORKERS_RANGE[0]}, {WORKERS_RANGE[1]}]")
-    parser.add_argument("--executor", choices=("process", "thread"), default="process",
-                        help="concurrent.futures executor (default: process)")
+                        help="output folder (default: a fresh runs/roa-<time>/); with "
+                             "--resume, the folder of the sweep to continue")
     parser.add_argument("--thetas", default=",".join(f"{v:g}" for v in DEFAULT_THETAS),
                         help="comma-separated theta slices [deg], each in [-30, 30] "
                              "(default -30,-15,0,15,30)")
     parser.add_argument("--takeoff-time", type=float, default=0.9,
                         help=f"commanded take-off time [s], in [{TAKEOFF_TIME_RANGE[0]:g}, "
                              f"{TAKEOFF_TIME_RANGE[1]:g}] (default 0.9)")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_sweep_arguments(parser)
     args = parser.parse_args()
 
     check_flag(args.resolution, "--resolution", *RESOLUTION_RANGE)
-    check_flag(args.workers, "--workers", *WORKERS_RANGE)
     check_flag(args.takeoff_time, "--takeoff-time", *TAKEOFF_TIME_RANGE)
     thetas = _parse_thetas(args.thetas)
-    out = prepare_out_dir(args.out, "roa")
+    check_sweep_arguments(args)
+    if args.resume and args.out is None:
+        raise UsageError("--resume: needs --out, the folder of the sweep to continue")
 
     thetadots = np.linspace(*THETADOT_RANGE_DEG_S, args.resolution)
     ldots = np.linspace(*LDOT_RANGE_M_S, args.resolution)
-    result = compute_roa(thetas, thetadots, ldots, args.takeoff_time, args.workers,
-                         args.executor, progress=not args.no_progress)
+    # The executor first: an unreachable --scheduler is reported before --out is created.
+    with open_executor(args.executor, args.workers, args.scheduler) as executor:
+        out = prepare_out_dir(args.out, "roa")
+        result, sweep = compute_roa(thetas, thetadots, ldots, args.takeoff_time,
+                                    executor=executor, csv_path=out / RUNS_CSV,
+                                    resume=args.resume, progress=not args.no_progress)
     success = result["success"]
     np.savez(out / "roa.npz", theta_deg=np.asarray(thetas, dtype=float),
              thetadot_deg_s=thetadots, ldot_m_s=ldots, success=success,
@@ -236,7 +283,9 @@ def main() -> int:
     for i, th in enumerate(thetas):
         n_ok, n = int(success[i].sum()), success[i].size
         print(f"theta = {th:6.1f} deg: success {100.0 * n_ok / n:5.1f}% ({n_ok}/{n})")
-    print(f"wrote {out / 'roa.png'} and {out / 'roa.npz'}")
+    print(f"{sweep.n_new} runs ({sweep.n_resumed} resumed, {sweep.n_errors} errors) in "
+          f"{sweep.wall_time_s:.1f} s on {sweep.executor}")
+    print(f"wrote {out / RUNS_CSV}, {out / 'roa.png'} and {out / 'roa.npz'}")
     return 0
 
 

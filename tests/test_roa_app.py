@@ -54,6 +54,10 @@ def test_coarse_grid_writes_npz_png_and_fractions(tmp_path):
     (["--resolution", "abc"], "--resolution"),
     (["--thetas", "45"], "--thetas"),
     (["--takeoff-time", "0"], "--takeoff-time"),
+    (["--workers", "257"], "--workers"),
+    (["--executor", "dask"], "--executor dask: needs --scheduler"),
+    (["--executor", "pool"], "--executor"),
+    (["--scheduler", "tcp://127.0.0.1:8786"], "--scheduler: only with --executor dask"),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, flag):
     out = tmp_path / "never"
@@ -62,3 +66,36 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, flag):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and flag in lines[0]
     assert not out.exists()
+
+
+def test_unreachable_scheduler_is_one_line_exit_2_and_writes_nothing(tmp_path):
+    import socket
+
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    out = tmp_path / "never"
+    proc = run_app("--executor", "dask", "--scheduler", f"tcp://127.0.0.1:{port}", "--out",
+                   str(out), timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--scheduler: cannot reach a dask scheduler" in lines[0]
+    assert not out.exists()
+
+
+def test_an_existing_sweep_needs_resume_and_is_left_alone(tmp_path):
+    out = tmp_path / "roa"
+    out.mkdir()
+    runs = out / "runs.csv"
+    runs.write_text("run_id,i\ni00_j00_k00,0\n")
+    proc = run_app("--resolution", "2", "--out", str(out), "--no-progress", timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"roa.py: error: --resume: {runs} already has 1 rows; pass --resume to continue it or "
+        f"choose another --out"]
+    assert runs.read_text() == "run_id,i\ni00_j00_k00,0\n"
+    assert sorted(p.name for p in out.iterdir()) == ["runs.csv"]
+    # --resume needs the folder it continues.
+    proc = run_app("--resolution", "2", "--resume", timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+        "roa.py: error: --resume: needs --out, the folder of the sweep to continue"]

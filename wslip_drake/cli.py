@@ -24,6 +24,18 @@ class UsageError(ValueError):
     """A bad command-line value; the message is one line naming the flag."""
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a sweep (``wslip_drake.sweep``); its finished rows are kept."""
+
+    def __init__(self, n_done: int, n_total: int, csv_path):
+        self.n_done, self.n_total, self.csv_path = n_done, n_total, csv_path
+        super().__init__(f"interrupted after {n_done} of {n_total} runs; rows kept in "
+                         f"{csv_path}; rerun with --resume")
+
+    def __reduce__(self):
+        return type(self), (self.n_done, self.n_total, self.csv_path)
+
+
 class ArgumentParser(argparse.ArgumentParser):
     """argparse, but a bad flag is one line on stderr and exit status 2."""
 
@@ -72,6 +84,9 @@ def run_app(main: Callable[[], int]) -> None:
         prog = Path(sys.argv[0]).name
         sys.stderr.write(f"{prog}: error: {e}\n")
         raise SystemExit(2) from None
+    except SweepInterrupted as e:
+        sys.stderr.write(f"{Path(sys.argv[0]).name}: {e}\n")
+        raise SystemExit(130) from None
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         raise SystemExit(130) from None
