@@ -10,17 +10,25 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from wslip_drake.config_loader import ConfigError, load_config
-from wslip_drake.phase_switcher import Fault, Phase, PhaseSwitcher, PhaseSwitcherConfig
+from wslip_drake.phase_switcher import (
+    FAULT_ORDER,
+    Fault,
+    Phase,
+    PhaseSwitcher,
+    PhaseSwitcherConfig,
+)
 
 H = 0.002
 
 
-def _run(config, zdot_of_t, load_of_t, t_end, abort_of_t=None):
-    """Step the switcher tick by tick with scripted inputs; return the phase log."""
+def _run_full(config, zdot_of_t, load_of_t, t_end, abort_of_t=None, planner_status_of_t=None,
+              estimate_fault_of_t=None):
+    """Step the switcher tick by tick with scripted inputs; return its logs and
+    final outputs as a dict."""
     switcher = PhaseSwitcher(config)
     context = switcher.CreateDefaultContext()
     sim = Simulator(switcher, context)
-    times, phases = [], []
+    times, phases, safe = [], [], []
     for k in range(int(round(t_end / H)) + 1):
         t = k * H
         x = np.zeros(8)
@@ -29,12 +37,27 @@ def _run(config, zdot_of_t, load_of_t, t_end, abort_of_t=None):
         switcher.get_wheel_load_input_port().FixValue(context, [load_of_t(t)])
         if abort_of_t is not None:
             switcher.get_abort_input_port().FixValue(context, [abort_of_t(t)])
+        if planner_status_of_t is not None:
+            switcher.get_planner_status_input_port().FixValue(context, planner_status_of_t(t))
+        if estimate_fault_of_t is not None:
+            switcher.get_estimate_fault_input_port().FixValue(context, [estimate_fault_of_t(t)])
         sim.AdvanceTo(t + 0.5 * H)  # processes the tick at t with these inputs
         times.append(t)
         phases.append(switcher.get_phase_output_port().Eval(context))
-    events = switcher.get_event_times_output_port().Eval(context)
-    faults = Fault(int(switcher.get_faults_output_port().Eval(context)[0]))
-    return np.array(times), phases, events, faults
+        safe.append(switcher.get_safe_mode_output_port().Eval(context)[0])
+    return dict(
+        times=np.array(times), phases=phases, safe=np.array(safe),
+        events=switcher.get_event_times_output_port().Eval(context).copy(),
+        faults=Fault(int(switcher.get_faults_output_port().Eval(context)[0])),
+        fault_times=dict(zip(FAULT_ORDER,
+                             switcher.get_fault_times_output_port().Eval(context), strict=True)),
+        fallback=switcher.get_fallback_output_port().Eval(context).copy())
+
+
+def _run(config, zdot_of_t, load_of_t, t_end, abort_of_t=None):
+    """Step the switcher tick by tick with scripted inputs; return the phase log."""
+    r = _run_full(config, zdot_of_t, load_of_t, t_end, abort_of_t)
+    return r["times"], r["phases"], r["events"], r["faults"]
 
 
 def _first(times, phases, phase):
@@ -153,3 +176,141 @@ def test_config_errors_name_the_field():
         load_config(PhaseSwitcherConfig, text="touchdown_arm_speed: 0.2")
     with pytest.raises(ConfigError, match="takeoff_early: must be smaller than takeoff_horizon"):
         load_config(PhaseSwitcherConfig, text="takeoff_early: 0.4\ntakeoff_horizon: 0.3")
+
+
+def test_takeoff_lost_and_abort_record_their_times_and_fall_back():
+    lost = _run_full(CONFIG, lambda t: 0.0, lambda t: 120.0, 1.2)
+    t_lost = lost["fault_times"][Fault.TAKEOFF_LOST]
+    assert t_lost == pytest.approx(CONFIG.takeoff_time + CONFIG.takeoff_window, abs=1.5 * H)
+    np.testing.assert_allclose(lost["fallback"], [t_lost, int(Phase.TAKEOFF_STANCE)])
+    assert np.isnan(lost["fault_times"][Fault.ABORTED])
+    aborted = _run_full(CONFIG, lambda t: 0.0, lambda t: 120.0, 0.6,
+                        abort_of_t=lambda t: 1.0 if t >= 0.4 else 0.0)
+    assert aborted["fault_times"][Fault.ABORTED] == pytest.approx(0.4, abs=1.5 * H)
+    assert aborted["fallback"][0] == pytest.approx(0.4, abs=1.5 * H)
+
+
+# ---------------------------------------------------------------------------
+# Runtime faults: planner failures and invalid estimates.
+
+#: A 0.9 s take-off stance (the jump's) from 0.2 s: take-off planned at 1.1 s.
+LONG = PhaseSwitcherConfig(jump_start_time=0.2, takeoff_horizon=0.9, landing_duration=0.8)
+REPLAN = 0.04
+
+
+def _planner_script(t_start, fail_from, fail_until=np.inf, kind=1.0, last_attempt=np.inf):
+    """The stance planner's status as the switcher sees it at t: solves every
+    40 ms from t_start (up to last_attempt), those in [fail_from, fail_until)
+    failing; a solve is seen from the tick after it."""
+    attempts = [t_start + k * REPLAN for k in range(200)
+                if t_start + k * REPLAN <= last_attempt + 1e-9]
+
+    def status(t):
+        failures, t_ok, t_last = 0, np.nan, np.nan
+        for t_a in attempts:
+            if t_a > t - 1e-9:
+                break
+            failed = fail_from <= t_a + 1e-9 and t_a < fail_until - 1e-9
+            failures = failures + 1 if failed else 0
+            t_ok = t_ok if failed else t_a
+            t_last = t_a
+        return [failures, t_ok, t_last, kind if not np.isnan(t_last) else 0.0, 0.0]
+
+    return status
+
+
+def _lift_at(t_lift, v_up=1.5):
+    zdot, t_land = _ballistic(t_lift, v_up)
+    return zdot, (lambda t: 120.0 if (t < t_lift or t >= t_land) else 0.0), t_land
+
+
+def test_planner_failing_longer_than_the_grace_falls_back_to_balance():
+    zdot, load, _ = _lift_at(LONG.takeoff_time)
+    r = _run_full(LONG, zdot, load, 1.5, planner_status_of_t=_planner_script(0.2, 0.5))
+    # Last success at 0.48 s; the failed solve at 0.48 + 0.4 = 0.88 s is seen a tick later.
+    t_fault = 0.48 + LONG.planner_failure_grace + H
+    assert _first(r["times"][r["times"] > 0.3], r["phases"][int(0.3 / H) + 1:],
+                  Phase.BALANCE) == pytest.approx(t_fault, abs=1e-9)
+    assert r["faults"] == Fault.PLANNER_FAILED
+    assert r["fault_times"][Fault.PLANNER_FAILED] == pytest.approx(t_fault, abs=1e-9)
+    np.testing.assert_allclose(r["fallback"], [t_fault, int(Phase.TAKEOFF_STANCE)])
+    assert Phase.FLIGHT not in r["phases"] and r["phases"][-1] == Phase.BALANCE
+    assert np.isnan(r["events"][1])
+    assert not r["safe"].any()
+
+
+def test_planner_failing_from_the_start_falls_back_after_the_grace():
+    zdot, load, _ = _lift_at(LONG.takeoff_time)
+    r = _run_full(LONG, zdot, load, 1.0, planner_status_of_t=_planner_script(0.2, 0.0))
+    t_fault = 0.2 + LONG.planner_failure_grace + H  # failing since the stance began
+    assert r["fault_times"][Fault.PLANNER_FAILED] == pytest.approx(t_fault, abs=1e-9)
+
+
+@pytest.mark.parametrize("case", ["short_run", "other_kind", "no_more_replans"])
+def test_planner_failures_within_the_grace_keep_the_takeoff(case):
+    """7 failed solves (the 1.4 m jump's), a landing plan's failures during
+    take-off, or failures that end with the replanning near take-off: the
+    take-off goes on."""
+    script = {
+        "short_run": _planner_script(0.2, 0.5, fail_until=0.78),
+        "other_kind": _planner_script(0.2, 0.5, kind=2.0),
+        "no_more_replans": _planner_script(0.2, 0.5, last_attempt=0.80),
+    }[case]
+    zdot, load, _ = _lift_at(LONG.takeoff_time)
+    r = _run_full(LONG, zdot, load, LONG.takeoff_time + 0.1, planner_status_of_t=script)
+    assert r["faults"] == Fault.NONE
+    assert r["events"][1] == pytest.approx(LONG.takeoff_time, abs=1.5 * H)
+    assert r["phases"][-1] == Phase.FLIGHT
+
+
+def test_landing_planner_failures_are_recorded_without_a_fallback():
+    zdot, load, t_land = _lift_at(LONG.takeoff_time)
+    # The touchdown tick, from a run without planner: landing solves from there on.
+    t_td = _run_full(LONG, zdot, load, t_land + 0.1)["events"][2]
+    assert t_td == pytest.approx(t_land + 2 * H, abs=1.5 * H)
+    landing = _planner_script(t_td, 0.0, kind=2.0)
+    r = _run_full(LONG, zdot, load, t_td + LONG.landing_duration + 0.1,
+                  planner_status_of_t=lambda t: landing(t) if t > t_td else [0, np.nan,
+                                                                              np.nan, 0, 0])
+    assert r["events"][2] == t_td
+    t_fault = t_td + LONG.planner_failure_grace + H
+    assert r["fault_times"][Fault.PLANNER_FAILED] == pytest.approx(t_fault, abs=1e-9)
+    assert np.isnan(r["fallback"][0])  # landing goes on (last valid plan or standing)
+    t_balance = _first(r["times"][r["times"] > t_td], r["phases"][int(t_td / H) + 1:],
+                       Phase.BALANCE)
+    assert t_balance == pytest.approx(r["events"][2] + LONG.landing_duration, abs=1.5 * H)
+
+
+def test_invalid_estimate_before_the_jump_latches_safe_mode_and_no_jump():
+    r = _run_full(LONG, lambda t: 0.0, lambda t: 120.0, 0.6,
+                  estimate_fault_of_t=lambda t: 1.0 if 0.1 <= t < 0.15 else 0.0)
+    assert all(p == Phase.BALANCE for p in r["phases"])  # the jump (0.2 s) never starts
+    assert r["faults"] == Fault.ESTIMATE_INVALID
+    assert r["fault_times"][Fault.ESTIMATE_INVALID] == pytest.approx(0.1, abs=1e-9)
+    np.testing.assert_allclose(r["fallback"], [0.1, int(Phase.BALANCE)])
+    safe = r["safe"]
+    assert not safe[r["times"] < 0.1 - 1e-9].any() and safe[r["times"] >= 0.1 - 1e-9].all()
+
+
+def test_invalid_estimate_in_takeoff_stance_returns_to_balance_at_once():
+    zdot, load, _ = _lift_at(LONG.takeoff_time)
+    r = _run_full(LONG, zdot, load, 1.3,
+                  estimate_fault_of_t=lambda t: 1.0 if 0.5 <= t < 0.52 else 0.0)
+    assert _first(r["times"][r["times"] > 0.3], r["phases"][int(0.3 / H) + 1:],
+                  Phase.BALANCE) == pytest.approx(0.5, abs=1e-9)
+    np.testing.assert_allclose(r["fallback"], [0.5, int(Phase.TAKEOFF_STANCE)])
+    assert Phase.FLIGHT not in r["phases"] and r["safe"][-1] == 1.0
+
+
+def test_invalid_estimate_in_flight_balances_from_the_touchdown():
+    zdot, load, t_land = _lift_at(LONG.takeoff_time)
+    t_fault = 1.2  # 0.1 s into the flight (a tick of the 2 ms grid)
+    r = _run_full(LONG, zdot, load, t_land + 0.3,
+                  estimate_fault_of_t=lambda t: 1.0 if t_fault <= t < t_fault + 0.02 else 0.0)
+    assert r["fault_times"][Fault.ESTIMATE_INVALID] == pytest.approx(t_fault, abs=1e-9)
+    assert Phase.LANDING_STANCE not in r["phases"]  # no landing plan in safe mode
+    t_td = r["events"][2]
+    assert t_td == pytest.approx(t_land + 2 * H, abs=1.5 * H)
+    assert _first(r["times"][r["times"] > t_fault], r["phases"][int(t_fault / H) + 1:],
+                  Phase.BALANCE) == pytest.approx(t_td, abs=1e-9)
+    np.testing.assert_allclose(r["fallback"], [t_td, int(Phase.FLIGHT)])

@@ -377,14 +377,17 @@ def test_outputs_with_fixed_inputs_respect_bounds_and_report_failures(plant):
         # Stance: the stance wheel torques pass through.
         np.testing.assert_array_equal(tsc.get_wheel_torque_output_port().Eval(ctx), [1.5, -2.5])
         assert tsc.get_flight_mode_output_port().Eval(ctx)[0] == 0.0
-    # A non-finite measurement: the failure is counted, the torques stay finite.
+    # A non-finite measurement is replaced by the last finite one (none yet:
+    # the standing leg length), so the QP solves and the torques stay finite.
     ctx = _fixed_context(plant, tsc, x, L_offset=math.nan)
     sim = Simulator(tsc, ctx)
     sim.AdvanceTo(0.005)  # the initialization event plus the ticks at 0, 2, 4 ms
-    status = tsc.get_qp_status_output_port().Eval(ctx)
-    assert status[0] == QP_NOT_FINITE and status[1] == 4.0
+    np.testing.assert_array_equal(tsc.get_qp_status_output_port().Eval(ctx), [1.0, 0.0])
     tau = tsc.get_joint_torque_output_port().Eval(ctx)
-    assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 60.0)
+    assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 60.0 + 1e-9)
+    # Non-finite QP data (CalcQp takes the inputs as they are) is still flagged.
+    _, flag, ok = tsc.SolveQp(tsc.CalcQp(ctx))
+    assert flag == QP_NOT_FINITE and not ok
 
 
 def test_flight_mode_with_fixed_inputs(plant):

@@ -11,17 +11,27 @@ No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed``
 reads the field types from the dataclass annotations.
 """
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from wslip_drake.config_loader import ConfigError, bounded, load_config
 from wslip_drake.control.observers import SuperTwistingGains
 from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
+from wslip_drake.perturbations import PerturbationConfig
 from wslip_drake.phase_switcher import PhaseSwitcherConfig
+from wslip_drake.robot_wslip import robot_wslip_params, wheel_speed_limit
+from wslip_drake.safety import FaultConfig
 from wslip_drake.station import StationConfig
 from wslip_drake.wslip.flight_planner import FlightPlannerConfig
 from wslip_drake.wslip.stance_planner import StancePlannerConfig
-from wslip_drake.wslip.targets import TakeoffRule
+from wslip_drake.wslip.targets import (
+    InfeasibleTargetError,
+    TakeoffRule,
+    max_apex_height,
+    takeoff_state,
+)
 
 __all__ = ["ConfigError", "ControllerConfig", "JumpConfig", "ViewRobotConfig",
            "load_app_config"]
@@ -87,10 +97,14 @@ def _jump_controllers() -> ControllerConfig:
 class JumpConfig:
     """``apps/jump.py``: drive up to speed, jump, land, balance."""
 
-    # Desired whole-body CoM apex above the take-off ground [m].
-    apex: float = bounded(1.0, 0.0, 3.0, lo_open=True)
-    # Forward speed at take-off (the CoM's horizontal speed) and after landing [m/s].
-    speed: float = bounded(0.5, -2.0, 2.0)
+    # Desired whole-body CoM apex above the take-off ground [m]. Its allowed
+    # range follows from the robot's limits (check_request names it).
+    apex: float = 1.0
+    # Forward speed at take-off (the CoM's horizontal speed) and after landing
+    # [m/s]. The range is the one the jump was tested over (the paper's
+    # fastest jump is 1.5 m/s); check_request also checks it against what the
+    # wheels can do (their speed limit and the approach ramp's torque).
+    speed: float = bounded(0.5, -1.5, 1.5)
     # Duration of the speed ramp from rest to ``speed`` before the jump [s].
     approach_time: float = bounded(1.0, 0.1, 20.0)
     # Simulated time after the estimated touchdown [s]; success is judged 2 s after it.
@@ -138,6 +152,13 @@ class JumpConfig:
     # stop kicks the torso.
     flight_planner: FlightPlannerConfig = field(
         default_factory=lambda: FlightPlannerConfig(L_max=0.84))
+    # Perturbations of the simulated plant, sensing and actuation only (the
+    # controllers keep the nominal model); the defaults perturb nothing.
+    perturbations: PerturbationConfig = field(default_factory=PerturbationConfig)
+    # Runtime faults: the ranges of plausible estimates (beyond them the
+    # controllers go to the safe balance mode) and, for tests, injected
+    # stance-planner failures (off by default).
+    faults: FaultConfig = field(default_factory=FaultConfig)
     # The phase switcher; its jump_start_time and takeoff_horizon set the jump's timing.
     switcher: PhaseSwitcherConfig = field(
         default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))
@@ -170,6 +191,74 @@ class JumpConfig:
             raise ConfigError(
                 f"{prefix}approach_time: must end at least 0.2 s before switcher.jump_start_time "
                 f"({self.switcher.jump_start_time:g} s); got {self.approach_time:g}")
+        self.perturbations.check_station(self.station, f"{prefix}perturbations")
+        self.check_request(prefix=prefix)
+
+    def check_request(self, *, prefix: str = "", apex_name: str | None = None,
+                      speed_name: str | None = None, slope_name: str | None = None) -> None:
+        """Raise ConfigError (one line, naming the field or flag and its allowed
+        range) if the jump asked for is beyond the robot: an apex the leg
+        force cannot reach, a speed the wheels cannot reach or hold, or a
+        slope the friction cannot hold. The names default to ``prefix`` +
+        the field's name; an app passes its flags' names."""
+        apex_name = apex_name or f"{prefix}apex"
+        speed_name = speed_name or f"{prefix}speed"
+        slope_name = slope_name or f"{prefix}station.terrain.slope_deg"
+        params = robot_wslip_params(min_leg_length=self.min_leg_length,
+                                    force_margin=self.leg_force_margin,
+                                    torque_margin=self.wheel_torque_margin)
+        lo, hi = field_range(JumpConfig, "speed")
+        # The wheels' speed limit (URDF <limit velocity>) at the commanded speed.
+        omega_max = wheel_speed_limit()
+        top = omega_max * params.wheel_radius
+        if abs(self.speed) > top:
+            raise ConfigError(f"{speed_name}: {self.speed:g} m/s is beyond the wheels' "
+                              f"{omega_max:g} rad/s x {params.wheel_radius:g} m = "
+                              f"{top:g} m/s; allowed range [{lo:g}, {hi:g}]")
+        if not lo <= self.speed <= hi:
+            raise ConfigError(f"{speed_name}: {self.speed:g} is outside the allowed range "
+                              f"[{lo:g}, {hi:g}]")
+        # The approach ramp (half a cosine, peak acceleration pi/2 v / T) needs
+        # a wheel torque M a r; the TV-LQR keeps wheel_torque_margin for feedback.
+        budget = params.wheel_torque_max
+        need = params.M * 0.5 * math.pi * abs(self.speed) / self.approach_time * params.wheel_radius
+        if need > budget:
+            v_max = budget * self.approach_time / (params.M * 0.5 * math.pi * params.wheel_radius)
+            raise ConfigError(
+                f"{speed_name}: {self.speed:g} m/s within approach_time {self.approach_time:g} s "
+                f"needs {need:.1f} N m of wheel torque, beyond the wheels' {budget:.1f} N m "
+                f"(10 N m each, less wheel_torque_margin); allowed |speed| <= {v_max:.2f} m/s "
+                f"for this approach_time")
+        rule = dataclasses.replace(self.takeoff, min_leg_length=self.min_leg_length)
+        try:
+            takeoff_state(params, self.template_apex(), self.speed, rule)
+        except InfeasibleTargetError as e:
+            top_apex = self.robot_apex(max_apex_height(params, rule))
+            low = self.robot_apex(params.wheel_radius + params.m_b / params.M * params.L0)
+            why = {"apex_below_takeoff": "not above the take-off CoM height",
+                   "leg_force": "leg force limit"}.get(e.limit, f"{e.limit} limit")
+            raise ConfigError(f"{apex_name}: {self.apex:g} m cannot be reached ({why}); "
+                              f"allowed range ({low:.2f}, {top_apex:.3f}] m (the leg-force "
+                              f"energy bound; above the take-off planner's reach a jump is "
+                              f"capped there, with a note)") from None
+        terrain = self.station.terrain
+        if terrain.kind == "slope":
+            # Standing (and braking) on a slope needs tan(slope) <= mu; the
+            # wheel torque then holds the robot against rolling.
+            mu = self.perturbations.wheel_friction
+            if math.tan(math.radians(abs(terrain.slope_deg))) > mu:
+                limit = math.degrees(math.atan(mu))
+                raise ConfigError(
+                    f"{slope_name}: a {terrain.slope_deg:g} deg slope needs a friction "
+                    f"coefficient of at least {math.tan(math.radians(abs(terrain.slope_deg))):.3f}"
+                    f", the wheels have {mu:g} (perturbations.wheel_friction); allowed "
+                    f"|slope| <= {limit:.1f} deg")
+
+
+def field_range(schema, name: str) -> tuple:
+    """The (lo, hi) of a ``bounded`` field of ``schema``."""
+    (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
+    return f.metadata["lo"], f.metadata["hi"]
 
 
 def load_app_config(schema, args=None, *, defaults=None):

@@ -15,6 +15,7 @@ Visualization is attached only when a ``meshcat`` is passed.
 """
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ from pydrake.systems.primitives import (
 from pydrake.trajectories import PiecewisePolynomial
 
 from wslip_drake.config import ControllerConfig, JumpConfig, ViewRobotConfig
+from wslip_drake.config_loader import validate as validate_config
 from wslip_drake.control.observers import SuperTwistingObserver
 from wslip_drake.control.references import (
     ReferenceSource,
@@ -37,9 +39,16 @@ from wslip_drake.control.references import (
 from wslip_drake.control.task_space import ActuationMux, TaskSpaceController
 from wslip_drake.control.tvlqr import TvlqrWheelController
 from wslip_drake.jump import LOG_PERIOD, LOGGED, ContactMonitor, PlanRecord, ReferenceSampler
+from wslip_drake.perturbations import (
+    SensedState,
+    add_actuation_delay,
+    add_sensors,
+    add_torso_push,
+)
 from wslip_drake.phase_switcher import PhaseSwitcher, ReferenceSelector, StanceTargetSelector
 from wslip_drake.projection import StateProjection, WheelLoadEstimator
 from wslip_drake.robot_wslip import robot_wslip_params
+from wslip_drake.safety import SafetyMonitor
 from wslip_drake.station import (
     StationConfig,
     make_nezha_station,
@@ -83,11 +92,14 @@ class StanceControllers:
     mux: ActuationMux
 
 
-def add_station(builder, station_config: StationConfig, *, meshcat=None):
+def add_station(builder, station_config: StationConfig, *, meshcat=None,
+                wheel_friction: float | None = None):
     """Add the station ("station") and its state projection ("projection"),
-    connected; returns (station, its plant, projection)."""
+    connected; returns (station, its plant, projection). ``wheel_friction``:
+    the wheel-terrain coefficient (``make_nezha_station``; None: the URDF's)."""
     station = builder.AddNamedSystem(
-        "station", make_nezha_station(station_config, meshcat=meshcat))
+        "station", make_nezha_station(station_config, meshcat=meshcat,
+                                      wheel_friction=wheel_friction))
     plant = station.GetSubsystemByName("plant")
     projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
     builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
@@ -95,8 +107,15 @@ def add_station(builder, station_config: StationConfig, *, meshcat=None):
 
 
 def add_stance_controllers(builder, station, projection, reference_port,
-                           config: ControllerConfig) -> StanceControllers:
+                           config: ControllerConfig, *,
+                           actuation_input=None) -> StanceControllers:
     """Add and wire the tracking controllers of Sec. V (see the module docstring).
+
+    ``projection`` is the state projection system, or a
+    ``perturbations.SensedState`` of the (sensed) ``wslip_state`` and
+    ``twip_state`` ports the controllers read. The mux drives
+    ``actuation_input`` (default: the station's ``actuation``; e.g. an
+    actuation delay's input).
 
     Data path: projection.twip_state -> tvlqr -> (stance) task_space.wheel_torque;
     task_space.joint_torque, task_space.wheel_torque -> mux -> station.actuation.
@@ -106,18 +125,23 @@ def add_stance_controllers(builder, station, projection, reference_port,
     state, so these loops are not algebraic.
     """
     plant = station.GetSubsystemByName("plant")
+    sensed = projection if isinstance(projection, SensedState) else SensedState(
+        wslip_state=projection.GetOutputPort("wslip_state"),
+        twip_state=projection.GetOutputPort("twip_state"))
+    if actuation_input is None:
+        actuation_input = station.GetInputPort("actuation")
     tvlqr = builder.AddNamedSystem("tvlqr", TvlqrWheelController(plant, config.tvlqr))
     task = builder.AddNamedSystem("task_space", TaskSpaceController(plant, config.task_space))
     mux = builder.AddNamedSystem("actuation_mux", ActuationMux())
-    builder.Connect(projection.GetOutputPort("twip_state"), tvlqr.GetInputPort("twip_state"))
+    builder.Connect(sensed.twip_state, tvlqr.GetInputPort("twip_state"))
     builder.Connect(reference_port, tvlqr.GetInputPort("reference"))
     builder.Connect(reference_port, task.GetInputPort("reference"))
     builder.Connect(station.GetOutputPort("state"), task.GetInputPort("plant_state"))
-    builder.Connect(projection.GetOutputPort("wslip_state"), task.GetInputPort("wslip_state"))
+    builder.Connect(sensed.wslip_state, task.GetInputPort("wslip_state"))
     builder.Connect(tvlqr.GetOutputPort("wheel_torque"), task.GetInputPort("stance_wheel_torque"))
     builder.Connect(task.GetOutputPort("joint_torque"), mux.GetInputPort("joint_torque"))
     builder.Connect(task.GetOutputPort("wheel_torque"), mux.GetInputPort("wheel_torque"))
-    builder.Connect(mux.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+    builder.Connect(mux.GetOutputPort("actuation"), actuation_input)
     twip_obs = upper_obs = None
     if config.use_observers:
         twip_obs = builder.AddNamedSystem(
@@ -301,6 +325,22 @@ class JumpDiagram:
     # Simulated time the jump needs: approach, take-off, a generous flight bound,
     # landing and the balance check [s].
     duration: float
+    # The robot CoM apex the take-off target aims at [m] (through the apex
+    # correction): the request, or less if the request is beyond the stance
+    # planner's reach from the jump start.
+    planned_apex: float = math.nan
+    # None, or the limit that capped the request ("leg_force", "wheel_torque",
+    # "normal_force" or "planner"): see planned_apex.
+    capped_by: str | None = None
+
+    def cap_note(self, requested_apex: float) -> str | None:
+        """One line saying that, and why, the jump aims lower than asked (or None)."""
+        if self.capped_by is None:
+            return None
+        limit = self.capped_by.replace("_", " ")
+        return (f"note: a {requested_apex:g} m apex is beyond what the take-off planner "
+                f"reaches from the jump start ({limit} limit); aiming at "
+                f"{self.planned_apex:.3f} m")
 
 
 def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) -> JumpDiagram:
@@ -309,6 +349,22 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
 
     With ``log``, adds the loggers ``simulate_jump`` reads (``<port>_log``).
 
+    ``config.perturbations`` (``perturbations.py``) changes the simulation
+    only: the wheels' friction (station geometry), a "sensors" system between
+    the projection and every consumer of the projected state (the loggers
+    keep the projection's ground truth), an "actuation_delay" between the
+    actuation mux and the station, and a "torso_push" on the station's
+    ``applied_spatial_force`` (then not exported). The torso's mass and CoM
+    are set on the simulation context (``apply_plant_perturbations``, done by
+    ``simulate_jump``). Without perturbations the graph is unchanged.
+
+    Runtime faults (``config.faults``, ``safety.py``): a "safety_monitor"
+    checks the sensed states and the observers' estimates; the switcher reads
+    it and the stance planner's ``status``, and its ``fallback`` and
+    ``safe_mode`` go to the reference selector, the controllers and the
+    observers' ``reset``; ``fault_times``, ``fallback`` and ``safe_mode`` are
+    exported.
+
     Raises ``targets.InfeasibleTargetError`` (naming the limit and the largest
     feasible apex) before anything is built if the requested jump cannot be
     planned within the robot's limits. A request within that (necessary)
@@ -316,6 +372,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     start is capped at the planner's reach: the take-off target (and the
     jump) is then lower than asked.
     """
+    validate_config(config)  # ranges and check_request: one-line ConfigErrors
     c = config
     min_L = c.min_leg_length
     params = robot_wslip_params(min_leg_length=min_L, force_margin=c.leg_force_margin,
@@ -328,7 +385,9 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
                              horizon=switcher_config.takeoff_horizon,
                              initial_com_speed=c.speed)
     builder = DiagramBuilder()
-    station, plant, projection = add_station(builder, c.station, meshcat=meshcat)
+    perturbations = c.perturbations
+    station, plant, projection = add_station(builder, c.station, meshcat=meshcat,
+                                             wheel_friction=perturbations.wheel_friction)
     L_stand = standing_leg_length(plant, projection)
     landing_target(params, c.speed, 0.0, L_stand)  # raises if it cannot stand there
 
@@ -344,13 +403,19 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     start_state = np.array([0.0, params.wheel_radius, L_stand, 0.0, c.speed, 0.0, 0.0, 0.0])
     t_jump = switcher_config.jump_start_time
 
-    def reachable(template_apex: float) -> bool:
+    def attempt(template_apex: float):
         target = takeoff_target(params, template_apex, c.speed, switcher_config.takeoff_time,
                                 rule, horizon=switcher_config.takeoff_horizon,
                                 initial_com_speed=c.speed)
-        return planner.plan(t_jump, start_state, target).diagnostics.success
+        return planner.plan(t_jump, start_state, target).diagnostics
 
-    if not reachable(c.template_apex()):
+    def reachable(template_apex: float) -> bool:
+        return attempt(template_apex).success
+
+    planned_template_apex, capped_by = c.template_apex(), None
+    first = attempt(c.template_apex())
+    if not first.success:
+        capped_by = first.binding_limit or "planner"
         # Bisection to 1 mm between 1 cm above the take-off CoM height and the
         # request; then 5 mm below the reach, for the approach's small tilt and
         # speed errors at the jump start.
@@ -362,6 +427,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
         takeoff = takeoff_target(params, low - 5e-3, c.speed, switcher_config.takeoff_time,
                                  rule, horizon=switcher_config.takeoff_horizon,
                                  initial_com_speed=c.speed)
+        planned_template_apex = low - 5e-3
 
     def landing(t_touchdown: float) -> StanceTarget:
         return landing_target(params, c.speed, t_touchdown + stance_config.landing_horizon,
@@ -374,7 +440,12 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     load = builder.AddNamedSystem("wheel_load_estimator", WheelLoadEstimator(plant))
     targets = builder.AddNamedSystem("stance_target_selector",
                                      StanceTargetSelector(takeoff, landing))
-    stance = builder.AddNamedSystem("stance_planner", StancePlannerSystem(params, stance_config))
+    window = c.faults.planner_failure_window  # (injected failures, for tests)
+    # The robot never follows a failed plan: before the first success the
+    # planner publishes an empty placeholder, which the selector ignores.
+    stance = builder.AddNamedSystem("stance_planner", StancePlannerSystem(
+        params, stance_config, fail_from=window[0] if window else None,
+        fail_until=window[1] if window else math.inf, publish_failed_attempts=False))
     flight = builder.AddNamedSystem(
         "flight_planner",
         FlightPlannerSystem(params, c.flight_planner,
@@ -386,23 +457,47 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
         leg_length=np.full(12, L_stand), forward_speed=c.speed * np.append(ramp, 1.0),
         version=0)
     after = constant_reference(leg_length=L_stand, forward_speed=c.speed, version=1)
-    selector = builder.AddNamedSystem("reference_selector", ReferenceSelector(approach, after))
+    selector = builder.AddNamedSystem("reference_selector", ReferenceSelector(
+        approach, after, standing_leg_length=L_stand,
+        fallback_duration=switcher_config.fallback_duration))
 
+    # Ground truth (loggers) and what the planners, switcher and controllers
+    # sense (the same ports without sensor perturbations).
     state = projection.GetOutputPort("wslip_state")
-    builder.Connect(state, switcher.GetInputPort("wslip_state"))
+    sensed = add_sensors(builder, projection, perturbations)
+    builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
     builder.Connect(station.GetOutputPort("state"), load.GetInputPort("plant_state"))
     builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))
     for port in ("phase", "event_times"):
         builder.Connect(switcher.GetOutputPort(port), targets.GetInputPort(port))
         builder.Connect(switcher.GetOutputPort(port), selector.GetInputPort(port))
     builder.Connect(targets.GetOutputPort("stance_target"), stance.GetInputPort("stance_target"))
-    builder.Connect(state, stance.GetInputPort("wslip_state"))
+    builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
     builder.Connect(switcher.GetOutputPort("takeoff_state"), flight.GetInputPort("takeoff_state"))
     builder.Connect(stance.GetOutputPort("stance_plan"), selector.GetInputPort("stance_plan"))
     builder.Connect(flight.GetOutputPort("flight_plan"), selector.GetInputPort("flight_plan"))
-    controllers = add_stance_controllers(builder, station, projection,
-                                         selector.GetOutputPort("reference"), c.controllers)
+    # Runtime faults: the planner's status and the estimate check feed the
+    # switcher; its fallback shapes the reference, its safe mode the controllers.
+    builder.Connect(stance.GetOutputPort("status"), switcher.GetInputPort("planner_status"))
+    builder.Connect(switcher.GetOutputPort("fallback"), selector.GetInputPort("fallback"))
+    safety = builder.AddNamedSystem("safety_monitor", SafetyMonitor(c.faults))
+    builder.Connect(sensed.wslip_state, safety.GetInputPort("wslip_state"))
+    builder.Connect(sensed.twip_state, safety.GetInputPort("twip_state"))
+    builder.Connect(safety.GetOutputPort("estimate_fault"),
+                    switcher.GetInputPort("estimate_fault"))
+    controllers = add_stance_controllers(
+        builder, station, sensed, selector.GetOutputPort("reference"), c.controllers,
+        actuation_input=add_actuation_delay(builder, station, perturbations,
+                                            c.station.time_step))
     builder.Connect(controllers.mux.GetOutputPort("actuation"), load.GetInputPort("actuation"))
+    safe_mode = switcher.GetOutputPort("safe_mode")
+    for ctrl in (controllers.tvlqr, controllers.task_space):
+        builder.Connect(safe_mode, ctrl.GetInputPort("safe_mode"))
+    for name, obs in (("wheel_disturbance", controllers.twip_observer),
+                      ("upper_body_disturbance", controllers.upper_body_observer)):
+        if obs is not None:
+            builder.Connect(safe_mode, obs.GetInputPort("reset"))
+            builder.Connect(obs.GetOutputPort("disturbance"), safety.GetInputPort(name))
 
     for name, port in (("state", station.GetOutputPort("state")),
                        ("wslip_state", state),
@@ -413,12 +508,15 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
                        ("phase", switcher.GetOutputPort("phase_index")),
                        ("wheel_load", load.GetOutputPort("wheel_load"))):
         builder.ExportOutput(port, name)
-    for name in ("event_times", "faults", "takeoff_state"):
+    for name in ("event_times", "faults", "takeoff_state", "fault_times", "fallback",
+                 "safe_mode"):
         builder.ExportOutput(switcher.GetOutputPort(name), name)
     builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
     builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
     builder.ExportOutput(flight.GetOutputPort("flight_plan"), "flight_plan")
-    builder.ExportInput(station.GetInputPort("applied_spatial_force"), "applied_spatial_force")
+    if add_torso_push(builder, station, perturbations) is None:
+        builder.ExportInput(station.GetInputPort("applied_spatial_force"),
+                            "applied_spatial_force")
     if log:
         sampler = builder.AddNamedSystem("reference_sampler", ReferenceSampler())
         builder.Connect(selector.GetOutputPort("reference"), sampler.get_input_port())
@@ -446,4 +544,5 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     duration = (switcher_config.takeoff_time + switcher_config.takeoff_window + 1.5
                 + stance_config.landing_horizon + c.balance_after)
     return JumpDiagram(diagram=diagram, params=params, takeoff_target=takeoff,
-                       standing_leg_length=L_stand, duration=duration)
+                       standing_leg_length=L_stand, duration=duration,
+                       planned_apex=c.robot_apex(planned_template_apex), capped_by=capped_by)

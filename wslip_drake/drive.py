@@ -16,7 +16,8 @@
   ======================  =============================================
 
   T is ``duration``; each ramp lasts ``ramp_time`` (shortened to fit).
-- :class:`TorsoPush`: a horizontal force along the robot's heading at the
+- :class:`~wslip_drake.perturbations.TorsoPush` (imported from
+  ``perturbations``): a horizontal force along the robot's heading at the
   torso's CoM during [push_time, push_time + push_duration), fed to the
   station's ``applied_spatial_force`` input.
 - :class:`WheelTorqueBias`: a constant torque added to each wheel motor's
@@ -68,9 +69,9 @@ from wslip_drake.control.references import (
     reference_from_samples,
 )
 from wslip_drake.diagrams import add_stance_controllers, add_station, standing_leg_length
+from wslip_drake.perturbations import TorsoPush, perturb_torso
 from wslip_drake.projection import StateProjection
 from wslip_drake.station import (
-    BASE_BODY,
     WHEEL_JOINT_NAMES,
     StationConfig,
     make_nezha_station,
@@ -171,65 +172,7 @@ def nominal_leg_length(station_config: StationConfig | None = None) -> float:
 
 
 # ---------------------------------------------------------------------------
-# The push.
-
-
-class TorsoPush(LeafSystem):
-    """A horizontal push on the torso, along the robot's heading.
-
-    .. pydrake_system::
-
-        name: TorsoPush
-        input_ports:
-        - plant_state
-        output_ports:
-        - spatial_forces
-        - force
-
-    ``plant_state`` is the station's ``state`` (read only during the push,
-    for the heading). ``spatial_forces`` is a list of
-    ``ExternallyAppliedSpatialForce`` for the plant's
-    ``applied_spatial_force`` input: empty outside [start, start + duration),
-    else ``newtons`` along the torso's heading (its x axis projected on the
-    ground) applied at the torso's CoM. ``force`` (1) is the applied force [N].
-    Both are functions of time (and the state), without state of their own.
-    """
-
-    def __init__(self, plant, *, newtons: float, start: float, duration: float):
-        super().__init__()
-        self._newtons, self._start, self._end = float(newtons), float(start), start + duration
-        instance = nezha_instance(plant)
-        torso = plant.GetBodyByName(BASE_BODY, instance)
-        self._body_index = torso.index()
-        self._p_BoBcm = torso.default_com()
-        self._q_torso = torso.floating_positions_start()
-        self._plant_state = self.DeclareVectorInputPort(
-            "plant_state", plant.num_multibody_states(instance))
-        self.DeclareAbstractOutputPort(
-            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
-            self._calc_forces, prerequisites_of_calc={
-                self.time_ticket(), self.input_port_ticket(self._plant_state.get_index())})
-        self.DeclareVectorOutputPort("force", 1, self._calc_force,
-                                     prerequisites_of_calc={self.time_ticket()})
-
-    def _active(self, t: float) -> bool:
-        return self._newtons != 0.0 and self._start <= t < self._end
-
-    def _calc_force(self, context, output):
-        output.SetAtIndex(0, self._newtons if self._active(context.get_time()) else 0.0)
-
-    def _calc_forces(self, context, output):
-        if not self._active(context.get_time()):
-            output.set_value([])
-            return
-        w, x, y, z = self._plant_state.Eval(context)[self._q_torso:self._q_torso + 4]
-        psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        push = ExternallyAppliedSpatialForce()
-        push.body_index = self._body_index
-        push.p_BoBq_B = self._p_BoBcm
-        push.F_Bq_W = SpatialForce(
-            np.zeros(3), self._newtons * np.array([math.cos(psi), math.sin(psi), 0.0]))
-        output.set_value([push])
+# Disturbances (the push, :class:`TorsoPush`, lives in ``perturbations.py``).
 
 
 class WheelTorqueBias(LeafSystem):
@@ -388,16 +331,6 @@ def make_drive_diagram(config: DriveConfig, reference: TrackingReference, *, mes
     diagram = builder.Build()
     diagram.set_name("drive")
     return diagram, loggers
-
-
-def perturb_torso(plant, plant_context, *, mass_scale: float = 1.0, com_shift=None) -> None:
-    """Scale the simulated torso's mass and shift its CoM (torso frame) [m]."""
-    torso = plant.GetBodyByName(BASE_BODY, nezha_instance(plant))
-    if mass_scale != 1.0:
-        torso.SetMass(plant_context, torso.default_mass() * mass_scale)
-    if com_shift is not None:
-        torso.SetCenterOfMassInBodyFrame(
-            plant_context, torso.default_com() + np.asarray(com_shift, dtype=float))
 
 
 def simulate_drive(

@@ -22,8 +22,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.control.references import TrackingReference, constant_reference
-from wslip_drake.phase_switcher import Fault, Phase
+from wslip_drake.perturbations import apply_plant_perturbations
+from wslip_drake.phase_switcher import FAULT_ORDER, Fault, Phase
 from wslip_drake.robot_wslip import robot_wslip_params
+from wslip_drake.safety import EstimateFault
 from wslip_drake.station import WHEEL_BODIES, WHEEL_RADIUS, nezha_instance, terrain_height
 from wslip_drake.wslip.plans import StancePlan
 from wslip_drake.wslip.targets import takeoff_state
@@ -124,6 +126,18 @@ class JumpLog:
     event_times: np.ndarray
     # Fault bits (Fault).
     faults: int
+    # The robot apex the take-off target aimed at [m], and the limit that
+    # capped it below the request (None: not capped).
+    planned_apex: float = math.nan
+    apex_capped_by: str | None = None
+    # First time of each fault of phase_switcher.FAULT_ORDER [s] (NaN: never).
+    fault_times: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    # The switcher's fallback to BALANCE: (time [s], index of the Phase left), NaN: none.
+    fallback: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    # Whether the safe balance mode was latched, and the SafetyMonitor bits
+    # (safety.EstimateFault) that latched it.
+    safe_mode: bool = False
+    estimate_fault: int = 0
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -134,17 +148,23 @@ class JumpLog:
 
 
 def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.0,
-                  max_time: float | None = None) -> JumpLog:
+                  max_time: float | None = None, jump=None) -> JumpLog:
     """Build and run the jump; stop ``balance_after`` after touchdown, at a fall,
-    or at ``max_time`` (default: the diagram's planned duration)."""
+    or at ``max_time`` (default: the diagram's planned duration).
+
+    ``jump``: a ``make_jump_diagram(config, meshcat=meshcat, log=True)`` built
+    by the caller (e.g. to report ``jump.cap_note`` before anything moves)."""
     from wslip_drake.diagrams import make_jump_diagram  # (diagrams imports this module)
     from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
 
-    jump = make_jump_diagram(config, meshcat=meshcat, log=True)
+    if jump is None:
+        jump = make_jump_diagram(config, meshcat=meshcat, log=True)
     diagram = jump.diagram
     simulator = Simulator(diagram)
     simulator.set_target_realtime_rate(realtime_rate)
-    context = simulator.get_context()
+    context = simulator.get_mutable_context()
+    # The simulated torso only: the controllers' own plant contexts stay nominal.
+    apply_plant_perturbations(diagram, context, config.perturbations)
     visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
     if visualizer is not None:
         visualizer.StartRecording(set_transforms_while_recording=True)
@@ -181,7 +201,19 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),
         velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)),
         wall_time=wall, sim_time=float(context.get_time()),
+        planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
+        **_fault_record(diagram, context),
     )
+
+
+def _fault_record(diagram, context) -> dict:
+    """The JumpLog fields of the switcher's fault record at the end of a run."""
+    switcher = diagram.GetSubsystemByName("phase_switcher")
+    return dict(
+        fault_times=diagram.GetOutputPort("fault_times").Eval(context).copy(),
+        fallback=diagram.GetOutputPort("fallback").Eval(context).copy(),
+        safe_mode=bool(diagram.GetOutputPort("safe_mode").Eval(context)[0]),
+        estimate_fault=switcher.estimate_fault_code(switcher.GetMyContextFromRoot(context)))
 
 
 #: Diagram ports logged by simulate_jump (loggers named ``<port>_log``).
@@ -239,7 +271,9 @@ def summarize_jump(log: JumpLog, config: JumpConfig, actuator_names) -> dict:
     for k in range(len(t)):
         if k == 0 or log.phase[k] != log.phase[k - 1]:
             phases.append(dict(name=Phase(int(log.phase[k])).name, start_s=float(t[k])))
-    reasons = []
+    # A failed run names its faults first (a jump may succeed despite one).
+    reasons = [] if success else [f"fault {f['what']} at {f['time_s']:.3f} s"
+                                  for f in fault_list(log) if f["time_s"] is not None]
     if not airborne:
         reasons.append(f"no flight with both wheels >= {100 * CLEARANCE:.0f} cm up for "
                        f">= {1e3 * MIN_AIRTIME:.0f} ms")
@@ -254,6 +288,8 @@ def summarize_jump(log: JumpLog, config: JumpConfig, actuator_names) -> dict:
         failure_reasons=reasons,
         desired_apex_m=config.apex,
         achieved_com_apex_m=apex,
+        planned_apex_m=log.planned_apex,
+        apex_capped_by=log.apex_capped_by,
         apex_error_m=apex - config.apex if not math.isnan(apex) else math.nan,
         speed_m_s=config.speed,
         jump_start_time_s=t_jump,
@@ -269,11 +305,48 @@ def summarize_jump(log: JumpLog, config: JumpConfig, actuator_names) -> dict:
             max=float(np.max(solve_ms)) if solve_ms.size else math.nan,
             count=int(solve_ms.size)),
         phases=phases,
-        faults=[f.name for f in Fault if f and log.faults & f],
+        faults=fault_list(log),
+        fallback=fallback_summary(log),
         sim_time_s=log.sim_time,
         wall_time_s=log.wall_time,
         realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
     )
+
+
+def fault_list(log: JumpLog) -> list[dict]:
+    """summary.json ``faults``: {"what": Fault name, "time_s": first time} per
+    fault that happened, in time order (ESTIMATE_INVALID adds "detail", the
+    SafetyMonitor's reasons)."""
+    faults = []
+    for fault, t in zip(FAULT_ORDER, log.fault_times, strict=True):
+        if not log.faults & fault:
+            continue
+        entry = dict(what=fault.name, time_s=None if math.isnan(t) else float(t))
+        if fault == Fault.ESTIMATE_INVALID and log.estimate_fault:
+            entry["detail"] = [f.name for f in EstimateFault
+                               if f and log.estimate_fault & f]
+        faults.append(entry)
+    return sorted(faults, key=lambda f: math.inf if f["time_s"] is None else f["time_s"])
+
+
+def fallback_summary(log: JumpLog) -> dict | None:
+    """summary.json ``fallback``: what the controllers did about the faults
+    (None without faults)."""
+    t, left = (float(v) for v in log.fallback)
+    if math.isnan(t):
+        if not log.faults and not log.safe_mode:
+            return None
+        if log.safe_mode:  # latched in flight; the run ended before touchdown
+            return dict(time_s=None, from_phase="FLIGHT", safe_mode=True,
+                        action="safe balance mode; BALANCE from the touchdown")
+        # A landing planner that failed keeps its last valid plan (or balances
+        # at the standing leg length); no return to BALANCE was needed.
+        return dict(time_s=None, from_phase=None,
+                    action="landing: the last valid landing plan kept (without one, balance "
+                           "at the standing leg length)", safe_mode=log.safe_mode)
+    return dict(time_s=t, from_phase=Phase(int(left)).name,
+                action="back to BALANCE: reference to standing still at the standing leg length",
+                safe_mode=log.safe_mode)
 
 
 def place_slope(config: JumpConfig, slope_deg: float) -> float:

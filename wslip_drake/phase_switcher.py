@@ -22,9 +22,33 @@ contact results:
 - an ``abort`` input (a planner or controller fault) during take-off stance
   returns to BALANCE and records the fault.
 
+Runtime faults and fallbacks (issue 6, item 5). Each :class:`Fault` is
+recorded with the time it first happened (``fault_times``):
+
+- PLANNER_FAILED: the stance planner's ``status`` shows its latest solve of
+  this stance's kind failed and the solves have been failing for
+  ``planner_failure_grace`` since its last success (or since the stance
+  began, if none succeeded). In take-off stance the take-off is then
+  abandoned; in landing stance the fault is only recorded (the reference
+  selector keeps the last valid landing plan, or balances at the standing
+  leg length without one).
+- TAKEOFF_LOST, ABORTED: as above.
+- ESTIMATE_INVALID: the ``estimate_fault`` input (a
+  :class:`~wslip_drake.safety.SafetyMonitor`) is nonzero. This latches the
+  safe balance mode (``safe_mode`` = 1, for good): the observers are reset
+  and unused, the TV-LQR runs a fixed balance gain, and no jump starts. In
+  take-off or landing stance the phase returns to BALANCE at once; in flight
+  it stays until touchdown and then goes straight to BALANCE.
+
+Every return to BALANCE for a fault is a *fallback*: ``fallback`` gives its
+time and the phase it left, from which the
+:class:`ReferenceSelector` returns the reference smoothly (over
+``fallback_duration``) to standing still at the standing leg length.
+
 State: the phase is an :class:`Phase` in abstract state; times, the arming
-flag and tick counters are discrete state. Updated by a 500 Hz periodic
-unrestricted event (the abstract state is one small Enum, cheap to copy).
+flag, tick counters, fault times and the safe-mode latch are discrete state.
+Updated by a 500 Hz periodic unrestricted event (the abstract state is one
+small Enum, cheap to copy).
 """
 
 import enum
@@ -59,6 +83,12 @@ class Fault(enum.IntFlag):
     NONE = 0
     TAKEOFF_LOST = 1  # no lift-off within the window after the planned time
     ABORTED = 2  # the abort input was raised during take-off stance
+    PLANNER_FAILED = 4  # the stance planner failed for longer than the grace
+    ESTIMATE_INVALID = 8  # a non-finite or out-of-range estimate: safe balance mode
+
+
+#: The faults in the order of the ``fault_times`` output.
+FAULT_ORDER = (Fault.TAKEOFF_LOST, Fault.ABORTED, Fault.PLANNER_FAILED, Fault.ESTIMATE_INVALID)
 
 
 @dataclass
@@ -91,6 +121,20 @@ class PhaseSwitcherConfig:
     touchdown_load_speed_tol: float = bounded(0.3, 0.0, None, lo_open=True)
     # Duration of the landing stance before balancing again [s].
     landing_duration: float = bounded(0.8, 0.05, 10.0)
+    # PLANNER_FAILED once the stance planner's solves have failed for this long
+    # since its last success [s]. 0.4 s = 10 re-solves at 25 Hz: the longest
+    # run of failed take-off re-solves in the paper's jumps is 7 (1.4 m from
+    # rest, 1.52-1.76 s, the total leg force limit exceeded by 1-9%), and that
+    # jump succeeds on the 1.50 s plan, 0.30 s old by then; 1.2 m at 1 m/s has
+    # 2, the others 1. A longer grace would abort mid-push (the push is the
+    # stance's last ~0.35 s).
+    planner_failure_grace: float = bounded(0.4, 0.0, 5.0, lo_open=True)
+    # Duration of the reference's smooth return to standing after a fallback
+    # [s]: from the deepest crouch (0.40 m) to the standing 0.73 m the cubic
+    # blend peaks at Lddot = 6 x 0.33 / 1^2 = 2 m/s^2 (leg force m_b (g + 2)
+    # ~ 110 N of the 445 N limit), and 0.5 m/s to rest at 0.75 m/s^2 (a
+    # ~4 deg lean).
+    fallback_duration: float = bounded(1.0, 0.1, 10.0)
     # Update period [s] (500 Hz, the controllers' rate).
     period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
 
@@ -109,7 +153,14 @@ class PhaseSwitcherConfig:
 # Discrete state layout.
 _PHASE_START, _T_JUMP, _T_TAKEOFF, _T_TOUCHDOWN, _ARMED, _HOLD, _JUMP_DONE, _FAULTS = range(8)
 _TAKEOFF_STATE = slice(8, 16)  # the W-SLIP state latched at take-off
-_N_STATE = 16
+# Fallback (time, phase left), safe-mode latch, EstimateFault bits first seen.
+_T_FALLBACK, _FALLBACK_FROM, _SAFE, _ESTIMATE_CODE = range(16, 20)
+_FAULT_TIMES = slice(20, 20 + len(FAULT_ORDER))  # first time of each fault
+_N_STATE = 20 + len(FAULT_ORDER)
+#: Length of the stance planner's ``status`` vector (stance_planner.STATUS_NAMES).
+_PLANNER_STATUS_SIZE = 5
+#: Planner ``status`` kind codes of the two stances.
+_KIND_CODE = {Phase.TAKEOFF_STANCE: 1.0, Phase.LANDING_STANCE: 2.0}
 
 
 class PhaseSwitcher(LeafSystem):
@@ -122,17 +173,27 @@ class PhaseSwitcher(LeafSystem):
         - wslip_state
         - wheel_load
         - abort (optional)
+        - planner_status (optional)
+        - estimate_fault (optional)
         output_ports:
         - phase
         - phase_index
         - event_times
         - takeoff_state
         - faults
+        - fault_times
+        - fallback
+        - safe_mode
 
     - ``wslip_state`` (8): (x, z, L, theta, xdot, zdot, Ldot, thetadot); the
       switcher uses zdot, the wheel point's vertical velocity.
     - ``wheel_load`` (1): the estimated ground normal force on both wheels [N].
     - ``abort`` (1): nonzero aborts a take-off (unconnected: never).
+    - ``planner_status`` (5): the stance planner's ``status`` (consecutive
+      failures, last success time, last attempt time, last attempt kind,
+      injected); unconnected: no PLANNER_FAILED.
+    - ``estimate_fault`` (1): nonzero = invalid estimates (a SafetyMonitor);
+      unconnected: never.
     - ``phase``: the :class:`Phase` (abstract); ``phase_index`` (1) the same
       as a number, for loggers.
     - ``event_times`` (3): (take-off stance start, take-off, touchdown) times
@@ -140,6 +201,11 @@ class PhaseSwitcher(LeafSystem):
     - ``takeoff_state`` (9): (take-off time, W-SLIP state at take-off), NaN
       before the take-off; a new take-off time triggers the flight planner.
     - ``faults`` (1): the :class:`Fault` bits so far.
+    - ``fault_times`` (4): the first time of each fault of :data:`FAULT_ORDER`
+      [s], NaN if it never happened.
+    - ``fallback`` (2): (time of the fallback to BALANCE, the :class:`Phase`
+      it left), NaN before any.
+    - ``safe_mode`` (1): 1 once ESTIMATE_INVALID latched the safe balance mode.
 
     All outputs depend only on the switcher's state.
     """
@@ -150,9 +216,12 @@ class PhaseSwitcher(LeafSystem):
         self._wslip_state = self.DeclareVectorInputPort("wslip_state", 8)
         self._wheel_load = self.DeclareVectorInputPort("wheel_load", 1)
         self._abort = self.DeclareVectorInputPort("abort", 1)
+        self._planner_status = self.DeclareVectorInputPort(
+            "planner_status", _PLANNER_STATUS_SIZE)
+        self._estimate_fault = self.DeclareVectorInputPort("estimate_fault", 1)
         self._phase_state = self.DeclareAbstractState(AbstractValue.Make(Phase.BALANCE))
         initial = np.full(_N_STATE, np.nan)
-        initial[[_PHASE_START, _ARMED, _HOLD, _JUMP_DONE, _FAULTS]] = [0, 0, 0, 0, 0]
+        initial[[_PHASE_START, _ARMED, _HOLD, _JUMP_DONE, _FAULTS, _SAFE, _ESTIMATE_CODE]] = 0
         self._times = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update)
         state_ticket = {self.all_state_ticket()}
@@ -170,6 +239,15 @@ class PhaseSwitcher(LeafSystem):
             prerequisites_of_calc=state_ticket)
         self._faults = self.DeclareVectorOutputPort(
             "faults", BasicVector(1), self._calc_faults, prerequisites_of_calc=state_ticket)
+        self._fault_times = self.DeclareVectorOutputPort(
+            "fault_times", BasicVector(len(FAULT_ORDER)),
+            self._make_copy(_FAULT_TIMES), prerequisites_of_calc=state_ticket)
+        self._fallback = self.DeclareVectorOutputPort(
+            "fallback", BasicVector(2), self._make_copy(slice(_T_FALLBACK, _FALLBACK_FROM + 1)),
+            prerequisites_of_calc=state_ticket)
+        self._safe_mode = self.DeclareVectorOutputPort(
+            "safe_mode", BasicVector(1), self._make_copy(slice(_SAFE, _SAFE + 1)),
+            prerequisites_of_calc=state_ticket)
 
     # Port getters.
     def get_wslip_state_input_port(self):
@@ -180,6 +258,12 @@ class PhaseSwitcher(LeafSystem):
 
     def get_abort_input_port(self):
         return self._abort
+
+    def get_planner_status_input_port(self):
+        return self._planner_status
+
+    def get_estimate_fault_input_port(self):
+        return self._estimate_fault
 
     def get_phase_output_port(self):
         return self._phase
@@ -196,9 +280,33 @@ class PhaseSwitcher(LeafSystem):
     def get_faults_output_port(self):
         return self._faults
 
+    def get_fault_times_output_port(self):
+        return self._fault_times
+
+    def get_fallback_output_port(self):
+        return self._fallback
+
+    def get_safe_mode_output_port(self):
+        return self._safe_mode
+
     @property
     def config(self) -> PhaseSwitcherConfig:
         return self._config
+
+    def _planner_failed(self, context, phase: Phase, s, t: float) -> bool:
+        """The planner's solves for this stance have failed for the grace."""
+        if not self._planner_status.HasValue(context):
+            return False
+        failures, t_success, t_attempt, kind, _ = self._planner_status.Eval(context)
+        if failures < 1 or kind != _KIND_CODE[phase]:
+            return False
+        # Failing since the last success in this stance, or since it began.
+        since = s[_PHASE_START]
+        if not math.isnan(t_success) and t_success >= since - 1e-9:
+            since = t_success
+        # Judged at the latest attempt: no replans are made near the end of a
+        # stance (min_remaining_horizon), and a valid plan then ages by design.
+        return t_attempt - since >= self._config.planner_failure_grace - 1e-9
 
     def _update(self, context, state):
         c = self._config
@@ -209,23 +317,45 @@ class PhaseSwitcher(LeafSystem):
         zdot = float(wslip[5])
         load = float(self._wheel_load.Eval(context)[0])
         abort = self._abort.HasValue(context) and self._abort.Eval(context)[0] != 0.0
+        estimate_fault = (float(self._estimate_fault.Eval(context)[0])
+                          if self._estimate_fault.HasValue(context) else 0.0)
         new_phase = phase
 
-        if phase == Phase.BALANCE:
+        def record(fault: Fault):
+            s[_FAULTS] = int(s[_FAULTS]) | fault
+            i = _FAULT_TIMES.start + FAULT_ORDER.index(fault)
+            if math.isnan(s[i]):
+                s[i] = t
+
+        def fall_back(fault: Fault | None):
+            """Back to BALANCE for good, the reference returning to standing."""
+            if fault is not None:
+                record(fault)
+            s[_JUMP_DONE] = 1
+            if math.isnan(s[_T_FALLBACK]):
+                s[_T_FALLBACK], s[_FALLBACK_FROM] = t, float(phase)
+            return Phase.BALANCE
+
+        if estimate_fault != 0.0 and not s[_SAFE]:
+            s[_SAFE], s[_ESTIMATE_CODE] = 1, estimate_fault
+            record(Fault.ESTIMATE_INVALID)
+            if phase != Phase.FLIGHT:  # in flight: balance from the touchdown on
+                new_phase = fall_back(None)
+        elif phase == Phase.BALANCE:
             if s[_JUMP_DONE] == 0 and t >= c.jump_start_time - 1e-9:
                 new_phase, s[_T_JUMP] = Phase.TAKEOFF_STANCE, t
         elif phase == Phase.TAKEOFF_STANCE:
             lifted = load < c.takeoff_load_threshold or zdot > c.takeoff_rise_speed
             if abort:
-                new_phase, s[_FAULTS] = Phase.BALANCE, int(s[_FAULTS]) | Fault.ABORTED
-                s[_JUMP_DONE] = 1
+                new_phase = fall_back(Fault.ABORTED)
+            elif self._planner_failed(context, phase, s, t):
+                new_phase = fall_back(Fault.PLANNER_FAILED)
             elif t >= c.takeoff_time - c.takeoff_early and lifted:
                 new_phase, s[_T_TAKEOFF] = Phase.FLIGHT, t
                 s[_TAKEOFF_STATE] = wslip
                 s[_ARMED], s[_HOLD] = 0, 0
             elif t > c.takeoff_time + c.takeoff_window:
-                new_phase, s[_FAULTS] = Phase.BALANCE, int(s[_FAULTS]) | Fault.TAKEOFF_LOST
-                s[_JUMP_DONE] = 1
+                new_phase = fall_back(Fault.TAKEOFF_LOST)
         elif phase == Phase.FLIGHT:
             if zdot < c.touchdown_arm_speed:
                 s[_ARMED] = 1
@@ -235,8 +365,12 @@ class PhaseSwitcher(LeafSystem):
                     and abs(zdot) < c.touchdown_load_speed_tol)
                 s[_HOLD] = s[_HOLD] + 1 if cue else 0
                 if s[_HOLD] >= c.touchdown_hold_ticks:
-                    new_phase, s[_T_TOUCHDOWN] = Phase.LANDING_STANCE, t
+                    s[_T_TOUCHDOWN] = t
+                    # In safe mode no landing plan: balance from the touchdown.
+                    new_phase = fall_back(None) if s[_SAFE] else Phase.LANDING_STANCE
         elif phase == Phase.LANDING_STANCE:
+            if self._planner_failed(context, phase, s, t):
+                record(Fault.PLANNER_FAILED)  # the selector keeps the last valid plan
             if t >= s[_T_TOUCHDOWN] + c.landing_duration - 1e-9:
                 new_phase, s[_JUMP_DONE] = Phase.BALANCE, 1
 
@@ -245,6 +379,11 @@ class PhaseSwitcher(LeafSystem):
         state.get_mutable_abstract_state(int(self._phase_state)).set_value(new_phase)
         state.get_mutable_discrete_state(self._times).SetFromVector(s)
         return EventStatus.Succeeded()
+
+    def _make_copy(self, rows: slice):
+        def calc(context, output):
+            output.SetFromVector(context.get_discrete_state(self._times).get_value()[rows])
+        return calc
 
     def _calc_phase(self, context, output):
         output.set_value(context.get_abstract_state(self._phase_state).get_value())
@@ -262,6 +401,10 @@ class PhaseSwitcher(LeafSystem):
 
     def _calc_faults(self, context, output):
         output.SetAtIndex(0, float(context.get_discrete_state(self._times).get_value()[_FAULTS]))
+
+    def estimate_fault_code(self, context) -> int:
+        """The SafetyMonitor bits that latched the safe mode (0: none)."""
+        return int(context.get_discrete_state(self._times).get_value()[_ESTIMATE_CODE])
 
 
 # ---------------------------------------------------------------------------
@@ -373,6 +516,7 @@ class ReferenceSelector(LeafSystem):
         - event_times
         - stance_plan
         - flight_plan
+        - fallback (optional)
         output_ports:
         - reference
 
@@ -380,29 +524,43 @@ class ReferenceSelector(LeafSystem):
     - TAKEOFF_STANCE / LANDING_STANCE: the stance plan of that kind (the
       planner keeps the last valid plan; until one of the right kind exists,
       the phase's fallback: ``approach`` for take-off, ``after`` for landing;
-      a landing plan must have met the limits, ``diagnostics.success``);
+      a plan must have met the limits, ``diagnostics.success``; the planner
+      publishes no failed plan, an empty placeholder before its first success);
     - FLIGHT: the flight plan (while none exists, the last stance plan's
       terminal values are held by the controllers' end-of-plan rule);
-    - BALANCE after the jump (or after a lost take-off): ``after`` (roll at
-      the commanded speed at the standing leg length).
+    - BALANCE after the jump: ``after`` (roll at the commanded speed at the
+      standing leg length);
+    - BALANCE after a fallback (the switcher's ``fallback`` = (time, phase
+      left) is finite: a fault, a lost or aborted take-off): from the
+      reference of the phase left, at the fallback time, a cubic blend over
+      ``fallback_duration`` to standing still at ``standing_leg_length``
+      (tilt, speed, yaw rate and wheel torque to zero), continuous in value
+      and rate, held after.
 
-    The output is a pure function of the inputs (phase from the switcher's
-    state, plans from the planners' state); its ``version`` changes exactly
-    when the selected plan changes, which is what the TV-LQR keys its gain
-    recomputation on.
+    The output is a pure function of the inputs (phase and fallback from the
+    switcher's state, plans from the planners' state); its ``version`` changes
+    exactly when the selected plan changes, which is what the TV-LQR keys its
+    gain recomputation on.
     """
 
     def __init__(self, approach: TrackingReference, after: TrackingReference,
-                 landing_tilt: float = 0.0):
+                 landing_tilt: float = 0.0, *, standing_leg_length: float | None = None,
+                 fallback_duration: float = 1.0):
+        """``standing_leg_length`` (default: ``after``'s leg length) and
+        ``fallback_duration`` [s] shape the fallback's return to standing."""
         super().__init__()
         self._approach, self._after = approach, after
         self._landing_tilt = landing_tilt
+        self._standing_L = (float(after.sample(after.t_start).leg_length)
+                            if standing_leg_length is None else float(standing_leg_length))
+        self._fallback_duration = float(fallback_duration)
         self._phase = self.DeclareAbstractInputPort("phase", AbstractValue.Make(Phase.BALANCE))
         self._event_times = self.DeclareVectorInputPort("event_times", 3)
         self._stance_plan = self.DeclareAbstractInputPort(
             "stance_plan", AbstractValue.Make(StancePlan.placeholder(WslipParams())))
         self._flight_plan = self.DeclareAbstractInputPort(
             "flight_plan", AbstractValue.Make(None))
+        self._fallback = self.DeclareVectorInputPort("fallback", 2)
         self._reference = self.DeclareAbstractOutputPort(
             "reference", lambda: AbstractValue.Make(approach), self._calc_reference,
             prerequisites_of_calc={self.all_input_ports_ticket()})
@@ -419,17 +577,20 @@ class ReferenceSelector(LeafSystem):
     def get_flight_plan_input_port(self):
         return self._flight_plan
 
+    def get_fallback_input_port(self):
+        return self._fallback
+
     def get_reference_output_port(self):
         return self._reference
 
     @staticmethod
     def _version(phase: Phase, t_start: float) -> int:
         """A number unique to (phase, plan start time in ms); the constant
-        references keep their own small versions (0, 1)."""
+        references keep their own small versions (0, 1), a fallback ends in 9."""
         return 10 + 10 * int(round(1e3 * t_start)) + int(phase)
 
-    def _calc_reference(self, context, output):
-        phase = self._phase.Eval(context)
+    def _phase_reference(self, context, phase: Phase) -> TrackingReference:
+        """The reference of ``phase`` without a fallback."""
         ref = self._after
         if phase == Phase.BALANCE:
             # Before the jump started: the approach; after it: roll on.
@@ -438,22 +599,54 @@ class ReferenceSelector(LeafSystem):
         elif phase in (Phase.TAKEOFF_STANCE, Phase.LANDING_STANCE):
             plan = self._stance_plan.Eval(context)
             kind = PlanKind.TAKEOFF if phase == Phase.TAKEOFF_STANCE else PlanKind.LANDING
-            # A landing plan only if it met the limits: the planner publishes its
-            # latest attempt while it has no valid plan at all, and a failed
-            # landing attempt asks for any wheel torque (seen: 100 N m after a
-            # hard landing), which the controllers would chase into a fall.
-            usable = not plan.is_empty and plan.kind == kind and (
-                phase == Phase.TAKEOFF_STANCE or plan.diagnostics.success)
+            # Only a plan that met the limits (a failed landing attempt asks for
+            # any wheel torque, seen: 100 N m after a hard landing, which the
+            # controllers would chase into a fall). The planner publishes none.
+            usable = not plan.is_empty and plan.kind == kind and plan.diagnostics.success
             if usable:
                 ref = reference_from_stance_plan(plan, self._version(phase, plan.t_start))
             elif phase == Phase.TAKEOFF_STANCE:
                 ref = self._approach
         elif phase == Phase.FLIGHT:
             plan = self._flight_plan.Eval(context)
+            stance = self._stance_plan.Eval(context)
             if plan is not None:
                 ref = reference_from_flight_plan(plan, self._version(phase, plan.t_takeoff),
                                                  self._landing_tilt)
-            else:
-                stance = self._stance_plan.Eval(context)
+            elif not stance.is_empty:
                 ref = reference_from_stance_plan(stance, self._version(phase, stance.t_start))
-        output.set_value(ref)
+        return ref
+
+    def fallback_reference(self, previous: TrackingReference, t_fallback: float,
+                           version: int) -> TrackingReference:
+        """From ``previous`` at ``t_fallback`` to standing still: per channel a
+        cubic Hermite segment from the previous value and rate to (target, 0)
+        over ``fallback_duration``, then held."""
+        p = previous.sample(t_fallback)
+        t0, t1 = t_fallback, t_fallback + self._fallback_duration
+
+        def blend(value, rate, target):
+            if not (math.isfinite(value) and math.isfinite(rate)):
+                value, rate = target, 0.0  # (a reference is finite; a guard)
+            return PiecewisePolynomial.CubicHermite(
+                [t0, t1], np.array([[value, target]]), np.array([[rate, 0.0]]))
+
+        return TrackingReference(
+            mode=ControlMode.STANCE,
+            leg_length=blend(p.leg_length, p.leg_length_rate, self._standing_L),
+            tilt=blend(p.tilt, p.tilt_rate, 0.0),
+            forward_speed=blend(p.forward_speed, p.forward_accel, 0.0),
+            yaw_rate=blend(p.yaw_rate, 0.0, 0.0),
+            wheel_torque=blend(p.wheel_torque, 0.0, 0.0),
+            version=version)
+
+    def _calc_reference(self, context, output):
+        phase = self._phase.Eval(context)
+        if phase == Phase.BALANCE and self._fallback.HasValue(context):
+            t_fallback, left = self._fallback.Eval(context)
+            if not math.isnan(t_fallback):
+                previous = self._phase_reference(context, Phase(int(left)))
+                version = 10 * int(round(1e3 * t_fallback)) + 19
+                output.set_value(self.fallback_reference(previous, t_fallback, version))
+                return
+        output.set_value(self._phase_reference(context, phase))

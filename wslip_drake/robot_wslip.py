@@ -45,6 +45,7 @@ from wslip_drake.station import (
     BASE_BODY,
     LEG_JOINT_NAMES,
     M_B_BODIES,
+    WHEEL_JOINT_NAMES,
     WHEEL_RADIUS,
     add_nezha,
     nezha_instance,
@@ -58,6 +59,14 @@ def nezha_plant() -> MultibodyPlant:
     add_nezha(plant)
     plant.Finalize()
     return plant
+
+
+def wheel_speed_limit(plant: MultibodyPlant | None = None) -> float:
+    """The wheels' joint speed limit [rad/s] (the URDF's <limit velocity>)."""
+    plant = plant or nezha_plant()
+    instance = nezha_instance(plant)
+    return min(float(plant.GetJointByName(name, instance).velocity_upper_limits()[0])
+               for name in WHEEL_JOINT_NAMES)
 
 
 def max_leg_force(plant: MultibodyPlant, leg_length: float) -> float:

@@ -51,6 +51,7 @@ Every terrain box reaches down to z = -TERRAIN_BOTTOM and spans
 import importlib.resources
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import (
@@ -60,6 +61,7 @@ from pydrake.geometry import (
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     ProximityProperties,
+    RoleAssign,
 )
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
@@ -195,10 +197,20 @@ class StationConfig:
     knee_angle: float = bounded(STANDING_KNEE_ANGLE, 0.0, 2.32)
     # Draw contact forces in Meshcat (only when a Meshcat is given).
     show_contact_forces: bool = False
+    # The robot model the station simulates: a package://wslip_drake/ URL (the
+    # package is models/) or a file path. It must keep nezha.urdf's link and
+    # joint names (the projection and controllers look them up); the
+    # planners' W-SLIP parameters come from nezha.urdf itself.
+    model: str = NEZHA_URL
 
     def validate(self, path: str = "") -> None:
         """Cross-field checks; errors name ``path.field``."""
         prefix = f"{path}." if path else ""
+        model_file = resolve_model(self.model)
+        if not model_file.is_file():
+            raise ConfigError(
+                f"{prefix}model: file not found: {model_file} (give a "
+                f"package://wslip_drake/<file> URL or the path of an existing URDF)")
         if self.discrete_contact_approximation not in CONTACT_APPROXIMATIONS:
             raise ConfigError(
                 f"{prefix}discrete_contact_approximation: "
@@ -299,6 +311,37 @@ def sphere_rest_height(config, x: float, radius: float = WHEEL_RADIUS) -> float:
     return best
 
 
+def combined_friction(mu1: float, mu2: float) -> float:
+    """The Coulomb coefficient Drake uses for a contact between two materials
+    of coefficients mu1 and mu2: 2 mu1 mu2 / (mu1 + mu2)."""
+    return 2.0 * mu1 * mu2 / (mu1 + mu2)
+
+
+def wheel_material_friction(effective: float, terrain_friction: float, *,
+                            name: str = "wheel_friction") -> float:
+    """The wheels' own coefficient mu_w whose combination with the terrain's
+    mu_t (:func:`combined_friction`) is ``effective``: mu_w = mu_e mu_t /
+    (2 mu_t - mu_e). A ConfigError naming ``name`` unless 0 < mu_e < 2 mu_t."""
+    top = min(2.0, 2.0 * terrain_friction)
+    if not 0.0 < effective < 2.0 * terrain_friction:
+        raise ConfigError(
+            f"{name}: {effective:g} cannot be reached with the terrain's friction "
+            f"{terrain_friction:g} (Drake combines 2 mu1 mu2 / (mu1 + mu2) < 2 x "
+            f"{terrain_friction:g}); allowed range (0, {top:g})")
+    return effective * terrain_friction / (2.0 * terrain_friction - effective)
+
+
+def set_body_friction(plant, scene_graph, body, friction: float) -> None:
+    """Replace the Coulomb coefficient (static = dynamic) of ``body``'s
+    collision geometries (before Finalize), keeping their other proximity
+    properties."""
+    inspector = scene_graph.model_inspector()
+    for geometry_id in plant.GetCollisionGeometriesForBody(body):
+        props = ProximityProperties(inspector.GetProximityProperties(geometry_id))
+        props.UpdateProperty("material", "coulomb_friction", CoulombFriction(friction, friction))
+        scene_graph.AssignRole(plant.get_source_id(), geometry_id, props, RoleAssign.kReplace)
+
+
 def _terrain_properties(friction: float) -> ProximityProperties:
     props = ProximityProperties()
     AddContactMaterial(friction=CoulombFriction(friction, friction), properties=props)
@@ -352,8 +395,16 @@ def add_terrain(plant, config) -> None:
 # Robot.
 
 
-def add_nezha(plant, parser: Parser | None = None) -> ModelInstanceIndex:
-    """Parses ``models/nezha.urdf`` into ``plant`` (before Finalize).
+def resolve_model(model: str) -> Path:
+    """The file of a ``package://wslip_drake/...`` URL, or ``model`` as a path."""
+    prefix = "package://wslip_drake/"
+    if model.startswith(prefix):
+        return Path(models_dir()) / model[len(prefix):]
+    return Path(model.removeprefix("file://")).expanduser()
+
+
+def add_nezha(plant, parser: Parser | None = None, model: str = NEZHA_URL) -> ModelInstanceIndex:
+    """Parses ``model`` (default ``models/nezha.urdf``) into ``plant`` (before Finalize).
 
     Also sets the default joint angles to the standing angles and the default
     floating-base pose to standing on flat ground at the origin, so a default
@@ -364,7 +415,10 @@ def add_nezha(plant, parser: Parser | None = None) -> ModelInstanceIndex:
     package_map = parser.package_map()
     if not package_map.Contains("wslip_drake"):
         package_map.Add("wslip_drake", models_dir())
-    (instance,) = parser.AddModels(url=NEZHA_URL)
+    if model.startswith("package://"):
+        (instance,) = parser.AddModels(url=model)
+    else:
+        (instance,) = parser.AddModels(file_name=str(resolve_model(model)))
     for name, angle in STANDING_JOINT_ANGLES.items():
         plant.GetJointByName(name, instance).set_default_angle(angle)
     plant.SetDefaultFloatingBaseBodyPose(
@@ -412,12 +466,16 @@ def set_standing_state(plant, plant_context, config: StationConfig | None = None
     plant.SetVelocities(plant_context, np.zeros(plant.num_velocities()))
 
 
-def make_nezha_station(config: StationConfig | None = None, *, meshcat=None) -> Diagram:
+def make_nezha_station(config: StationConfig | None = None, *, meshcat=None,
+                       wheel_friction: float | None = None) -> Diagram:
     """Builds the station Diagram (see the module docstring for its ports).
 
     The default context stands as in ``config`` (:func:`standing_positions`).
     With a ``meshcat``, adds a MeshcatVisualizer, and a ContactVisualizer
-    when ``config.show_contact_forces``.
+    when ``config.show_contact_forces``. With a ``wheel_friction``, the
+    wheels' collision material is set so that the wheel-terrain contact's
+    coefficient is that value (:func:`wheel_material_friction`; the URDF's is
+    1.0, and so is the terrain's by default).
     """
     config = config or StationConfig()
     validate_config(config)
@@ -430,8 +488,12 @@ def make_nezha_station(config: StationConfig | None = None, *, meshcat=None) -> 
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
-    instance = add_nezha(plant)
+    instance = add_nezha(plant, model=config.model)
     add_terrain(plant, config.terrain)
+    if wheel_friction is not None:
+        mu = wheel_material_friction(wheel_friction, config.terrain.friction)
+        for name in WHEEL_BODIES:
+            set_body_friction(plant, scene_graph, plant.GetBodyByName(name, instance), mu)
     plant.Finalize()
     plant.SetDefaultPositions(standing_positions(plant, config))
 

@@ -19,6 +19,13 @@ constant disturbance D converges to it (D_w -> B_c d_w, D_c -> -H_c^-1 d_c).
 The observer freezes (state and estimate held) while its ``freeze`` input is
 nonzero (flight) and restarts from xi = y, z = 0 (zero estimate) when the
 freeze ends (touchdown).
+
+Safe mode and guards (issue 6, runtime faults): while the optional ``reset``
+input is nonzero (the phase switcher's safe balance mode) the estimate is
+zero and the observer is held uninitialised, so it would restart from the
+measurement when ``reset`` falls. A tick whose ``measured`` or
+``model_rate`` is not finite is skipped (state and estimate held), so a NaN
+measurement never enters xi or z.
 """
 
 
@@ -60,6 +67,7 @@ class SuperTwistingObserver(LeafSystem):
         - measured
         - model_rate
         - freeze
+        - reset (optional)
         output_ports:
         - disturbance
         - state_estimate
@@ -79,6 +87,7 @@ class SuperTwistingObserver(LeafSystem):
         self._measured = self.DeclareVectorInputPort("measured", size)
         self._model_rate = self.DeclareVectorInputPort("model_rate", size)
         self._freeze = self.DeclareVectorInputPort("freeze", 1)
+        self._reset = self.DeclareVectorInputPort("reset", 1)
         # Discrete state layout: [xi (n), z (n), D (n), initialised, frozen].
         self._state = self.DeclareDiscreteState(3 * size + 2)
         self.DeclarePeriodicDiscreteUpdateEvent(gains.period, 0.0, self._update)
@@ -98,6 +107,9 @@ class SuperTwistingObserver(LeafSystem):
     def get_freeze_input_port(self):
         return self._freeze
 
+    def get_reset_input_port(self):
+        return self._reset
+
     def get_disturbance_output_port(self):
         return self._disturbance
 
@@ -109,9 +121,15 @@ class SuperTwistingObserver(LeafSystem):
         x = context.get_discrete_state(self._state).get_value()
         xi, z = x[:n], x[n:2 * n]
         initialised, was_frozen = x[3 * n] > 0.5, x[3 * n + 1] > 0.5
-        y = self._measured.Eval(context)
-        frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
         new = x.copy()
+        if self._reset.HasValue(context) and self._reset.Eval(context)[0] != 0.0:
+            new[:] = 0.0  # zero estimate, uninitialised: restarts when reset falls
+            discrete_state.get_mutable_vector(self._state).SetFromVector(new)
+            return EventStatus.Succeeded()
+        y = self._measured.Eval(context)
+        if not np.all(np.isfinite(y)):
+            return EventStatus.DidNothing()  # hold: a NaN never enters xi, z
+        frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
         if frozen:
             new[3 * n + 1] = 1.0
         elif not initialised or was_frozen:
@@ -120,6 +138,8 @@ class SuperTwistingObserver(LeafSystem):
             new[3 * n], new[3 * n + 1] = 1.0, 0.0
         else:
             f = self._model_rate.Eval(context)
+            if not np.all(np.isfinite(f)):
+                return EventStatus.DidNothing()
             g = self._gains
             xi_next, z_next, D_now = super_twisting_step(xi, z, y, f, g.k1, g.k2, g.period)
             new[:n], new[n:2 * n], new[2 * n:3 * n] = xi_next, z_next, D_now

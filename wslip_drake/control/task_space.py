@@ -121,6 +121,16 @@ its measurement). ``observer_measured`` (qdot_c) is a direct feedthrough of
 the last tick. The observer's outputs depend only on its discrete state,
 so wiring D_c back here makes no algebraic loop.
 
+Safe balance mode and guards (issue 6, runtime faults): while the optional
+``safe_mode`` input is nonzero (latched by the phase switcher on an invalid
+estimate) D_c is not used and the flight wheel tilt law is off (the wheels
+only match the ground speed); the leg length follows the reference, which in
+safe mode is the fallback's return to the standing leg length. Always: a
+non-finite entry of ``plant_state`` or ``wslip_state`` is replaced by the
+last finite measurement of it (discrete state), a non-finite D_c counts as
+zero, a non-finite reference leg length is the standing one, and the
+torques are finite (see :meth:`TaskSpaceController.SolveQp`).
+
 The DAQP workspace and the scratch plant context are scratch memory, not
 state: the QP is strictly convex, so its solution does not depend on the
 warm start, and the scratch context is overwritten every tick.
@@ -390,6 +400,7 @@ class TaskSpaceController(LeafSystem):
         - reference
         - upper_body_disturbance (optional)
         - stance_wheel_torque (optional)
+        - safe_mode (optional)
         output_ports:
         - joint_torque
         - observer_measured
@@ -404,7 +415,8 @@ class TaskSpaceController(LeafSystem):
     :class:`~wslip_drake.control.references.TrackingReference` (abstract);
     ``upper_body_disturbance`` (4) D_c from the upper-body observer (zero if
     unconnected); ``stance_wheel_torque`` (2) the stance wheel torques
-    (left, right) passed to ``wheel_torque`` in stance (zero if unconnected).
+    (left, right) passed to ``wheel_torque`` in stance (zero if unconnected);
+    ``safe_mode`` (1) nonzero = the safe balance mode (module docstring).
 
     Outputs: ``joint_torque`` (4) tau_c (left_hip, left_knee, right_hip,
     right_knee) [N m]; ``observer_measured`` (4) qdot_c and
@@ -519,12 +531,21 @@ class TaskSpaceController(LeafSystem):
             "reference", AbstractValue.Make(constant_reference(leg_length=standing_L)))
         self._disturbance = self.DeclareVectorInputPort("upper_body_disturbance", 4)
         self._stance_wheel = self.DeclareVectorInputPort("stance_wheel_torque", 2)
+        self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
+        self._standing_L = float(standing_L)
 
         # Discrete state groups.
         self._xd_torque = self.DeclareDiscreteState(4)
         self._xd_model_rate = self.DeclareDiscreteState(4)
         self._xd_status = self.DeclareDiscreteState(2)  # exit flag, failures
         self._xd_wheel = self.DeclareDiscreteState(5)  # flight flag, torque (2), command (2)
+        # The last finite plant_state and wslip_state (the guards), from the
+        # default (standing) state: at rest, L the standing leg length.
+        self._n_plant_state = n_state
+        standing_wslip = np.zeros(8)
+        standing_wslip[[1, 2]] = WHEEL_RADIUS, standing_L
+        self._xd_last = self.DeclareDiscreteState(np.concatenate([
+            plant.GetPositionsAndVelocities(ctx, self._instance), standing_wslip]))
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
@@ -572,6 +593,9 @@ class TaskSpaceController(LeafSystem):
 
     def get_stance_wheel_torque_input_port(self):
         return self._stance_wheel
+
+    def get_safe_mode_input_port(self):
+        return self._safe_mode
 
     def get_joint_torque_output_port(self):
         return self._joint_torque
@@ -779,11 +803,13 @@ class TaskSpaceController(LeafSystem):
         sample = reference.sample(context.get_time())
         stance = mode == ControlMode.STANCE
         # D_c (its compensated modes) in stance only: the observer holds its
-        # stance estimate through a flight, where it does not apply.
-        if stance and self._disturbance.HasValue(context):
-            D = self._D_share @ self._disturbance.Eval(context)
-        else:
-            D = np.zeros(4)
+        # stance estimate through a flight, where it does not apply. Not in
+        # the safe mode, and a non-finite estimate counts as zero.
+        D = np.zeros(4)
+        if stance and self._disturbance.HasValue(context) and not self._safe(context):
+            D_c = self._disturbance.Eval(context)
+            if math.isfinite(D_c.sum()):
+                D = self._D_share @ D_c
         self._set_scratch(x)
         if R_WB is None:
             R_WB = self._torso_rotation()
@@ -794,6 +820,8 @@ class TaskSpaceController(LeafSystem):
         p_ref = np.array([sample.leg_length, 0.0, 0.0, 0.0])
         pdot_ref = np.array([sample.leg_length_rate, 0.0, 0.0, 0.0])
         pdd_ref = np.array([sample.leg_length_accel, 0.0, 0.0, 0.0])
+        if not math.isfinite(p_ref[0] + pdot_ref[0] + pdd_ref[0]):  # (a guard)
+            p_ref[0], pdot_ref[0], pdd_ref[0] = self._standing_L, 0.0, 0.0
         if not stance and self._config.flight_tilt_task:
             # In flight no wheel torque can tilt the robot: the hips swing the
             # legs instead. The second task becomes the leg tilt theta = phi +
@@ -846,10 +874,25 @@ class TaskSpaceController(LeafSystem):
     # ------------------------------------------------------------------
     # Events and outputs.
 
+    def _safe(self, context) -> bool:
+        return self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
+
+    def _finite_inputs(self, context, x, wslip):
+        """(plant_state, wslip_state) with each non-finite entry replaced by the
+        last finite one (the guards); also the new last-finite vector."""
+        last = context.get_discrete_state(self._xd_last).get_value()
+        both = np.concatenate([x, wslip])
+        if not math.isfinite(both.sum()):
+            bad = ~np.isfinite(both)
+            both[bad] = last[bad]
+        n = self._n_plant_state
+        return both[:n], both[n:], both
+
     def _update(self, context, discrete_state):
         # Each input is evaluated once per tick.
-        x = self._plant_state.Eval(context)
-        wslip = self._wslip_state.Eval(context)
+        x, wslip, last = self._finite_inputs(
+            context, self._plant_state.Eval(context), self._wslip_state.Eval(context))
+        discrete_state.get_mutable_vector(self._xd_last).SetFromVector(last)
         reference = self._reference.Eval(context)
         qp = self._calc_qp(context, x, wslip, reference)
         tau, flag, ok = self.SolveQp(qp)
@@ -867,11 +910,13 @@ class TaskSpaceController(LeafSystem):
         wheel[0] = 1.0 if flight else 0.0
         if flight:
             c = self._config
-            if self._tilt_model is not None:
+            if self._tilt_model is not None and not self._safe(context):
                 command = command + self.CalcFlightWheelTiltOffset(
                     context.get_time(), reference, x, wslip, command)
             wheel[1:3] = np.clip(c.wheel_speed_gain * (command - rate),
                                  -c.wheel_torque_limit, c.wheel_torque_limit)
+            if not math.isfinite(wheel[1] + wheel[2]):  # (a guard)
+                wheel[1:3] = 0.0
         else:
             wheel[1:3] = 0.0
         wheel[3:5] = command
@@ -993,7 +1038,9 @@ class ActuationMux(LeafSystem):
     ``joint_torque`` is (left_hip, left_knee, right_hip, right_knee),
     ``wheel_torque`` (left_wheel, right_wheel); ``actuation`` is in
     :data:`~wslip_drake.station.ACTUATOR_NAMES` order. No clipping (the
-    plant clamps to the effort limits). Direct feedthrough.
+    plant clamps to the effort limits). Direct feedthrough. A last guard: a
+    non-finite entry (which the controllers never output) becomes zero, so
+    no NaN ever reaches the plant.
     """
 
     def __init__(self):
@@ -1021,4 +1068,6 @@ class ActuationMux(LeafSystem):
         u = self._u  # scratch, every entry overwritten (SetFromVector copies)
         u[self._joint_rows] = self._joint.Eval(context)
         u[self._wheel_rows] = self._wheel.Eval(context)
+        if not math.isfinite(u.sum()):
+            u[~np.isfinite(u)] = 0.0
         output.SetFromVector(u)

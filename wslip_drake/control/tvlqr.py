@@ -60,7 +60,21 @@ itself (False) cannot be an equilibrium: with no integral action the LQR then
 settles at a steady speed error (about 6 cm/s when balancing in the station).
 
 In flight (``reference.mode`` FLIGHT) there is no wheel feedback: the output is
-tau_w*/2 per wheel and K = 0.
+tau_w*/2 per wheel and K = 0. After touchdown, until the next gain tick
+rebuilds the schedule for the landing reference, the fixed balance gain of
+the safe mode (below) stands in for the flight's K = 0.
+
+Safe balance mode and guards (issue 6, runtime faults)
+------------------------------------------------------
+While the optional ``safe_mode`` input is nonzero (the phase switcher latches
+it on an invalid estimate) the controller ignores D_w and uses one fixed
+gain, the infinite-horizon LQR balancing upright and at rest at
+``safe_leg_length`` (default: the plant's default pose), on the reference's
+(the fallback's) x_c^ref. Always, whatever the mode: a non-finite entry of
+``twip_state`` is replaced by the last finite measurement of it (held in
+discrete state), a non-finite D_w counts as zero, and a non-finite torque
+(which no finite input makes) becomes the feed-forward or zero, so the
+output is always finite and within the torque limit.
 """
 
 import math
@@ -76,6 +90,7 @@ from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.config_loader import validate as validate_config
 from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
 from wslip_drake.control.twip import TwipConfig, TwipModel
+from wslip_drake.station import M_B_BODIES, WHEEL_BODIES, nezha_instance
 
 #: Relative tolerance under which a plan's polynomial coefficients count as zero.
 _CONSTANT_TOL = 1e-12
@@ -234,7 +249,8 @@ class GainSchedule:
     values hold (the reference holds there too).
     """
 
-    def __init__(self, *, version, times, K, A, B, truncated, constant, count):
+    def __init__(self, *, version, times, K, A, B, truncated, constant, count,
+                 flight=False):
         # Reference version these gains were computed for (None: none yet).
         self.version = version
         # Grid [s], ascending, absolute time.
@@ -248,6 +264,8 @@ class GainSchedule:
         self.constant = constant
         # How many schedules this controller has computed (diagnostics, tests).
         self.count = count
+        # Computed for a flight reference (K = 0: no wheel feedback).
+        self.flight = flight
 
     @classmethod
     def empty(cls):
@@ -279,6 +297,17 @@ class GainSchedule:
 # The controller.
 
 
+def default_leg_length(plant) -> float:
+    """The W-SLIP leg length of the plant's default pose (m_b CoM to the axle midpoint)."""
+    context = plant.CreateDefaultContext()
+    instance = nezha_instance(plant)
+    m_b = [plant.GetBodyByName(n, instance).index() for n in M_B_BODIES]
+    p_C = plant.CalcSpatialInertia(context, plant.world_frame(), m_b).get_com()
+    p_W = 0.5 * sum(plant.EvalBodyPoseInWorld(
+        context, plant.GetBodyByName(n, instance)).translation() for n in WHEEL_BODIES)
+    return float(np.linalg.norm(p_C - p_W))
+
+
 class TvlqrWheelController(LeafSystem):
     """TV-LQR on the T-WIP for the two wheel torques, eq. (wheelcontrol).
 
@@ -289,6 +318,7 @@ class TvlqrWheelController(LeafSystem):
         - twip_state
         - reference
         - wheel_disturbance (optional)
+        - safe_mode (optional)
         output_ports:
         - wheel_torque
         - twip_error
@@ -298,6 +328,8 @@ class TvlqrWheelController(LeafSystem):
       the :class:`~wslip_drake.projection.StateProjection` output.
     - ``reference`` (abstract :class:`TrackingReference`): the plan.
     - ``wheel_disturbance`` (4): D_w from the T-WIP observer; zero when unconnected.
+    - ``safe_mode`` (1): nonzero = the safe balance mode (module docstring);
+      unconnected: off.
     - ``wheel_torque`` (2): (left, right) wheel torques [N m], saturated.
     - ``twip_error`` (4): e_c = x_c - x_c^ref (the observer's ``measured``).
     - ``observer_model_rate`` (4): A_c e_c + B_c dtau_w (the observer's ``model_rate``).
@@ -307,9 +339,11 @@ class TvlqrWheelController(LeafSystem):
     """
 
     def __init__(self, plant, config: TvlqrConfig | None = None,
-                 model: TwipModel | None = None):
+                 model: TwipModel | None = None, *, safe_leg_length: float | None = None):
         """``plant`` is a MultibodyPlant holding Nezha (the station's); the
-        T-WIP is tabulated from it unless a ``model`` is given."""
+        T-WIP is tabulated from it unless a ``model`` is given.
+        ``safe_leg_length``: where the safe mode's fixed gain is computed
+        (default: the plant's default pose, :func:`default_leg_length`)."""
         super().__init__()
         config = config or TvlqrConfig()
         validate_config(config)
@@ -318,14 +352,19 @@ class TvlqrWheelController(LeafSystem):
         self._Q = np.diag(np.asarray(config.q, dtype=float))
         self._R = np.diag(np.asarray(config.r, dtype=float))
         self._offset_table = self._model.params(self._model.leg_lengths).com_offset_angle
+        # The safe mode's fixed gain: balancing at rest at the safe leg length.
+        L_safe = default_leg_length(plant) if safe_leg_length is None else safe_leg_length
+        self._safe = self.compute_schedule(constant_reference(leg_length=L_safe), 0.0)
 
         self._twip_state = self.DeclareVectorInputPort("twip_state", 4)
         model_ref = constant_reference(leg_length=float(np.mean(self._model.leg_lengths)))
         self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(model_ref))
         self._disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
+        self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
 
-        # Discrete state: [wheel torque (2), e_c (4), model rate (4)].
-        self._xd = self.DeclareDiscreteState(10)
+        # Discrete state: [wheel torque (2), e_c (4), model rate (4), last
+        # finite x_c (4)].
+        self._xd = self.DeclareDiscreteState(14)
         self._schedule = self.DeclareAbstractState(AbstractValue.Make(GainSchedule.empty()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
@@ -353,6 +392,9 @@ class TvlqrWheelController(LeafSystem):
     def get_wheel_disturbance_input_port(self):
         return self._disturbance
 
+    def get_safe_mode_input_port(self):
+        return self._safe_mode
+
     def get_wheel_torque_output_port(self):
         return self._wheel_torque
 
@@ -370,6 +412,11 @@ class TvlqrWheelController(LeafSystem):
     def gain_schedule(self, context) -> GainSchedule:
         """The current :class:`GainSchedule` in ``context`` (this system's)."""
         return context.get_abstract_state(self._schedule).get_value()
+
+    @property
+    def safe_gain(self) -> np.ndarray:
+        """The safe mode's fixed gain K (2 x 4)."""
+        return self._safe.K[0]
 
     def _make_output(self, s: slice):
         def calc(context, output):
@@ -420,7 +467,7 @@ class TvlqrWheelController(LeafSystem):
         if reference.mode == ControlMode.FLIGHT:
             return GainSchedule(version=reference.version, times=[t0], K=np.zeros((1, 2, 4)),
                                 A=np.zeros((1, 4, 4)), B=np.zeros((1, 4, 2)),
-                                truncated=False, constant=True, count=count + 1)
+                                truncated=False, constant=True, count=count + 1, flight=True)
         if plan_is_constant(reference) or reference.t_end <= t0:
             # Nothing changes ahead: the infinite-horizon LQR at the held values.
             x_ref, L, tau = self.reference_state(reference.sample(max(t0, reference.t_end)))
@@ -491,25 +538,48 @@ class TvlqrWheelController(LeafSystem):
         return du - K @ (e - dx)
 
     def _control(self, context, schedule: GainSchedule) -> np.ndarray:
-        """[wheel torque (2), e_c (4), A e_c + B dtau (4)] at the context's time."""
+        """[wheel torque (2), e_c (4), A e_c + B dtau (4), last finite x_c (4)]
+        at the context's time."""
         t = context.get_time()
         reference = self._reference.Eval(context)
         x_ref, _, tau_ff = self.reference_state(reference.sample(t))
-        e = self._twip_state.Eval(context) - x_ref
-        K, A, B, B_pinv = schedule.at(t)
+        out = np.empty(14)
+        # Guards: hold the last finite measurement of each entry (zero before any).
+        x = out[10:14]
+        x[:] = self._twip_state.Eval(context)
+        if not math.isfinite(x.sum()):
+            held = context.get_discrete_state(self._xd).get_value()[10:14]
+            bad = ~np.isfinite(x)
+            x[bad] = np.where(np.isfinite(held[bad]), held[bad], 0.0)
+        if not math.isfinite(x_ref.sum() + tau_ff.sum()):
+            x_ref, tau_ff = np.nan_to_num(x_ref), np.nan_to_num(tau_ff)
+        e = x - x_ref
+        safe = self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
+        # From touchdown to the next gain tick (up to gain_period, 40 ms) the
+        # schedule is still the flight's K = 0: the stance reference gets the
+        # safe mode's fixed balance gain meanwhile (D_w still used). Measured
+        # (1.0 m at 0.5 m/s, torso mass x1.2): with K = 0 for the 32 ms after
+        # touchdown the landing fell; with the balance gain at once it lands.
+        stale = schedule.flight and reference.mode != ControlMode.FLIGHT
+        K, A, B, B_pinv = (self._safe if safe or stale else schedule).at(t)
         if reference.mode == ControlMode.FLIGHT:
             dtau = np.zeros(2)
+        elif safe:
+            dtau = -K @ e  # fixed balance gain, the observer's D_w unused
         else:
             D = (self._disturbance.Eval(context) if self._disturbance.HasValue(context)
                  else np.zeros(4))
+            if not math.isfinite(D.sum()):
+                D = np.zeros(4)
             if self._config.compensate_unmatched:
                 dtau = self._unmatched_compensation(K, A, B, B_pinv, e, D)
             else:
                 dtau = -K @ e - B_pinv @ D
         limit = self._config.wheel_torque_limit
-        out = np.empty(10)
         tau = out[:2]
         tau[:] = tau_ff + dtau
+        if not math.isfinite(tau.sum()):  # (a last guard; finite inputs give finite torques)
+            tau[:] = np.where(np.isfinite(tau_ff), tau_ff, 0.0)
         tau[0] = min(max(tau[0], -limit), limit)
         tau[1] = min(max(tau[1], -limit), limit)
         out[2:6] = e

@@ -14,19 +14,41 @@ Public API (stable; other modules build on it)
         ``diagnostics`` say ``success``, ``binding_limit`` and ``message``.
     The five steps are public for tests: ``x_reference``, ``leg_reference``,
     ``integrate_reference``, ``fit_reference``, ``final_qp``.
-``StancePlannerSystem(params=None, config=None, default_target=None)`` (LeafSystem)
+``StancePlannerSystem(params=None, config=None, default_target=None, *,
+fail_from=None, fail_until=math.inf, publish_failed_attempts=True)`` (LeafSystem)
     Input ports:
       ``wslip_state``   vector(8): measured (x, z, L, theta, xdot, zdot, Ldot, thetadot).
       ``stance_target`` abstract ``StanceTarget``; if unconnected/unfixed the
                         constructor's ``default_target`` is used (None: idle).
     Output ports:
-      ``stance_plan``   abstract ``StancePlan``: the last *valid* plan (or, before
-                        any success, the latest attempt). Depends on abstract state only.
+      ``stance_plan``   abstract ``StancePlan``: the last *valid* plan. Before any
+                        success: with ``publish_failed_attempts`` (default) the
+                        latest failed attempt, a best effort (the template
+                        closed loop of closed_loop.py and its region of
+                        attraction rely on it: from theta0 = +-30 deg the
+                        first plans fail, and following them still reaches
+                        the take-off); without it (the robot's jump diagram)
+                        an empty placeholder (``is_empty``, zero inputs,
+                        ``success`` False; its message names the last
+                        failure), which the consumers ignore. Depends on
+                        abstract state only.
       ``wslip_input``   vector(2) (tau_w, dL) = plan.inputs(t), saturated at
                         +-wheel_torque_max and +-u_L_max. Depends on time and
                         abstract state only (no feedthrough from ``wslip_state``).
-    State: abstract [plan, last_attempt]; discrete flags vector
-      (has_valid_plan, replanning_active, last_attempt_ok, n_solves, n_failures).
+      ``status``        vector(5) (consecutive_failures, last_success_time [s],
+                        NaN before any; last_attempt_time [s]; last_attempt_kind
+                        0 none / 1 take-off / 2 landing; last_attempt_injected):
+                        what a phase switcher needs to judge whether the plan
+                        can still be trusted.
+                        Depends on discrete state only.
+    State: abstract [plan, last_attempt]; discrete flags vector FLAG_NAMES
+      (has_valid_plan, replanning_active, last_attempt_ok, n_solves, n_failures,
+      consecutive_failures, last_success_time, last_attempt_time,
+      last_attempt_kind, last_attempt_injected).
+    Fault injection (tests of the fallbacks, ``faults.planner_fail_from``):
+      every solve at a time in [fail_from, fail_until) reports failure as a
+      failed QP would (``success`` False, ``binding_limit`` "injected", the
+      message starts with "injected failure").
     Events: initialization (first plan), periodic unrestricted update every
       ``config.replan_period`` (receding horizon toward the fixed ``t_end``;
       no replanning once fewer than ``config.min_remaining_horizon`` remain),
@@ -35,7 +57,8 @@ Public API (stable; other modules build on it)
       set at touchdown by a phase switcher).
     Getters: get_wslip_state_input_port(), get_stance_target_input_port(),
       get_stance_plan_output_port(), get_wslip_input_output_port(),
-      get_plan(context), get_last_attempt(context), get_flags(context), planner.
+      get_status_output_port(), get_plan(context), get_last_attempt(context),
+      get_flags(context), planner.
 
 Pipeline of one solve (horizon T = t_end - t0, normalised time s = t / T,
 shifted-Legendre bases in s throughout for conditioning):
@@ -109,10 +132,19 @@ __all__ = [
     "StancePlanner",
     "StancePlannerSystem",
     "FLAG_NAMES",
+    "STATUS_NAMES",
 ]
 
 #: Order of the discrete flags vector of StancePlannerSystem.
-FLAG_NAMES = ("has_valid_plan", "replanning_active", "last_attempt_ok", "n_solves", "n_failures")
+FLAG_NAMES = ("has_valid_plan", "replanning_active", "last_attempt_ok", "n_solves", "n_failures",
+              "consecutive_failures", "last_success_time", "last_attempt_time",
+              "last_attempt_kind", "last_attempt_injected")
+#: The flags on the ``status`` output, in order.
+STATUS_NAMES = FLAG_NAMES[5:]
+#: ``last_attempt_kind`` values: no attempt yet, take-off, landing.
+KIND_CODES = {None: 0.0, PlanKind.TAKEOFF: 1.0, PlanKind.LANDING: 2.0}
+#: ``binding_limit`` of an injected failure.
+INJECTED = "injected"
 
 
 @dataclass
@@ -640,16 +672,27 @@ class StancePlannerSystem(LeafSystem):
 
     def __init__(self, params: WslipParams | None = None,
                  config: StancePlannerConfig | None = None,
-                 default_target: StanceTarget | None = None):
+                 default_target: StanceTarget | None = None, *,
+                 fail_from: float | None = None, fail_until: float = math.inf,
+                 publish_failed_attempts: bool = True):
+        """``fail_from``/``fail_until``: inject failures into every solve in
+        [fail_from, fail_until) (None: never). ``publish_failed_attempts``:
+        before the first success publish the latest (failed) attempt (True) or
+        an empty placeholder (False; see the module docstring)."""
         super().__init__()
         self._planner = StancePlanner(params, config)
         self._params = self._planner.params
         self._config = self._planner.config
         self._default_target = default_target
+        self._fail_from, self._fail_until = fail_from, fail_until
+        self._publish_failed = publish_failed_attempts
         placeholder = StancePlan.placeholder(self._params)
         self._plan_index = self.DeclareAbstractState(AbstractValue.Make(placeholder))
         self._attempt_index = self.DeclareAbstractState(AbstractValue.Make(placeholder))
-        self._flags_index = self.DeclareDiscreteState(len(FLAG_NAMES))
+        initial_flags = np.zeros(len(FLAG_NAMES))
+        initial_flags[[FLAG_NAMES.index("last_success_time"),
+                       FLAG_NAMES.index("last_attempt_time")]] = np.nan
+        self._flags_index = self.DeclareDiscreteState(initial_flags)
 
         self._state_port = self.DeclareVectorInputPort("wslip_state", 8)
         model_target = default_target if default_target is not None else StanceTarget(
@@ -664,6 +707,12 @@ class StancePlannerSystem(LeafSystem):
         self._input_port = self.DeclareVectorOutputPort(
             "wslip_input", BasicVector(2), self._calc_wslip_input,
             prerequisites_of_calc={self.time_ticket(), plan_ticket})
+        first_status = FLAG_NAMES.index(STATUS_NAMES[0])
+        self._status_port = self.DeclareVectorOutputPort(
+            "status", BasicVector(len(STATUS_NAMES)),
+            lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._flags_index).get_value()[first_status:]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._flags_index)})
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._on_initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
@@ -688,8 +737,12 @@ class StancePlannerSystem(LeafSystem):
     def get_wslip_input_output_port(self):
         return self._input_port
 
+    def get_status_output_port(self):
+        return self._status_port
+
     def get_plan(self, context) -> StancePlan:
-        """The plan published on ``stance_plan`` (last valid one)."""
+        """The plan published on ``stance_plan`` (the last valid one, or a
+        placeholder before any)."""
         return context.get_abstract_state(self._plan_index).get_value()
 
     def get_last_attempt(self, context) -> StancePlan:
@@ -750,14 +803,33 @@ class StancePlannerSystem(LeafSystem):
             accelerations = (acc[1], acc[2])
         x = self._state_port.Eval(context)
         plan = self._planner.plan(t, x, target, accelerations)
+        injected = self._fail_from is not None and self._fail_from <= t < self._fail_until
+        if injected:
+            # Reported as a failed QP would be: the solve ran, success is False.
+            d = plan.diagnostics
+            d.success, d.binding_limit = False, INJECTED
+            d.message = (f"injected failure (fault injection from t = {self._fail_from:g} s); "
+                         f"the solve itself: {d.message}")
         state.get_mutable_abstract_state(self._attempt_index).set_value(plan)
         ok = plan.diagnostics.success
-        if ok or f["has_valid_plan"] == 0.0:
+        if ok or (f["has_valid_plan"] == 0.0 and self._publish_failed):
             state.get_mutable_abstract_state(self._plan_index).set_value(plan)
+        elif f["has_valid_plan"] == 0.0:
+            # No valid plan yet: an empty placeholder (zero inputs, is_empty),
+            # which the consumers ignore, never the failed attempt.
+            state.get_mutable_abstract_state(self._plan_index).set_value(
+                StancePlan.placeholder(self._params, "no valid plan yet; last attempt at "
+                                       f"t = {t:g} s: {plan.diagnostics.message}"))
         f["has_valid_plan"] = 1.0 if (ok or f["has_valid_plan"]) else 0.0
         f["replanning_active"] = 1.0
         f["last_attempt_ok"] = 1.0 if ok else 0.0
         f["n_solves"] += 1.0
         f["n_failures"] += 0.0 if ok else 1.0
+        f["consecutive_failures"] = 0.0 if ok else f["consecutive_failures"] + 1.0
+        if ok:
+            f["last_success_time"] = t
+        f["last_attempt_time"] = t
+        f["last_attempt_kind"] = KIND_CODES[target.kind]
+        f["last_attempt_injected"] = 1.0 if injected else 0.0
         flags.SetFromVector([f[k] for k in FLAG_NAMES])
         return EventStatus.Succeeded()
