@@ -15,7 +15,6 @@ Exit status: 0 for a successful jump, 1 for a failed one, 2 for bad input
 (one line naming the argument and its allowed range; nothing written).
 """
 
-import dataclasses
 import json
 import math
 
@@ -28,19 +27,17 @@ from pydrake.geometry import StartMeshcat  # noqa: E402
 
 from wslip_drake.cli import (  # noqa: E402
     ArgumentParser,
-    UsageError,
     check_flag,
     prepare_out_dir,
     run_app,
 )
 from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
+from wslip_drake.diagrams import make_jump_diagram  # noqa: E402
 from wslip_drake.jump import place_slope, simulate_jump, summarize_jump  # noqa: E402
 from wslip_drake.phase_switcher import Phase  # noqa: E402
-from wslip_drake.robot_wslip import robot_wslip_params  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
 from wslip_drake.visualization import save_recording, set_default_camera, write_atomic  # noqa: E402
-from wslip_drake.wslip.targets import InfeasibleTargetError, max_apex_height, takeoff_state  # noqa: E402
 
 PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
                 Phase.LANDING_STANCE: "#d9f0d3"}
@@ -113,31 +110,30 @@ def main() -> int:
 
     config = load_app_config(JumpConfig, args)
     if args.speed is not None:
-        config.speed = check_flag(args.speed, "--speed", -1.5, 1.5)
+        config.speed = check_flag(args.speed, "--speed")  # finite; the range below
     if args.apex is not None:
-        config.apex = check_flag(args.apex, "--apex", 0.0, None, lo_open=True)
-    params = robot_wslip_params(min_leg_length=config.min_leg_length,
-                                force_margin=config.leg_force_margin,
-                                torque_margin=config.wheel_torque_margin)
-    rule = dataclasses.replace(config.takeoff, min_leg_length=config.min_leg_length)
-    try:
-        takeoff_state(params, config.template_apex(), config.speed, rule)
-    except InfeasibleTargetError as e:
-        top = config.robot_apex(max_apex_height(params, rule))
-        low = config.robot_apex(_lowest_apex(params))
-        raise UsageError(f"--apex: {config.apex:g} m cannot be reached ({e.limit} limit); "
-                         f"allowed range ({low:.2f}, {top:.3f}] m") from None
+        config.apex = check_flag(args.apex, "--apex")  # finite; the range below
     slope_at = None
     if args.slope_deg is not None:
         check_flag(args.slope_deg, "--slope-deg", -10.0, 10.0)
         slope_at = place_slope(config, args.slope_deg)
+    # What the robot can do (wheel speed and torque, leg force, friction on
+    # the slope), then the configured ranges, with the flags' names.
+    config.check_request(apex_name="--apex" if args.apex is not None else None,
+                         speed_name="--speed" if args.speed is not None else None,
+                         slope_name="--slope-deg" if args.slope_deg is not None else None)
     out = prepare_out_dir(args.out, "jump")  # all input checked: now write
 
     meshcat = StartMeshcat()
     set_default_camera(meshcat, target=(config.speed * 2.0, 0.0, 0.6), distance=3.2)
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    log = simulate_jump(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0)
+    jump = make_jump_diagram(config, meshcat=meshcat, log=True)
+    note = jump.cap_note(config.apex)
+    if note:
+        print(note, flush=True)  # before anything moves
+    log = simulate_jump(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0,
+                        jump=jump)
     summary = summarize_jump(log, config, ACTUATOR_NAMES)
     if slope_at is not None:
         summary["slope"] = dict(angle_deg=args.slope_deg, start_x_m=slope_at)
@@ -160,11 +156,6 @@ def main() -> int:
         print(f"slope of {args.slope_deg:g} deg starts at x = {slope_at:.2f} m")
     print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
     return 0 if summary["success"] else 1
-
-
-def _lowest_apex(params) -> float:
-    """The CoM height at the take-off pose: an apex must be above it."""
-    return params.wheel_radius + params.m_b / params.M * params.L0
 
 
 def _finite(value):

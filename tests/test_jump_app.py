@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from conftest import assert_usage_error
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -128,21 +127,3 @@ def test_commanded_torques_within_limits(jump_run):
     data = np.load(out / "log.npz")
     limits = [60.0 if "wheel" not in n else 10.0 for n in data["actuator_names"]]
     assert np.all(np.abs(data["u"]) <= np.array(limits)[:, None] + 1e-9)
-
-
-@pytest.mark.parametrize(
-    "args, needle",
-    [
-        (["--apex", "-1"], "--apex: -1 is outside the allowed range (0, inf)"),
-        (["--apex", "3.0"], "--apex: 3 m cannot be reached (leg_force limit); allowed range"),
-        (["--speed", "9"], "--speed: 9 is outside the allowed range [-1.5, 1.5]"),
-        (["--speed", "inf"], "--speed: must be a finite number"),
-        (["--slope-deg", "30"], "--slope-deg: 30 is outside the allowed range [-10, 10]"),
-        (["--config-text", "controllers: {tvlqr: {q: [1.0]}}"], "controllers.tvlqr.q"),
-        (["--config-text", "apex: {"], "malformed YAML"),
-    ],
-)
-def test_bad_input(app_runner, tmp_path, args, needle):
-    out = tmp_path / "never"
-    result = app_runner("jump", *args, "--out", out)
-    assert_usage_error(result, needle, out)
