@@ -1,0 +1,126 @@
+"""Monte Carlo sweeps: seeded sampling, determinism, the report."""
+
+import csv
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import run_app
+from scipy.stats import binomtest
+
+from wslip_drake.config_loader import ConfigError, load_config
+from wslip_drake.monte_carlo import (
+    RESULT_FIELDS,
+    SAMPLED_FIELDS,
+    ConditionConfig,
+    Interval,
+    MonteCarloConfig,
+    make_cases,
+    sample_perturbations,
+    wilson_interval,
+)
+from wslip_drake.perturbations import PerturbationConfig
+
+
+def test_sampling_is_seeded_within_intervals_and_paired():
+    config = MonteCarloConfig(runs_per_condition=40)
+    cases = make_cases(config)
+    assert len(cases) == 40 * len(config.conditions)
+    assert len({c["run_id"] for c in cases}) == len(cases)
+    by_id = {}
+    for case in cases:
+        by_id.setdefault((case["condition"], case["seed"]), []).append(case)
+        condition = next(c for c in config.conditions if c.name == case["condition"]
+                         and c.observers == case["observers"])
+        for name in SAMPLED_FIELDS:
+            interval = getattr(condition, name)
+            assert interval.lo <= case["values"][name] <= interval.hi
+    # Observers on and off see the same perturbations for the same seed.
+    for pair in by_id.values():
+        assert len(pair) == 2 and pair[0]["values"] == pair[1]["values"]
+        assert {p["observers"] for p in pair} == {True, False}
+    masses = [c["values"]["torso_mass_scale"] for c in cases
+              if c["condition"] == "torso_mass" and c["observers"]]
+    assert 0.8 <= min(masses) < 0.85 and 1.15 < max(masses) <= 1.2  # covers the interval
+    condition = config.conditions[0]
+    assert sample_perturbations(condition, 7) == sample_perturbations(condition, 7)
+    assert sample_perturbations(condition, 7) != sample_perturbations(condition, 8)
+
+
+def test_every_perturbation_field_has_a_column():
+    """results.csv has every perturbation value (the PerturbationConfig fields
+    the conditions set, and the slope)."""
+    fields = {f.name for f in dataclasses.fields(PerturbationConfig)}
+    for name in SAMPLED_FIELDS:
+        assert name in RESULT_FIELDS
+        assert name in fields or name == "slope_deg"
+    for name in ("tilt_noise_deg", "latency", "wheel_friction", "push_newtons", "seed",
+                 "success", "apex_error_m", "failure_reason"):
+        assert name in RESULT_FIELDS
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("conditions: [{name: a, torso_mass_scale: {lo: 1.3, hi: 1.1}}]",
+     "conditions[0].torso_mass_scale.hi: must be >= lo (1.3)"),
+    ("conditions: [{name: a, torso_mass_scale: {lo: 0.1, hi: 1.1}}]",
+     "conditions[0].torso_mass_scale.lo: 0.1 is outside the allowed range [0.5, 2]"),
+    ("conditions: [{name: a, wheel_friction: {lo: 0.05, hi: 0.1}, slope_deg: {lo: 8, hi: 8}}]",
+     "conditions[0].slope_deg: a 8 deg slope needs a friction coefficient of at least 0.141"),
+    ("conditions: []", "conditions: give at least one condition"),
+    ("conditions: [{name: a}, {name: a}]", "conditions: two conditions share a name"),
+    ("runs_per_condition: 0", "runs_per_condition: 0 is outside the allowed range"),
+    ("jump: {apex: 3.0}", "jump.apex: 3 m cannot be reached (leg force limit)"),
+])
+def test_bad_config_names_the_field(text, needle):
+    with pytest.raises(ConfigError) as info:
+        load_config(MonteCarloConfig, text=text)
+    assert needle in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("k, n", [(19, 20), (0, 10), (10, 10), (37, 50)])
+def test_wilson_interval_matches_scipy(k, n):
+    lo, hi = wilson_interval(k, n)
+    ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    assert lo == pytest.approx(ref.low, abs=2e-3)  # scipy uses the exact 97.5% quantile
+    assert hi == pytest.approx(ref.high, abs=2e-3)
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_same_seed_same_rows_different_seed_different_rows(tmp_path):
+    """Two runs with the same seed give byte-identical CSVs; another seed does not.
+    The condition perturbs everything at once (mass, CoM, friction, noise,
+    latency, a push) so any nondeterminism would show."""
+    condition = ("{name: mixed, torso_mass_scale: {lo: 0.9, hi: 1.1}, "
+                 "torso_com_offset_x: {lo: -0.01, hi: 0.01}, wheel_friction: {lo: 0.7, hi: 1.0}, "
+                 "push_newtons: {lo: -10, hi: 10}, push_time: {lo: 0.5, hi: 1.0}, "
+                 "tilt_noise_deg: 0.3, speed_noise_m_s: 0.01, latency: 0.001}")
+    text = f"runs_per_condition: 1\nconditions: [{condition}]"
+    outs = []
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        out = tmp_path / name
+        result = run_app("monte_carlo", "--config-text", f"{text}\nfirst_seed: {seed}",
+                         "--workers", "1", "--no-progress", "--out", out)
+        assert result.returncode == 0, result.stderr
+        outs.append(out)
+    a, b, c = (o / "results.csv" for o in outs)
+    assert a.read_bytes() == b.read_bytes()
+    (row_a,), (row_c,) = _rows(a), _rows(c)
+    assert row_a["seed"] == "3" and row_c["seed"] == "4"
+    assert row_a["torso_mass_scale"] != row_c["torso_mass_scale"]
+    assert set(row_a) == set(RESULT_FIELDS) | {"error"}
+    report = (outs[0] / "report.md").read_text()
+    assert "| mixed |" in report and "Sweep time" in report
+    assert (outs[0] / "monte_carlo.png").stat().st_size > 10_000
+    # The recorded values are what the seed draws.
+    expected = sample_perturbations(ConditionConfig(
+        torso_mass_scale=Interval(0.9, 1.1), torso_com_offset_x=Interval(-0.01, 0.01),
+        wheel_friction=Interval(0.7, 1.0), push_newtons=Interval(-10, 10),
+        push_time=Interval(0.5, 1.0)), 3)
+    for name in SAMPLED_FIELDS:
+        assert float(row_a[name]) == pytest.approx(expected[name], rel=0, abs=0)
+    assert np.isfinite(float(row_a["max_abs_tilt_deg"]))
