@@ -149,9 +149,18 @@ class JumpConfig:
         default_factory=lambda: StancePlannerConfig(force_margin=0.03))
     # The flight planner. L_max stays 5 cm short of Nezha's straight leg (W-SLIP
     # L 0.891 m): the leg still extends at take-off, and a knee driven into its
-    # stop kicks the torso.
+    # stop kicks the torso. L_des 0.78 m (the planner's default 0.5 m retracts
+    # the legs at the apex): long legs keep the flight tilt inertia I(L) high
+    # (1.5 kg m^2 at 0.78 m against 0.6 at 0.47 m), so a take-off angular
+    # momentum the wheels cannot absorb (they hold ~0.38 kg m^2/s at their
+    # 60 rad/s) tips the legs about half as far by touchdown. A torso heavier
+    # or lighter than modelled leaves one: 1.0 m at 0.5 m/s with the torso
+    # mass x1.2, H = -0.79 kg m^2/s at take-off (nominal -0.15), touched down
+    # at -13.5 deg with L_des 0.5; with 0.78 the jump lands (max tilt 14.7 deg,
+    # with the TV-LQR's balance gain from touchdown). The wheels stay >= 0.25 m
+    # up at the apex; the CoM path and so the apex do not depend on it.
     flight_planner: FlightPlannerConfig = field(
-        default_factory=lambda: FlightPlannerConfig(L_max=0.84))
+        default_factory=lambda: FlightPlannerConfig(L_max=0.84, L_des=0.78))
     # Perturbations of the simulated plant, sensing and actuation only (the
     # controllers keep the nominal model); the defaults perturb nothing.
     perturbations: PerturbationConfig = field(default_factory=PerturbationConfig)

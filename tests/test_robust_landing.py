@@ -1,0 +1,76 @@
+"""Landings that survive a torso heavier than the controllers' model (issue 6).
+
+References: Drake's LinearQuadraticRegulator on the T-WIP linearisation (the
+balance gain the TV-LQR must use between touchdown and its next gain tick),
+and the simulator's ground truth judged by summarize_jump (one 3-D jump that
+fell before the fix: torso mass x1.2).
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.controllers import LinearQuadraticRegulator
+
+from wslip_drake.config import JumpConfig
+from wslip_drake.control.references import ControlMode, constant_reference
+from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, default_leg_length
+from wslip_drake.jump import simulate_jump, summarize_jump
+from wslip_drake.station import ACTUATOR_NAMES
+
+
+def test_touchdown_gets_the_balance_gain_before_the_next_gain_tick(plant):
+    """A stance reference arriving after a flight one (touchdown) between two
+    25 Hz gain ticks: the torques are -K_bal e_c with K_bal the LQR gain of
+    balancing at the default pose, not the flight's zero feedback; from the
+    gain tick on, the rebuilt schedule's."""
+    config = TvlqrConfig(compensate_unmatched=False)
+    controller = TvlqrWheelController(plant, config)
+    context = controller.CreateDefaultContext()
+    x = np.array([-0.2, -1.5, 1.0, 0.0])  # a backward-tipping touchdown
+    controller.get_twip_state_input_port().FixValue(context, x)
+    flight = constant_reference(leg_length=0.7, mode=ControlMode.FLIGHT, version=1)
+    controller.get_reference_input_port().FixValue(context, AbstractValue.Make(flight))
+    simulator = Simulator(controller, context)
+    simulator.AdvanceTo(0.011)
+    np.testing.assert_allclose(controller.GetOutputPort("wheel_torque").Eval(context), 0.0)
+
+    # Touchdown at 11 ms; the next gain tick is at 42 ms.
+    L = 0.65
+    stance = constant_reference(leg_length=L, forward_speed=0.5, version=2)
+    controller.get_reference_input_port().FixValue(context, AbstractValue.Make(stance))
+    simulator.AdvanceTo(0.0121)  # the 12 ms control tick
+    assert controller.gain_schedule(context).flight
+    Q, R = np.diag(config.q), np.diag(config.r)
+
+    def lqr_torque(reference, leg_length):
+        x_ref, _, tau = controller.reference_state(reference.sample(0.0))
+        A, B = controller.model.linearize(x_ref, leg_length, tau)
+        K, _ = LinearQuadraticRegulator(A, B, Q, R)
+        e = x - controller.reference_state(stance.sample(0.0))[0]
+        return np.clip(-K @ e, -10.0, 10.0)
+
+    L_bal = default_leg_length(plant)
+    expected = lqr_torque(constant_reference(leg_length=L_bal), L_bal)
+    tau = controller.GetOutputPort("wheel_torque").Eval(context)
+    assert np.min(np.abs(tau)) > 1.0
+    np.testing.assert_allclose(tau, expected, rtol=1e-6, atol=1e-8)
+
+    simulator.AdvanceTo(0.0441)  # the gain tick at 42 ms and the 44 ms control tick
+    assert controller.gain_schedule(context).version == 2
+    np.testing.assert_allclose(controller.GetOutputPort("wheel_torque").Eval(context),
+                               lqr_torque(stance, L), rtol=1e-6, atol=1e-8)
+
+
+def test_jump_lands_with_the_torso_twenty_percent_heavier():
+    """1.0 m at 0.5 m/s, the simulated torso 20% heavier than the controllers'
+    model (the top of the issue's U[0.8, 1.2]): it fell in the landing stance
+    (touchdown at -13.5 deg, the wheels without feedback for 32 ms); now it
+    lands and balances."""
+    config = JumpConfig()
+    config.perturbations.torso_mass_scale = 1.2
+    log = simulate_jump(config)
+    summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    assert summary["success"], summary["failure_reasons"]
+    assert summary["max_abs_tilt_deg"] < 30.0
+    assert abs(summary["balance_check"]["tilt_deg"]) < 5.0
+    assert abs(summary["achieved_com_apex_m"] - config.apex) < 0.05 * config.apex
