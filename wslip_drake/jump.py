@@ -274,6 +274,11 @@ def summarize_jump(log: JumpLog, config: JumpConfig, actuator_names) -> dict:
     # A failed run names its faults first (a jump may succeed despite one).
     reasons = [] if success else [f"fault {f['what']} at {f['time_s']:.3f} s"
                                   for f in fault_list(log) if f["time_s"] is not None]
+    over = np.flatnonzero(np.abs(tilt_deg) > FALL_TILT_DEG)
+    if over.size:
+        k = int(over[0])
+        reasons.insert(0, f"fell: |tilt| > {FALL_TILT_DEG:g} deg in "
+                          f"{Phase(int(log.phase[k])).name}")
     if not airborne:
         reasons.append(f"no flight with both wheels >= {100 * CLEARANCE:.0f} cm up for "
                        f">= {1e3 * MIN_AIRTIME:.0f} ms")
