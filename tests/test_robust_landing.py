@@ -3,7 +3,8 @@
 References: Drake's LinearQuadraticRegulator on the T-WIP linearisation (the
 balance gain the TV-LQR must use between touchdown and its next gain tick),
 and the simulator's ground truth judged by summarize_jump (one 3-D jump that
-fell before the fix: torso mass x1.2).
+fell before the fix: torso mass x1.2; one that fell on low wheel friction
+after a tilted touchdown).
 """
 
 import numpy as np
@@ -15,6 +16,7 @@ from wslip_drake.config import JumpConfig
 from wslip_drake.control.references import ControlMode, constant_reference
 from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, default_leg_length
 from wslip_drake.jump import simulate_jump, summarize_jump
+from wslip_drake.monte_carlo import MonteCarloConfig, jump_config_for, make_cases
 from wslip_drake.station import ACTUATOR_NAMES
 
 
@@ -74,3 +76,26 @@ def test_jump_lands_with_the_torso_twenty_percent_heavier():
     assert summary["max_abs_tilt_deg"] < 30.0
     assert abs(summary["balance_check"]["tilt_deg"]) < 5.0
     assert abs(summary["achieved_com_apex_m"] - config.apex) < 0.05 * config.apex
+
+
+def test_tilted_touchdown_on_low_friction_lands():
+    """Monte Carlo run friction_noise_latency-obs_on-000001 (wheel friction
+    0.572, tilt noise sigma 0.5 deg seeded 1, 2 ms actuation latency): it
+    touched down at -10.6 deg, the wheels pushed 10 N m each against a
+    friction that holds ~6, spun up to 819 rad/s (the motors' limit is 60)
+    while the axle moved at 2 m/s, and the robot fell. With the jump's
+    traction-bounded wheel torques it lands and balances; judged on the
+    simulator's ground truth (summarize_jump, the plant's wheel joint rates)."""
+    cases = make_cases(MonteCarloConfig(runs_per_condition=2))
+    (case,) = [c for c in cases if c["run_id"] == "friction_noise_latency-obs_on-000001"]
+    config = jump_config_for(case)
+    assert abs(config.perturbations.wheel_friction - 0.572) < 1e-3
+    log = simulate_jump(config)
+    summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    assert summary["success"], summary["failure_reasons"]
+    assert summary["faults"] == []
+    assert summary["touchdown_time_s"] > 0 and summary["max_abs_tilt_deg"] < 30.0
+    assert abs(summary["achieved_com_apex_m"] - config.apex) < 0.05 * config.apex
+    # No runaway wheel spin: within 2.5x the motors' 60 rad/s (measured 101).
+    wheels = [log.velocity_names.index(n) for n in ("left_wheel_w", "right_wheel_w")]
+    assert np.max(np.abs(log.v[wheels])) < 150.0

@@ -90,6 +90,22 @@ def _jump_controllers() -> ControllerConfig:
     # legs by up to 40 deg over a 0.7 s flight. Measured: 1.2 m at 1.0 m/s
     # touched down at +13.6 deg and fell without it, at -0.2 deg with it.
     config.task_space.flight_wheel_tilt = True
+    # Traction: the TV-LQR's wheel torques are capped at 6 N m each (the motors
+    # give 10). Ground friction, not the motor, limits a wheel: mu N r with
+    # mu >= 0.5 (issue 6's range) and the ~150 N per-wheel load of a landing
+    # is 6 N m (standing, 62 N: 2.5 N m). Torque beyond it spins the wheel
+    # instead of pushing the robot, and the wheels' stored spin then throws
+    # the tilt the other way. Measured (friction 0.57, tilt noise 0.5 deg,
+    # 2 ms latency, seed 1; touchdown at -10.6 deg): with 10 N m the wheels sat
+    # at -10 N m for 0.4 s of the landing and spun up to 819 rad/s (the motors'
+    # limit is 60; the axle moved at 2 m/s), the tilt swung from -33 to +47 deg
+    # and the robot fell; with 6 N m (and 5) it lands (max tilt 18.8 deg, 14.7
+    # at 5; wheels <= 101 rad/s) and balances; with 7 it still falls. Monte
+    # Carlo, 10 runs per condition (observers on/off): torso mass 100/90%,
+    # friction/noise/latency 100/100% (with 10 N m: 100/90%, 90/100%); the
+    # paper's five jumps keep their apexes to 1 mm. The flight's
+    # reaction-wheel torques (task_space, no ground) keep the 10 N m.
+    config.tvlqr.wheel_torque_limit = 6.0
     return config
 
 
