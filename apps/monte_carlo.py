@@ -152,10 +152,13 @@ def write_report(path, config, stats, timings, command) -> None:
                 f"of ≥ {100 * target:.0f}%: {verdict}")
         if off:
             delta = 100 * (on[0]["rate"] - off[0]["rate"])
-            err_on, err_off = on[0]["apex_error_std"], off[0]["apex_error_std"]
+            err_on = np.mean(np.abs(on[0]["apex_errors"])) if on[0]["apex_errors"].size \
+                else math.nan
+            err_off = np.mean(np.abs(off[0]["apex_errors"])) if off[0]["apex_errors"].size \
+                else math.nan
             text += (f"; observers off: {100 * off[0]['rate']:.0f}% ({delta:+.0f} points "
-                     f"for the observers; apex error std {1e3 * err_on:.1f} vs "
-                     f"{1e3 * err_off:.1f} mm)")
+                     f"for the observers; mean |apex error| {1e3 * err_on:.1f} mm with "
+                     f"observers, {1e3 * err_off:.1f} mm without)")
         lines.append(text + ".")
     failures = {}
     for s in stats:
@@ -166,7 +169,8 @@ def write_report(path, config, stats, timings, command) -> None:
         lines += ["", "## Failure reasons", "", "| condition | observers | reason | runs |",
                   "|---|---|---|---|"]
         for (name, obs, reason), count in sorted(failures.items()):
-            lines.append(f"| {name} | {obs} | {reason} | {count} |")
+            cell = reason.replace("|", "\\|")  # a literal pipe inside a table cell
+            lines.append(f"| {name} | {obs} | {cell} | {count} |")
     lines += ["", "## Sweep time", ""]
     for t in timings:
         lines.append(f"- {t['runs']} runs on {t['workers']} {t['executor']} worker(s): "
