@@ -48,14 +48,15 @@ RATIO_TARGET = 3.0
 CONTROLLERS = ("tvlqr", "task_space", "twip_observer", "upper_body_observer")
 
 
-def passive_wall_time(duration: float) -> float:
+def passive_wall_time(duration: float) -> tuple[float, float]:
+    """(wall, CPU) seconds of the passive plant's run."""
     station = make_nezha_station()
     simulator = Simulator(station)
     station.GetInputPort("actuation").FixValue(simulator.get_mutable_context(), np.zeros(6))
     simulator.Initialize()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     simulator.AdvanceTo(duration)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 class TickReplay:
@@ -117,12 +118,15 @@ def main() -> int:
 
     config = DriveConfig(duration=duration)
     print(f"drive simulation ({duration:g} s: balance, drive, turn, squat) ...", flush=True)
+    cpu = time.process_time()
     log = simulate_drive(config)
+    drive_cpu = time.process_time() - cpu  # (includes building the diagram)
     drive_wall = log.wall_time
-    print(f"  wall {drive_wall:.2f} s, real-time factor {duration / drive_wall:.3f}")
-    passive_wall = passive_wall_time(duration)
+    print(f"  wall {drive_wall:.2f} s, real-time factor {duration / drive_wall:.3f} "
+          f"(CPU {drive_cpu:.2f} s with the build)")
+    passive_wall, passive_cpu = passive_wall_time(duration)
     print(f"passive plant ({duration:g} s, zero actuation): wall {passive_wall:.2f} s, "
-          f"real-time factor {duration / passive_wall:.3f}")
+          f"real-time factor {duration / passive_wall:.3f} (CPU {passive_cpu:.2f} s)")
 
     replay = TickReplay(config)
     index = np.linspace(0, len(log.t) - 1, min(ticks, len(log.t))).astype(int)
@@ -163,6 +167,8 @@ def main() -> int:
         closed_loop_over_passive=round(drive_wall / passive_wall, 3),
         drive_wall_s=round(drive_wall, 3),
         passive_wall_s=round(passive_wall, 3),
+        drive_cpu_s=round(drive_cpu, 3),
+        passive_cpu_s=round(passive_cpu, 3),
         duration_s=duration,
         tick_target_ms=TICK_TARGET_MS,
         ratio_target=RATIO_TARGET,

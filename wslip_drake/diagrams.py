@@ -343,6 +343,16 @@ class JumpDiagram:
                 f"{self.planned_apex:.3f} m")
 
 
+def _one_step_after(period: float, time_step: float) -> tuple[float | None, float]:
+    """(period, offset) of a check one plant step after each tick of a
+    ``period`` system; (None, 0) (every step) unless ``period`` is a whole
+    number of steps."""
+    steps = period / time_step
+    if abs(steps - round(steps)) > 1e-9 * steps:
+        return None, 0.0
+    return period, time_step if round(steps) > 1 else 0.0
+
+
 def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) -> JumpDiagram:
     """station -> projection -> phase switcher, stance planner (25 Hz), flight
     planner (once) -> reference selector -> controllers (500 Hz) -> station.
@@ -443,13 +453,22 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     window = c.faults.planner_failure_window  # (injected failures, for tests)
     # The robot never follows a failed plan: before the first success the
     # planner publishes an empty placeholder, which the selector ignores.
+    # The planners' target / take-off record come from the switcher's state,
+    # which changes only at its ticks: they check for a change at its period,
+    # one plant step after each tick (the first step that sees it), instead of
+    # at every step (a per-step unrestricted update costs a pass of Python
+    # calls and state copies at each 1 ms step). Per step if the period is not
+    # a whole number of plant steps.
+    check = _one_step_after(switcher_config.period, c.station.time_step)
     stance = builder.AddNamedSystem("stance_planner", StancePlannerSystem(
         params, stance_config, fail_from=window[0] if window else None,
-        fail_until=window[1] if window else math.inf, publish_failed_attempts=False))
+        fail_until=window[1] if window else math.inf, publish_failed_attempts=False,
+        target_check_period=check[0], target_check_offset=check[1]))
     flight = builder.AddNamedSystem(
         "flight_planner",
         FlightPlannerSystem(params, c.flight_planner,
-                            terrain=lambda x: terrain_height(c.station, x)))
+                            terrain=lambda x: terrain_height(c.station, x),
+                            latch_period=check[0], latch_offset=check[1]))
     t_ramp = np.linspace(0.0, c.approach_time, 11)
     ramp = 0.5 * (1 - np.cos(np.pi * t_ramp / c.approach_time))  # smooth 0 -> 1
     approach = reference_from_samples(

@@ -156,14 +156,25 @@ class StateProjection(LeafSystem):
         self._wheels = [body(name) for name in WHEEL_BODIES]
         self._thigh_frames = [body(name).body_frame() for name in THIGH_BODIES]
         self._wheel_joints = [plant.GetJointByName(n, self._instance) for n in WHEEL_JOINT_NAMES]
-        # Constants of the scratch context's (default) parameters.
+        # Constants of the scratch context's (default) parameters: per m_b
+        # body (torso, thighs) its mass and CoM in its frame (m, c_x, c_y, c_z).
         ctx = self._plant_context
-        self._m_b_data = [(b, b.get_mass(ctx)) for b in self._m_b_bodies]
-        self._m_b_indices = [b.index() for b in self._m_b_bodies]
-        self._world = plant.world_frame()
-        self._leg_frames = [(thigh, wheel.body_frame())
-                            for thigh, wheel in zip(self._thigh_frames, self._wheels, strict=True)]
+        self._m_b_data = [(b.get_mass(ctx), *b.CalcCenterOfMassInBodyFrame(ctx))
+                          for b in self._m_b_bodies]
+        self._inv_m_b = 1.0 / sum(m for m, *_ in self._m_b_data)
+        # The bodies whose poses and velocities _calc_all reads, in this order:
+        # torso, left and right thigh (= M_B_BODIES), left and right wheel.
+        assert [b.name() for b in self._m_b_bodies] == [BASE_BODY, *THIGH_BODIES]
+        self._pose_bodies = [*self._m_b_bodies, *self._wheels]
         self._instances = [self._instance]
+        # The ground profile (a function of the terrain config alone).
+        self._segments = None if terrain is None else terrain_segments(terrain)
+        # Rows of the wheel joint rates in plant_state (q, v of the instance).
+        v_index = plant.GetVelocitiesFromArray(
+            self._instance, np.arange(plant.num_velocities(), dtype=float))
+        self._wheel_rate_rows = [
+            plant.num_positions(self._instance)
+            + int(np.flatnonzero(v_index == j.velocity_start())[0]) for j in self._wheel_joints]
 
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
@@ -220,16 +231,22 @@ class StateProjection(LeafSystem):
 
     def _calc_all(self, context, value) -> None:
         # Scalar arithmetic on Python floats (3-vectors: numpy's per-call
-        # overhead dominates); the same formulas as the module doc.
+        # overhead dominates); the same formulas as the module doc. One pose
+        # (3x4 [R | p]) and one spatial velocity (w, v) per body in world, then
+        # everything else from them: each Drake call costs ~1 us of binding.
         plant, ctx = self._plant, self._plant_context
-        plant.SetPositionsAndVelocities(ctx, self._instance, self._plant_state.Eval(context))
-        out = np.zeros(_N_ALL)
-        terrain = self._terrain
+        x = self._plant_state.Eval(context)
+        plant.SetPositionsAndVelocities(ctx, self._instance, x)
+        out = np.empty(_N_ALL)
+        poses = [plant.EvalBodyPoseInWorld(ctx, b).GetAsMatrix34().tolist()
+                 for b in self._pose_bodies]
+        rates = [plant.EvalBodySpatialVelocityInWorld(ctx, b).get_coeffs().tolist()
+                 for b in self._pose_bodies]
+        (R0, R1, R2), (lw, rw) = poses[0], poses[3:5]
+        wx, wy, wz = rates[0][:3]
 
         # Heading frame H from the torso's yaw.
-        R_WB = plant.EvalBodyPoseInWorld(ctx, self._base).rotation().matrix()
-        wx, wy, wz = plant.EvalBodySpatialVelocityInWorld(ctx, self._base).rotational()
-        r00, r10, r20 = R_WB[0, 0], R_WB[1, 0], R_WB[2, 0]
+        r00, r10, r20 = R0[0], R1[0], R2[0]
         psi = math.atan2(r10, r00)
         # d/dt R = [w]x R, its (0, 0) and (1, 0) entries.
         rdot00 = -wz * r10 + wy * r20
@@ -237,19 +254,18 @@ class StateProjection(LeafSystem):
         psidot = (r00 * rdot10 - r10 * rdot00) / (r00 ** 2 + r10 ** 2)
         c, s = math.cos(psi), math.sin(psi)
 
-        # Wheel point and the m_b CoM.
-        (plx, ply, plz), (prx, pry, prz) = [
-            plant.EvalBodyPoseInWorld(ctx, wheel).translation() for wheel in self._wheels]
-        (vlx, vly, vlz), (vrx, vry, vrz) = [
-            plant.EvalBodySpatialVelocityInWorld(ctx, wheel).translational()
-            for wheel in self._wheels]
+        # Wheel point (the wheel frames' origins) and the m_b CoM.
+        plx, ply, plz = lw[0][3], lw[1][3], lw[2][3]
+        prx, pry, prz = rw[0][3], rw[1][3], rw[2][3]
+        vlx, vly, vlz = rates[3][3:]
+        vrx, vry, vrz = rates[4][3:]
         pWx, pWy, pWz = 0.5 * plx + 0.5 * prx, 0.5 * ply + 0.5 * pry, 0.5 * plz + 0.5 * prz
         vWx, vWy, vWz = 0.5 * vlx + 0.5 * vrx, 0.5 * vly + 0.5 * vry, 0.5 * vlz + 0.5 * vrz
-        if terrain is None:
+        segments = self._segments
+        if segments is None:
             wheel_heights = (plz, prz)
             ground_z = ground_slope = 0.0
         else:
-            segments = terrain_segments(terrain)
             wheel_heights = (plz - _height(segments, plx), prz - _height(segments, prx))
             ground_z, ground_slope = _height(segments, pWx), _slope(segments, pWx)
         # Yaw rate of the axle line (left axle minus right axle, on the ground
@@ -258,12 +274,23 @@ class StateProjection(LeafSystem):
         # feeding that back destabilises the yaw loop.
         ax, ay = plx - prx, ply - pry
         axle_yaw_rate = (ax * (vly - vry) - ay * (vlx - vrx)) / (ax ** 2 + ay ** 2)
-        mass, v_C = 0.0, np.zeros(3)
-        for body, m in self._m_b_data:
-            v_C += m * body.CalcCenterOfMassTranslationalVelocityInWorld(ctx)
-            mass += m
-        pCx, pCy, pCz = plant.CalcSpatialInertia(ctx, self._world, self._m_b_indices).get_com()
-        vCx, vCy, vCz = v_C / mass
+        # m_b CoM: sum of m_i (p_i + r_i) and m_i (v_i + w_i x r_i), r_i = R_i c_i
+        # (c_i: body i's CoM in its frame; torso and thighs, poses 0..2).
+        pCx = pCy = pCz = vCx = vCy = vCz = 0.0
+        for (A0, A1, A2), (ox, oy, oz, ux, uy, uz), (m, cx, cy, cz) in zip(
+                poses, rates, self._m_b_data, strict=False):
+            rx = A0[0] * cx + A0[1] * cy + A0[2] * cz
+            ry = A1[0] * cx + A1[1] * cy + A1[2] * cz
+            rz = A2[0] * cx + A2[1] * cy + A2[2] * cz
+            pCx += m * (A0[3] + rx)
+            pCy += m * (A1[3] + ry)
+            pCz += m * (A2[3] + rz)
+            vCx += m * (ux + oy * rz - oz * ry)
+            vCy += m * (uy + oz * rx - ox * rz)
+            vCz += m * (uz + ox * ry - oy * rx)
+        inv_m = self._inv_m_b
+        pCx, pCy, pCz = pCx * inv_m, pCy * inv_m, pCz * inv_m
+        vCx, vCy, vCz = vCx * inv_m, vCy * inv_m, vCz * inv_m
 
         # Leg vector in H (R_WH^T (p_C - p_W)) and its rate relative to H,
         # R_WH^T (v_C - v_W) - psidot z x leg, with z x (a, b, c) = (-b, a, 0).
@@ -285,19 +312,27 @@ class StateProjection(LeafSystem):
         out[12:15] = plant.CalcCenterOfMassPositionInWorld(ctx, instances)
         out[15:18] = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, instances)
 
-        # Hip axis (thigh frame's y axis through its origin) to wheel axle.
-        i = 18
-        for thigh, wheel_frame in self._leg_frames:
-            p = wheel_frame.CalcPose(ctx, thigh).translation()
-            v = wheel_frame.CalcSpatialVelocity(ctx, thigh, thigh).translational()
-            d = math.hypot(p[0], p[2])
-            out[i] = d
-            out[i + 2] = (p[0] * v[0] + p[2] * v[2]) / d
-            i += 1
+        # Hip axis (thigh frame's y axis through its origin) to wheel axle: the
+        # axle in the thigh frame, p = R^T (p_w - p_t), and its velocity measured
+        # in the thigh frame, R^T (v_w - v_t - w_t x (p_w - p_t)); x and z rows.
+        for i, (thigh, wheel) in enumerate(((1, 3), (2, 4))):
+            (A0, A1, A2), (ox, oy, oz, ux, uy, uz) = poses[thigh], rates[thigh]
+            B0, B1, B2 = poses[wheel]
+            qx, qy, qz = B0[3] - A0[3], B1[3] - A1[3], B2[3] - A2[3]
+            _, _, _, wvx, wvy, wvz = rates[wheel]
+            ex, ey, ez = (wvx - ux - (oy * qz - oz * qy), wvy - uy - (oz * qx - ox * qz),
+                          wvz - uz - (ox * qy - oy * qx))
+            p0 = A0[0] * qx + A1[0] * qy + A2[0] * qz
+            p2 = A0[2] * qx + A1[2] * qy + A2[2] * qz
+            v0 = A0[0] * ex + A1[0] * ey + A2[0] * ez
+            v2 = A0[2] * ex + A1[2] * ey + A2[2] * ez
+            d = math.hypot(p0, p2)
+            out[18 + i] = d
+            out[20 + i] = (p0 * v0 + p2 * v2) / d
         out[22] = psi
         out[23:25] = wheel_heights
-        out[25] = self._wheel_joints[0].get_angular_rate(ctx)
-        out[26] = self._wheel_joints[1].get_angular_rate(ctx)
+        out[25] = x[self._wheel_rate_rows[0]]
+        out[26] = x[self._wheel_rate_rows[1]]
         value.set_value(out)
 
 
@@ -341,7 +376,12 @@ class WheelLoadEstimator(LeafSystem):
             columns = [plant.GetJointByName(f"{side}_{j}", self._instance).velocity_start()
                        for j in ("hip", "knee")]
             rows = [ACTUATOR_NAMES.index(f"{side}_{j}") for j in ("hip", "knee")]
-            self._legs.append((axle, columns, rows))
+            # Flat (C-order) indices of J[0, columns] and J[2, columns] in the
+            # 3 x nv Jacobian, for one np.take.
+            nv = plant.num_velocities()
+            flat = [row * nv + col for row in (0, 2) for col in columns]
+            self._legs.append((axle, columns, rows, flat))
+        self._nq = plant.num_positions(self._instance)
         self._origin = np.zeros(3)
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
@@ -361,14 +401,15 @@ class WheelLoadEstimator(LeafSystem):
 
     def _calc_load(self, context, output):
         plant, ctx = self._plant, self._plant_context
-        plant.SetPositionsAndVelocities(ctx, self._instance, self._plant_state.Eval(context))
+        # (The Jacobian depends on the positions only.)
+        plant.SetPositions(ctx, self._instance, self._plant_state.Eval(context)[:self._nq])
         u = self._actuation.Eval(context)
         load = 0.0
-        for axle, columns, rows in self._legs:
+        for axle, columns, rows, flat in self._legs:
             J = plant.CalcJacobianTranslationalVelocity(
                 ctx, JacobianWrtVariable.kV, axle, self._origin, self._torso, self._torso)
             # J_leg: (x, z) rows, (hip, knee) columns; F solves J_leg^T F = -tau.
-            (a, b), (c, d) = J[0, columns], J[2, columns]
+            a, b, c, d = J.take(flat).tolist()
             # J_leg^T = [[a, c], [b, d]]; its singular values s1 >= s2 from
             # s1^2 + s2^2 = |J|_F^2 and s1 s2 = |det|.
             det = a * d - b * c
@@ -376,7 +417,7 @@ class WheelLoadEstimator(LeafSystem):
             s1 = math.sqrt(0.5 * (sum2 + math.sqrt(max(sum2 * sum2 - 4.0 * det * det, 0.0))))
             if s1 > 0.0 and abs(det) / s1 > _LOAD_RCOND_SAFE * s1:
                 # Well inside lstsq's rcond: the exact solution (Cramer).
-                t0, t1 = u[rows[0]], u[rows[1]]
+                t0, t1 = float(u[rows[0]]), float(u[rows[1]])
                 load -= (a * t1 - b * t0) / det
             else:
                 # Least squares: near a straight knee J_leg is singular and the

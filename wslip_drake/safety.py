@@ -121,6 +121,13 @@ class SafetyMonitor(LeafSystem):
         inf = math.inf
         self._wslip_limit = np.array([inf, inf, inf, tilt, c.max_speed, inf, inf,
                                       c.max_tilt_rate])
+        # The same limits over (wslip, twip) or (wslip, twip, D_w, D_c) for
+        # _calc_fault's fast path, by the number of vectors present (with one
+        # disturbance alone: check() only).
+        states = np.concatenate([self._wslip_limit, self._twip_limit])
+        self._limits = {2: states, 4: np.concatenate([
+            states, np.full(4, c.max_wheel_disturbance),
+            np.full(4, c.max_upper_body_disturbance)])}
         self._wslip = self.DeclareVectorInputPort("wslip_state", 8)
         self._twip = self.DeclareVectorInputPort("twip_state", 4)
         self._wheel_disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
@@ -170,6 +177,14 @@ class SafetyMonitor(LeafSystem):
         def optional(port):
             return port.Eval(context) if port.HasValue(context) else None
 
-        fault = self.check(self._wslip.Eval(context), self._twip.Eval(context),
-                           optional(self._wheel_disturbance), optional(self._upper_disturbance))
-        output.SetAtIndex(0, float(int(fault)))
+        values = [self._wslip.Eval(context), self._twip.Eval(context),
+                  optional(self._wheel_disturbance), optional(self._upper_disturbance)]
+        # Fast path (every tick of a good run): every |value| strictly below its
+        # limit (check()'s limits) means finite and in range; anything else
+        # (a NaN, an inf, a value at or beyond its limit) is judged by check().
+        present = [v for v in values if v is not None]
+        limits = self._limits.get(len(present))
+        if limits is not None and (np.abs(np.concatenate(present)) < limits).all():
+            output.SetAtIndex(0, 0.0)
+            return
+        output.SetAtIndex(0, float(int(self.check(*values))))

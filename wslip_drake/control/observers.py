@@ -29,6 +29,7 @@ measurement never enters xi or z.
 """
 
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,12 @@ class SuperTwistingGains:
     k2: float = bounded(400.0, 0.0, None, lo_open=True)
     # Observer period h [s]; the paper runs its observers at 500 Hz.
     period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+
+
+def _finite(v) -> bool:
+    """All entries finite (a finite sum has only finite terms: one cheap test
+    per tick; the elementwise one only when the sum is not finite)."""
+    return math.isfinite(v.sum()) or bool(np.isfinite(v).all())
 
 
 def super_twisting_step(xi, z, y, f, k1, k2, h):
@@ -127,7 +134,7 @@ class SuperTwistingObserver(LeafSystem):
             discrete_state.get_mutable_vector(self._state).SetFromVector(new)
             return EventStatus.Succeeded()
         y = self._measured.Eval(context)
-        if not np.all(np.isfinite(y)):
+        if not _finite(y):
             return EventStatus.DidNothing()  # hold: a NaN never enters xi, z
         frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
         if frozen:
@@ -138,7 +145,7 @@ class SuperTwistingObserver(LeafSystem):
             new[3 * n], new[3 * n + 1] = 1.0, 0.0
         else:
             f = self._model_rate.Eval(context)
-            if not np.all(np.isfinite(f)):
+            if not _finite(f):
                 return EventStatus.DidNothing()
             g = self._gains
             xi_next, z_next, D_now = super_twisting_step(xi, z, y, f, g.k1, g.k2, g.period)

@@ -370,7 +370,9 @@ class FlightPlannerSystem(LeafSystem):
     t_takeoff NaN while there is none. Connect it to
     ``WslipPlant.takeoff_state``, or let a phase switcher latch its own
     take-off record: a new t_takeoff triggers a new plan. The plan is kept in
-    abstract state, latched by a per-step unrestricted update; until that
+    abstract state, latched by an unrestricted update at every step (or, with
+    ``latch_period``, a periodic one at ``latch_period`` and ``latch_offset``:
+    for a record that only changes at a periodic system's ticks); until that
     update has run (the first step of the flight) the ``flight_plan`` output
     solves from the input directly, so the plan is available at the take-off
     instant itself. Either way it is solved once per take-off (the output is
@@ -390,6 +392,9 @@ class FlightPlannerSystem(LeafSystem):
         params: WslipParams | None = None,
         config: FlightPlannerConfig | None = None,
         terrain: Callable[[float], float] | None = None,
+        *,
+        latch_period: float | None = None,
+        latch_offset: float = 0.0,
     ):
         super().__init__()
         self._p = params if params is not None else WslipParams()
@@ -409,7 +414,10 @@ class FlightPlannerSystem(LeafSystem):
             "flight_leg_length", 3, self._calc_leg_length,
             prerequisites_of_calc=prereq | {self.time_ticket()},
         )
-        self.DeclarePerStepUnrestrictedUpdateEvent(self._latch)
+        if latch_period is None:
+            self.DeclarePerStepUnrestrictedUpdateEvent(self._latch)
+        else:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(latch_period, latch_offset, self._latch)
 
     @property
     def config(self) -> FlightPlannerConfig:

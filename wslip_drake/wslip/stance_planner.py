@@ -15,7 +15,8 @@ Public API (stable; other modules build on it)
     The five steps are public for tests: ``x_reference``, ``leg_reference``,
     ``integrate_reference``, ``fit_reference``, ``final_qp``.
 ``StancePlannerSystem(params=None, config=None, default_target=None, *,
-fail_from=None, fail_until=math.inf, publish_failed_attempts=True)`` (LeafSystem)
+fail_from=None, fail_until=math.inf, publish_failed_attempts=True,
+target_check_period=None, target_check_offset=0.0)`` (LeafSystem)
     Input ports:
       ``wslip_state``   vector(8): measured (x, z, L, theta, xdot, zdot, Ldot, thetadot).
       ``stance_target`` abstract ``StanceTarget``; if unconnected/unfixed the
@@ -52,9 +53,13 @@ fail_from=None, fail_until=math.inf, publish_failed_attempts=True)`` (LeafSystem
     Events: initialization (first plan), periodic unrestricted update every
       ``config.replan_period`` (receding horizon toward the fixed ``t_end``;
       no replanning once fewer than ``config.min_remaining_horizon`` remain),
-      and, if ``config.replan_on_target_change``, a per-step check that replans
-      at once when the ``stance_target`` value changes (e.g. a landing target
-      set at touchdown by a phase switcher).
+      and, if ``config.replan_on_target_change``, a check that replans at once
+      when the ``stance_target`` value changes (e.g. a landing target set at
+      touchdown by a phase switcher): at every simulator step, or, with
+      ``target_check_period``, a periodic unrestricted update at that period
+      and ``target_check_offset`` (for a target that can only change at the
+      ticks of a periodic system: its period, offset by one step after them,
+      so the check sees each new target at the first step that can).
     Getters: get_wslip_state_input_port(), get_stance_target_input_port(),
       get_stance_plan_output_port(), get_wslip_input_output_port(),
       get_status_output_port(), get_plan(context), get_last_attempt(context),
@@ -145,6 +150,7 @@ STATUS_NAMES = FLAG_NAMES[5:]
 KIND_CODES = {None: 0.0, PlanKind.TAKEOFF: 1.0, PlanKind.LANDING: 2.0}
 #: ``binding_limit`` of an injected failure.
 INJECTED = "injected"
+_REPLANNING_ACTIVE = FLAG_NAMES.index("replanning_active")
 
 
 @dataclass
@@ -674,11 +680,15 @@ class StancePlannerSystem(LeafSystem):
                  config: StancePlannerConfig | None = None,
                  default_target: StanceTarget | None = None, *,
                  fail_from: float | None = None, fail_until: float = math.inf,
-                 publish_failed_attempts: bool = True):
+                 publish_failed_attempts: bool = True,
+                 target_check_period: float | None = None,
+                 target_check_offset: float = 0.0):
         """``fail_from``/``fail_until``: inject failures into every solve in
         [fail_from, fail_until) (None: never). ``publish_failed_attempts``:
         before the first success publish the latest (failed) attempt (True) or
-        an empty placeholder (False; see the module docstring)."""
+        an empty placeholder (False; see the module docstring).
+        ``target_check_period``/``target_check_offset``: the target-change
+        check as a periodic event (None: at every step)."""
         super().__init__()
         self._planner = StancePlanner(params, config)
         self._params = self._planner.params
@@ -718,7 +728,11 @@ class StancePlannerSystem(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             self._config.replan_period, 0.0, self._on_tick)
         if self._config.replan_on_target_change:
-            self.DeclarePerStepUnrestrictedUpdateEvent(self._on_step)
+            if target_check_period is None:
+                self.DeclarePerStepUnrestrictedUpdateEvent(self._on_step)
+            else:
+                self.DeclarePeriodicUnrestrictedUpdateEvent(
+                    target_check_period, target_check_offset, self._on_step)
 
     # -- getters ---------------------------------------------------------------
     @property
@@ -780,6 +794,12 @@ class StancePlannerSystem(LeafSystem):
     def _on_step(self, context, state):
         target = self._target(context)
         if target is None or target == self.get_last_attempt(context).target:
+            return EventStatus.DidNothing()
+        flags = context.get_discrete_state(self._flags_index).get_value()
+        if (target.t_end - context.get_time() < self._config.min_remaining_horizon
+                and flags[_REPLANNING_ACTIVE] == 0.0):
+            # Idle (e.g. the idle target in balance or flight): _replan would
+            # only write replanning_active = 0 again.
             return EventStatus.DidNothing()
         return self._replan(context, state)
 
