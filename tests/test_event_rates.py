@@ -4,7 +4,7 @@ must agree with the plain rules (issue: the full jump, bench target).
 - The stance planner's target check as a periodic event one plant step after
   each switcher tick replans at the same instant as the per-step check.
 - The safety monitor's fast path gives the elementwise rule's bits.
-- A reference's memoised sample equals the trajectories' own values.
+- A reference's sample equals the trajectories' own values (repeated times too).
 """
 
 import math
@@ -118,7 +118,7 @@ def test_safety_fast_path_gives_the_elementwise_rule():
         assert got == want, (trial, values, connected)
 
 
-def test_reference_sample_memo_returns_the_trajectories_values():
+def test_reference_sample_returns_the_trajectories_values():
     times = [0.0, 0.4, 1.0]
     ref = reference_from_samples(times, leg_length=[0.7, 0.6, 0.75],
                                  tilt=[0.0, 0.05, -0.02], forward_speed=[0.0, 0.5, 0.4])

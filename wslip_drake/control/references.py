@@ -22,7 +22,7 @@ returns zero rates and accelerations.
 """
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -74,11 +74,6 @@ class TrackingReference:
     wheel_torque: PiecewisePolynomial
     # A number that changes whenever the plan changes (gain recomputation key).
     version: int = 0
-    # The last (t, sample(t)): within a tick the logger, the TV-LQR and the
-    # task-space controller sample the same reference at the same time. A
-    # memo of a pure function of the (immutable) reference, not state.
-    _last_sample: list = field(default_factory=lambda: [None, None], init=False,
-                               repr=False, compare=False)
 
     # Immutable: copies (Drake clones abstract values) share the trajectories.
     def __copy__(self):
@@ -97,9 +92,6 @@ class TrackingReference:
 
     def sample(self, t: float) -> ReferenceSample:
         """Evaluate at absolute time t with explicit end-of-plan handling."""
-        last = self._last_sample
-        if last[0] == t:
-            return last[1]
         t_start, t_end = self.leg_length.start_time(), self.leg_length.end_time()
         inside = t_start <= t <= t_end
         tc = min(max(t, t_start), t_end)
@@ -124,7 +116,6 @@ class TrackingReference:
             yaw_rate=val(self.yaw_rate),
             wheel_torque=val(self.wheel_torque),
         )
-        last[0], last[1] = t, sample
         return sample
 
 
