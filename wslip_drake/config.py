@@ -268,16 +268,22 @@ class JumpConfig:
                               f"capped there, with a note)") from None
         terrain = self.station.terrain
         if terrain.kind == "slope":
-            # Standing (and braking) on a slope needs tan(slope) <= mu; the
-            # wheel torque then holds the robot against rolling.
-            mu = self.perturbations.wheel_friction
-            if math.tan(math.radians(abs(terrain.slope_deg))) > mu:
-                limit = math.degrees(math.atan(mu))
-                raise ConfigError(
-                    f"{slope_name}: a {terrain.slope_deg:g} deg slope needs a friction "
-                    f"coefficient of at least {math.tan(math.radians(abs(terrain.slope_deg))):.3f}"
-                    f", the wheels have {mu:g} (perturbations.wheel_friction); allowed "
-                    f"|slope| <= {limit:.1f} deg")
+            check_slope_friction(terrain.slope_deg, self.perturbations.wheel_friction,
+                                 name=slope_name,
+                                 friction_name=f"{prefix}perturbations.wheel_friction")
+
+
+def check_slope_friction(slope_deg: float, mu: float, *, name: str, friction_name: str) -> None:
+    """Raise ConfigError (naming ``name``) unless friction ``mu`` holds a
+    ``slope_deg`` slope: standing (and braking) on it needs tan|slope| <= mu;
+    the wheel torque then holds the robot against rolling."""
+    need = math.tan(math.radians(abs(slope_deg)))
+    if need > mu:
+        limit = math.degrees(math.atan(mu))
+        raise ConfigError(
+            f"{name}: a {slope_deg:g} deg slope needs a friction coefficient of at least "
+            f"{need:.3f}, the wheels have {mu:g} ({friction_name}); allowed |slope| <= "
+            f"{limit:.1f} deg")
 
 
 def field_range(schema, name: str) -> tuple:

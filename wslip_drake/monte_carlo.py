@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wslip_drake.config import JumpConfig
+from wslip_drake.config import JumpConfig, check_slope_friction
 from wslip_drake.config_loader import ConfigError, bounded, check_range
 from wslip_drake.perturbations import PerturbationConfig
 
@@ -109,15 +109,10 @@ class ConditionConfig:
             if interval.hi < interval.lo:
                 raise ConfigError(f"{prefix}{name}.hi: must be >= lo ({interval.lo:g}); "
                                   f"got {interval.hi:g}")
-        # A wheeled robot stands on a slope only if friction holds it:
-        # tan(slope) <= mu (the wheel torque then holds it against rolling).
-        steepest = max(abs(self.slope_deg.lo), abs(self.slope_deg.hi))
-        if math.tan(math.radians(steepest)) > self.wheel_friction.lo:
-            limit = math.degrees(math.atan(self.wheel_friction.lo))
-            raise ConfigError(
-                f"{prefix}slope_deg: a {steepest:g} deg slope needs a friction coefficient of "
-                f"at least {math.tan(math.radians(steepest)):.3f}, but wheel_friction.lo is "
-                f"{self.wheel_friction.lo:g}; allowed |slope_deg| <= {limit:.1f} deg")
+        # The steepest slope on the least friction of the intervals.
+        steepest = max(self.slope_deg.lo, self.slope_deg.hi, key=abs)
+        check_slope_friction(steepest, self.wheel_friction.lo, name=f"{prefix}slope_deg",
+                             friction_name=f"{prefix}wheel_friction.lo")
 
 
 def default_conditions() -> list:
