@@ -177,7 +177,9 @@ def test_no_sensor_perturbation_inserts_nothing():
     names = {s.get_name() for s in diagram.GetSystems()}
     assert not names & {"sensors", "actuation_delay", "torso_push"}
     inputs = _jump_inputs(diagram)
-    assert inputs[("tvlqr", "twip_state")] == "projection"
+    # (The estimator's tilt filter is the robot's, not a perturbation.)
+    assert inputs[("tvlqr", "twip_state")] == "tilt_filter"
+    assert inputs[("tilt_filter", "twip_state")] == "projection"
     assert inputs[("station", "actuation")] == "actuation_mux"
 
 
@@ -185,9 +187,12 @@ def test_every_consumer_reads_the_sensed_state_and_the_logs_the_truth():
     diagram = make_jump_diagram(_jump_config(tilt_noise_deg=0.3), log=True).diagram
     inputs = _jump_inputs(diagram)
     for consumer in (("phase_switcher", "wslip_state"), ("stance_planner", "wslip_state"),
-                     ("tvlqr", "twip_state"), ("task_space", "wslip_state")):
-        assert inputs[consumer] == "sensors", consumer
-    assert inputs[("sensors", "wslip_state")] == "projection"
+                     ("tvlqr", "twip_state"), ("task_space", "wslip_state"),
+                     ("safety_monitor", "wslip_state"), ("safety_monitor", "twip_state")):
+        assert inputs[consumer] == "tilt_filter", consumer
+    for port in ("wslip_state", "twip_state"):
+        assert inputs[("tilt_filter", port)] == "sensors"
+        assert inputs[("sensors", port)] == "projection"
     assert inputs[("wslip_state_log", "data")] == "projection"
     assert inputs[("twip_state_log", "data")] == "projection"
 

@@ -21,6 +21,7 @@ from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
 from wslip_drake.perturbations import PerturbationConfig
 from wslip_drake.phase_switcher import PhaseSwitcherConfig
+from wslip_drake.projection import TiltFilterConfig
 from wslip_drake.robot_wslip import robot_wslip_params, wheel_speed_limit
 from wslip_drake.safety import FaultConfig
 from wslip_drake.station import StationConfig
@@ -180,6 +181,9 @@ class JumpConfig:
     # Perturbations of the simulated plant, sensing and actuation only (the
     # controllers keep the nominal model); the defaults perturb nothing.
     perturbations: PerturbationConfig = field(default_factory=PerturbationConfig)
+    # The robot's estimator: a complementary filter on the sensed tilt that
+    # every planner and controller reads (projection.TiltFilter).
+    tilt_filter: TiltFilterConfig = field(default_factory=TiltFilterConfig)
     # Runtime faults: the ranges of plausible estimates (beyond them the
     # controllers go to the safe balance mode) and, for tests, injected
     # stance-planner failures (off by default).

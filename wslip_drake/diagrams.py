@@ -46,7 +46,12 @@ from wslip_drake.perturbations import (
     add_torso_push,
 )
 from wslip_drake.phase_switcher import PhaseSwitcher, ReferenceSelector, StanceTargetSelector
-from wslip_drake.projection import StateProjection, WheelLoadEstimator
+from wslip_drake.projection import (
+    StateProjection,
+    TiltFilter,
+    TiltFilterConfig,
+    WheelLoadEstimator,
+)
 from wslip_drake.robot_wslip import robot_wslip_params
 from wslip_drake.safety import SafetyMonitor
 from wslip_drake.station import (
@@ -104,6 +109,18 @@ def add_station(builder, station_config: StationConfig, *, meshcat=None,
     projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
     builder.Connect(station.GetOutputPort("state"), projection.GetInputPort("plant_state"))
     return station, plant, projection
+
+
+def add_tilt_filter(builder, sensed: SensedState, config: TiltFilterConfig) -> SensedState:
+    """The estimator's tilt: a :class:`~wslip_drake.projection.TiltFilter`
+    ("tilt_filter") on the sensed ports, or those ports with gain 1 (no filter)."""
+    if config.gain >= 1.0:
+        return sensed
+    tilt = builder.AddNamedSystem("tilt_filter", TiltFilter(config))
+    builder.Connect(sensed.wslip_state, tilt.get_wslip_state_input_port())
+    builder.Connect(sensed.twip_state, tilt.get_twip_state_input_port())
+    return SensedState(wslip_state=tilt.get_wslip_state_output_port(),
+                       twip_state=tilt.get_twip_state_output_port())
 
 
 def add_stance_controllers(builder, station, projection, reference_port,
@@ -483,7 +500,8 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
     # Ground truth (loggers) and what the planners, switcher and controllers
     # sense (the same ports without sensor perturbations).
     state = projection.GetOutputPort("wslip_state")
-    sensed = add_sensors(builder, projection, perturbations)
+    sensed = add_tilt_filter(builder, add_sensors(builder, projection, perturbations),
+                             c.tilt_filter)
     builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
     builder.Connect(station.GetOutputPort("state"), load.GetInputPort("plant_state"))
     builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))

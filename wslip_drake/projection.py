@@ -23,16 +23,16 @@ psidot (p_W . h_y), which depends only on where the world origin is.
 zdot = v_W,z - h'(x) v_W,x.
 """
 
-from __future__ import annotations
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
+from wslip_drake.config_loader import bounded
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -426,3 +426,118 @@ class WheelLoadEstimator(LeafSystem):
                 F = -np.linalg.lstsq(J_leg.T, u[rows], rcond=_LOAD_RCOND)[0]
                 load += F[1]
         output.SetAtIndex(0, float(load))
+
+
+@dataclass
+class TiltFilterConfig:
+    """The estimator's complementary filter on the tilt (:class:`TiltFilter`)."""
+
+    # Weight alpha of the tilt measurement per tick; the rest follows the
+    # integrated tilt rate. 1 = no filter (the measurement). 0.1 at 2 ms: a
+    # 20 ms time constant, white tilt noise cut to sqrt(alpha / (2 - alpha))
+    # = 0.23 of its sigma. Why it is needed: the stance planner re-solves at
+    # 25 Hz from the tilt it is given, and a 0.5 deg tilt error near take-off
+    # is steered out by the plan's wheel motion; with raw 0.5 deg noise the
+    # take-off plans swung by 0.8 m/s in speed and left an angular momentum
+    # the flight wheels could not absorb (Monte Carlo, issue 6).
+    gain: float = bounded(0.1, 0.0, 1.0, lo_open=True)
+    # Its period [s]: the controllers' 500 Hz.
+    period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+
+
+class TiltFilter(LeafSystem):
+    """Complementary filter on the tilt of both template states.
+
+    .. pydrake_system::
+
+        name: TiltFilter
+        input_ports:
+        - wslip_state
+        - twip_state
+        output_ports:
+        - wslip_state
+        - twip_state
+
+    The outputs are the inputs with the tilt (W-SLIP theta, T-WIP tilt)
+    replaced by its estimate: every tick t_k the prediction by the tilt rate
+    (trapezoid between the last tick's rate and this one's),
+    p_k = est_{k-1} + (t_k - t_{k-1}) (rate_{k-1} + rate_k) / 2, is pulled
+    towards the measurement, est_k = p_k + alpha (meas_k - p_k). The rates
+    pass through: the gyro is the estimate of the rate. The output at t_k is
+    est_k, computed from the input at t_k and the state of t_{k-1}, so the
+    filter adds no sample of delay; the update stores it. A non-finite tilt
+    or rate is passed on as measured (the safety check sees it) and the next
+    finite one restarts the estimate from the measurement.
+
+    Discrete state: (est, rate) of W-SLIP and T-WIP, the last tick's time,
+    and a valid flag (0 until an estimate exists).
+    """
+
+    # (port, tilt index, rate index)
+    _CHANNELS = (("wslip_state", WslipState.get_fields().index("theta"),
+                  WslipState.get_fields().index("thetadot")),
+                 ("twip_state", TwipState.get_fields().index("tilt"),
+                  TwipState.get_fields().index("tilt_rate")))
+
+    def __init__(self, config: TiltFilterConfig):
+        super().__init__()
+        self._alpha = float(config.gain)
+        sizes = {"wslip_state": len(WslipState.get_fields()),
+                 "twip_state": len(TwipState.get_fields())}
+        self._inputs = [self.DeclareVectorInputPort(name, sizes[name])
+                        for name, _, _ in self._CHANNELS]
+        # (est_w, rate_w, est_t, rate_t, t_last, valid)
+        self._xd = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
+        self._outputs = []
+        for i, (name, _, _) in enumerate(self._CHANNELS):
+            self._outputs.append(self.DeclareVectorOutputPort(
+                name, BasicVector(sizes[name]),
+                lambda context, output, i=i: output.SetFromVector(self._filtered(context, i)[0]),
+                prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
+                                       self.input_port_ticket(self._inputs[i].get_index())}))
+
+    def get_wslip_state_input_port(self):
+        return self._inputs[0]
+
+    def get_twip_state_input_port(self):
+        return self._inputs[1]
+
+    def get_wslip_state_output_port(self):
+        return self._outputs[0]
+
+    def get_twip_state_output_port(self):
+        return self._outputs[1]
+
+    def _filtered(self, context, i: int):
+        """(channel i's output vector, its new (est, rate), valid)."""
+        _, k_tilt, k_rate = self._CHANNELS[i]
+        x = self._inputs[i].Eval(context).copy()
+        s = context.get_discrete_state(self._xd).get_value()
+        meas, rate = float(x[k_tilt]), float(x[k_rate])
+        if not (math.isfinite(meas) and math.isfinite(rate)):
+            return x, (meas, rate), False
+        est_prev, rate_prev = float(s[2 * i]), float(s[2 * i + 1])
+        h = context.get_time() - float(s[4])
+        if s[5] == 0.0:
+            est = meas  # no estimate yet: the measurement
+        elif h <= 0.0:
+            est = est_prev  # after this tick's update (e.g. a logger)
+        else:
+            predicted = est_prev + 0.5 * h * (rate_prev + rate)
+            est = predicted + self._alpha * (meas - predicted)
+        x[k_tilt] = est
+        return x, (est, rate), True
+
+    def _update(self, context, discrete_state):
+        s = context.get_discrete_state(self._xd).get_value()
+        new = s.copy()
+        valid = True
+        for i in range(len(self._CHANNELS)):
+            _, (est, rate), ok = self._filtered(context, i)
+            new[2 * i:2 * i + 2] = (est, rate)
+            valid = valid and ok
+        new[4] = context.get_time()
+        new[5] = 1.0 if valid else 0.0
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
+        return EventStatus.Succeeded()
