@@ -42,6 +42,7 @@ CASES = (
 def _run_case(job):
     """One jump in a worker process: (name, corrected, summary, CoM path)."""
     name, apex, speed, slope, corrected, base = job
+    from wslip_drake.config_loader import ConfigError
     from wslip_drake.jump import place_slope, simulate_jump, summarize_jump
     from wslip_drake.station import ACTUATOR_NAMES
     from wslip_drake.wslip.targets import InfeasibleTargetError
@@ -55,7 +56,9 @@ def _run_case(job):
         place_slope(config, slope)
     try:
         log = simulate_jump(config)
-    except InfeasibleTargetError as e:
+    except (ConfigError, InfeasibleTargetError) as e:
+        # Not planned (the uncorrected 1.4 m: beyond the leg-force energy
+        # bound); the table says why.
         return name, corrected, dict(success=False, failure_reasons=[str(e)],
                                      achieved_com_apex_m=math.nan, flight_time_s=math.nan,
                                      desired_apex_m=apex, speed_m_s=speed), None
