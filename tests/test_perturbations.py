@@ -193,8 +193,10 @@ def test_every_consumer_reads_the_sensed_state_and_the_logs_the_truth():
     for port in ("wslip_state", "twip_state"):
         assert inputs[("tilt_filter", port)] == "sensors"
         assert inputs[("sensors", port)] == "projection"
-    assert inputs[("wslip_state_log", "data")] == "projection"
-    assert inputs[("twip_state_log", "data")] == "projection"
+    # The logs record the truth (each through its sample-and-hold).
+    for name in ("wslip_state", "twip_state"):
+        assert inputs[(f"{name}_sample", "u")] == "projection"
+        assert inputs[(f"{name}_log", "data")] == f"{name}_sample"
 
 
 TRUE_WSLIP = np.array([0.3, 0.08, 0.7, 0.02, 0.5, 0.01, -0.1, 0.05])

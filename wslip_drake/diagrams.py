@@ -24,6 +24,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
+    ZeroOrderHold,
 )
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -572,9 +573,18 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
             wheel_load=load.GetOutputPort("wheel_load"),
             reference=sampler.get_output_port(), contacts=monitor.get_output_port(),
             plans=record.get_output_port())
+        # Each logger records a ZeroOrderHold's sample: the hold's update at
+        # t_k reads the port before that instant's updates, as the planners
+        # and controllers do (so the sample is the value at t_k, and a cache
+        # hit), whereas a logger's own publish comes after them (the plant
+        # one step on: a second projection and reference evaluation per
+        # tick, about 7% of a jump's time).
         for name in LOGGED:
             period = 0.04 if name == "plans" else LOG_PERIOD
-            logger = LogVectorOutput(ports[name], builder, publish_period=period)
+            hold = builder.AddNamedSystem(
+                f"{name}_sample", ZeroOrderHold(period, ports[name].size()))
+            builder.Connect(ports[name], hold.get_input_port())
+            logger = LogVectorOutput(hold.get_output_port(), builder, publish_period=period)
             logger.set_name(f"{name}_log")
     diagram = builder.Build()
     diagram.set_name("jump")

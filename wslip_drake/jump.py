@@ -165,6 +165,7 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
     context = simulator.get_mutable_context()
     # The simulated torso only: the controllers' own plant contexts stay nominal.
     apply_plant_perturbations(diagram, context, config.perturbations)
+    seed_log_samples(diagram, context)
     visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
     if visualizer is not None:
         visualizer.StartRecording(set_transforms_while_recording=True)
@@ -221,6 +222,20 @@ LOGGED = ("state", "actuation", "phase", "wslip_state", "twip_state", "com_state
           "wheel_heights", "wheel_load", "reference", "contacts", "plans")
 #: Sample period of the loggers [s] (the controllers' 500 Hz).
 LOG_PERIOD = 0.002
+
+
+def seed_log_samples(diagram, context) -> None:
+    """Set each logger's ZeroOrderHold ("<name>_sample") to its input now.
+
+    The loggers record their holds' samples (the values at each tick before
+    that instant's updates: make_jump_diagram). A hold's first update is the
+    first step's, but Simulator.Initialize already publishes the t = 0 log
+    entry; seeded here, that entry is the initial value (of the default
+    state, before initialization events), not the holds' default zero."""
+    for name in LOGGED:
+        hold = diagram.GetSubsystemByName(f"{name}_sample")
+        hold_context = hold.GetMyMutableContextFromRoot(context)
+        hold.SetVectorState(hold_context, hold.get_input_port().Eval(hold_context))
 
 
 def airborne_intervals(t, wheel_heights, clearance=CLEARANCE):

@@ -493,7 +493,7 @@ class TiltFilter(LeafSystem):
         for i, (name, _, _) in enumerate(self._CHANNELS):
             self._outputs.append(self.DeclareVectorOutputPort(
                 name, BasicVector(sizes[name]),
-                lambda context, output, i=i: output.SetFromVector(self._filtered(context, i)[0]),
+                lambda context, output, i=i: output.SetFromVector(self._filtered(context, i)),
                 prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
                                        self.input_port_ticket(self._inputs[i].get_index())}))
 
@@ -509,34 +509,32 @@ class TiltFilter(LeafSystem):
     def get_twip_state_output_port(self):
         return self._outputs[1]
 
-    def _filtered(self, context, i: int):
-        """(channel i's output vector, its new (est, rate), valid)."""
+    def _filtered(self, context, i: int) -> np.ndarray:
+        """Channel i's output: the input with its tilt replaced by est_k."""
         _, k_tilt, k_rate = self._CHANNELS[i]
         x = self._inputs[i].Eval(context).copy()
-        s = context.get_discrete_state(self._xd).get_value()
         meas, rate = float(x[k_tilt]), float(x[k_rate])
-        if not (math.isfinite(meas) and math.isfinite(rate)):
-            return x, (meas, rate), False
-        est_prev, rate_prev = float(s[2 * i]), float(s[2 * i + 1])
+        if not math.isfinite(meas + rate):
+            return x  # passed on as measured
+        s = context.get_discrete_state(self._xd).get_value()
         h = context.get_time() - float(s[4])
         if s[5] == 0.0:
-            est = meas  # no estimate yet: the measurement
-        elif h <= 0.0:
-            est = est_prev  # after this tick's update (e.g. a logger)
-        else:
-            predicted = est_prev + 0.5 * h * (rate_prev + rate)
-            est = predicted + self._alpha * (meas - predicted)
-        x[k_tilt] = est
-        return x, (est, rate), True
+            return x  # no estimate yet: the measurement
+        if h <= 0.0:
+            x[k_tilt] = s[2 * i]  # after this tick's update (e.g. a logger)
+            return x
+        predicted = float(s[2 * i]) + 0.5 * h * (float(s[2 * i + 1]) + rate)
+        x[k_tilt] = predicted + self._alpha * (meas - predicted)
+        return x
 
     def _update(self, context, discrete_state):
-        s = context.get_discrete_state(self._xd).get_value()
-        new = s.copy()
+        # The outputs at t_k are est_k (cached if a consumer read them).
+        new = np.empty(6)
         valid = True
-        for i in range(len(self._CHANNELS)):
-            _, (est, rate), ok = self._filtered(context, i)
-            new[2 * i:2 * i + 2] = (est, rate)
-            valid = valid and ok
+        for i, (_, k_tilt, k_rate) in enumerate(self._CHANNELS):
+            y = self._outputs[i].Eval(context)
+            new[2 * i], new[2 * i + 1] = y[k_tilt], y[k_rate]
+            valid = valid and math.isfinite(y[k_tilt] + y[k_rate])
         new[4] = context.get_time()
         new[5] = 1.0 if valid else 0.0
         discrete_state.get_mutable_vector(self._xd).SetFromVector(new)

@@ -484,6 +484,16 @@ def make_nezha_station(config: StationConfig | None = None, *, meshcat=None,
         time_step=config.time_step,
         discrete_contact_approximation=config.discrete_contact_approximation,
         contact_model="point",
+        # The plant's step is then a discrete update (with sampled output
+        # ports, Drake 1.51's default, it is an unrestricted one and runs in
+        # the pass before the discrete updates). So every 500 Hz system acts
+        # on the same sample x(t_k): the switcher (unrestricted) and the
+        # controllers (discrete) alike, and the projection is computed once
+        # per tick, not twice. A torque computed at t_k from x(t_k) then acts
+        # from the plant's step at t_k + 1 ms (before: the controllers read
+        # the state the step at t_k had just made). Passive plant about 20 %
+        # faster (bench/jump_bench.py).
+        use_sampled_output_ports=False,
     )
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     plant.set_name("plant")

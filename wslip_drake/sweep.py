@@ -334,16 +334,20 @@ def _finish_row(case: dict, out: dict, key: str, fields: Sequence[str]) -> list[
 
 def _stop_executor(executor: cf.Executor, futures) -> None:
     """Cancel the pending cases; a process pool's running ones are stopped too."""
-    for fut in futures:
-        fut.cancel()
     if isinstance(executor, cf.ProcessPoolExecutor):
-        # shutdown() forgets the processes, so take them first. A thread cannot be
-        # stopped: a thread pool's running cases finish (and are dropped) at exit.
+        # shutdown() forgets the processes, so take them first. The pending
+        # futures are not cancelled here: the pool's manager thread fails them
+        # all when it sees its workers gone, and in Python 3.11 failing one
+        # already cancelled raises InvalidStateError in that thread (a
+        # traceback on stderr after the one-line message).
         processes = list((getattr(executor, "_processes", None) or {}).values())
-        executor.shutdown(wait=False, cancel_futures=True)
         for p in processes:
             p.terminate()
-    elif isinstance(executor, cf.ThreadPoolExecutor):
+        executor.shutdown(wait=False, cancel_futures=False)
+        return
+    for fut in futures:
+        fut.cancel()
+    if isinstance(executor, cf.ThreadPoolExecutor):
         executor.shutdown(wait=False, cancel_futures=True)
     else:  # dask's ClientExecutor: shutdown(wait=False) cancels its futures
         executor.shutdown(wait=False)
@@ -395,13 +399,17 @@ def run_sweep(cases: Sequence[dict], run_case: Callable[[dict], dict], *,
                 # process pool has forked its workers by then.
                 bar = _progress_bar(n_total, n_resumed, desc, progress)
                 for fut in cf.as_completed(futures):
-                    case = futures.pop(fut)
-                    values = _row_of(fut, case, key, fields)
-                    f.write(_csv_line(values))
-                    f.flush()
-                    os.fsync(f.fileno())
-                    done[values[fields.index(key)]] = values
-                    n_new += 1
+                    # A Ctrl-C between writing a row and counting it would
+                    # report one row fewer than the file keeps: the row's
+                    # bookkeeping is one step, the signal waits for its end.
+                    with _sigint_deferred():
+                        case = futures.pop(fut)
+                        values = _row_of(fut, case, key, fields)
+                        f.write(_csv_line(values))
+                        f.flush()
+                        os.fsync(f.fileno())
+                        done[values[fields.index(key)]] = values
+                        n_new += 1
                     bar.update(1)
             except KeyboardInterrupt:
                 # Rows that finished but were not written yet are kept too.
@@ -425,6 +433,24 @@ def run_sweep(cases: Sequence[dict], run_case: Callable[[dict], dict], *,
     return SweepResult(rows=rows, n_new=n_new, n_resumed=n_resumed,
                        wall_time_s=time.perf_counter() - t0, executor=description,
                        workers=workers, csv_path=csv_path)
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Hold a SIGINT that arrives inside the block until its end, then hand it
+    to the previous handler (Python's raises KeyboardInterrupt). Main thread
+    only: signals do not interrupt other threads anyway."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received and callable(previous):
+        previous(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
 
 
 def _is_result(fut: cf.Future) -> bool:

@@ -6,8 +6,10 @@ Nothing here prints; the apps decide what to tell the user.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 from pathlib import Path
@@ -100,12 +102,13 @@ CHROMIUM_FLAGS = (
 
 
 def screenshot_html(
-    html: str | Path, png: str | Path, *, size=(800, 600), timeout_s: float = 90.0, tries: int = 2
+    html: str | Path, png: str | Path, *, size=(800, 600), timeout_s: float = 60.0, tries: int = 3
 ) -> Path:
     """Render a local HTML file in headless Chromium and save a PNG screenshot.
 
     Used by the tests to check that a saved recording draws the robot.
-    Retries once: a cold Chromium start on a loaded machine can time out.
+    Up to ``tries`` attempts: a cold Chromium start on a loaded machine can
+    time out (seen once in a full test run: two 90 s timeouts in a row).
     """
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
@@ -122,13 +125,25 @@ def screenshot_html(
                 f"--screenshot={png}",
                 html.as_uri(),
             ]
+            # Its own process group: on a timeout the whole group is killed
+            # (Chromium's renderer and GPU processes too, which would
+            # otherwise spin on and slow what runs next).
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    start_new_session=True)
             try:
-                subprocess.run(cmd, capture_output=True, timeout=timeout_s, check=True)
-                if png.is_file() and png.stat().st_size > 0:
+                proc.communicate(timeout=timeout_s)
+                if proc.returncode != 0:
+                    last_error = RuntimeError(f"chromium exited with status {proc.returncode}")
+                elif png.is_file() and png.stat().st_size > 0:
                     return png
-                last_error = RuntimeError("chromium wrote no screenshot")
-            except (subprocess.TimeoutExpired, subprocess.CalledProcessError) as e:
+                else:
+                    last_error = RuntimeError("chromium wrote no screenshot")
+            except subprocess.TimeoutExpired as e:
                 last_error = e
+            finally:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.communicate()
     raise RuntimeError(f"chromium could not render {html}: {last_error}")
 
 
