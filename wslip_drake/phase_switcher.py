@@ -376,6 +376,9 @@ class PhaseSwitcher(LeafSystem):
 
         if new_phase != phase:
             s[_PHASE_START] = t
+        elif np.array_equal(s, context.get_discrete_state(self._times).get_value(),
+                            equal_nan=True):
+            return EventStatus.DidNothing()
         state.get_mutable_abstract_state(int(self._phase_state)).set_value(new_phase)
         state.get_mutable_discrete_state(self._times).SetFromVector(s)
         return EventStatus.Succeeded()
