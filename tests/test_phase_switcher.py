@@ -314,3 +314,43 @@ def test_invalid_estimate_in_flight_balances_from_the_touchdown():
     assert _first(r["times"][r["times"] > t_fault], r["phases"][int(t_fault / H) + 1:],
                   Phase.BALANCE) == pytest.approx(t_td, abs=1e-9)
     np.testing.assert_allclose(r["fallback"], [t_td, int(Phase.FLIGHT)])
+
+
+def test_a_tick_that_changes_nothing_leaves_the_phase_outputs_cached():
+    """No state write on an idle tick (the handler returns DidNothing), so
+    what depends on the phase (the reference, the stance target) is not
+    recomputed 500 times a second; a transition still reaches it."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    class Probe(LeafSystem):  # counts how often its phase-dependent output is computed
+        def __init__(self):
+            super().__init__()
+            self.calls = []
+            self._phase = self.DeclareAbstractInputPort("phase", AbstractValue.Make(Phase.BALANCE))
+            self.DeclareVectorOutputPort("y", BasicVector(1), self._calc,
+                                         prerequisites_of_calc={self.all_input_ports_ticket()})
+
+        def _calc(self, context, output):
+            self.calls.append(context.get_time())
+            output.SetAtIndex(0, float(self._phase.Eval(context)))
+
+    builder = DiagramBuilder()
+    switcher = builder.AddSystem(PhaseSwitcher(PhaseSwitcherConfig(jump_start_time=0.5)))
+    probe = builder.AddSystem(Probe())
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(8))).get_output_port(),
+                    switcher.get_wslip_state_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource([100.0])).get_output_port(),
+                    switcher.get_wheel_load_input_port())
+    builder.Connect(switcher.get_phase_output_port(), probe.get_input_port())
+    log = LogVectorOutput(probe.get_output_port(), builder, publish_period=H)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(0.4)
+    # 200 ticks in BALANCE, the output computed once.
+    assert len(probe.calls) <= 2, probe.calls[:5]
+    sim.AdvanceTo(0.6)
+    values = log.FindLog(sim.get_context()).data()[0]
+    assert values[-1] == float(Phase.TAKEOFF_STANCE)
+    assert len(probe.calls) <= 4
