@@ -58,7 +58,8 @@ def test_noise_free_tilt_passes_with_tiny_error_and_the_rest_unchanged():
     (w, tw), wslip, twip = _run(theta, rate)
     n = w.shape[1]
     # Lag-free by the rate: the trapezoid's error is h^2 thetadddot-sized,
-    # against a 5 deg swing (a plain 20 ms low-pass would lag 2.5 deg).
+    # against a 5 deg swing (a plain 20 ms low-pass would be 1.2 deg off:
+    # 5 deg * omega tau / sqrt(1 + (omega tau)^2), omega tau = 0.25).
     assert np.max(np.abs(w[3] - theta[:n])) < math.radians(0.01)
     assert np.max(np.abs(tw[0] - theta[:n])) < math.radians(0.01)
     for row in (0, 1, 2, 4, 5, 6, 7):

@@ -578,7 +578,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False) ->
         # and controllers do (so the sample is the value at t_k, and a cache
         # hit), whereas a logger's own publish comes after them (the plant
         # one step on: a second projection and reference evaluation per
-        # tick, about 7% of a jump's time).
+        # tick).
         for name in LOGGED:
             period = 0.04 if name == "plans" else LOG_PERIOD
             hold = builder.AddNamedSystem(
