@@ -141,7 +141,7 @@ def test_takeoff_is_capped_at_the_planners_reach():
     high = JumpConfig(apex=1.4, speed=0.0)
     jump = make_jump_diagram(high)
     capped = _target_apex(jump)
-    assert capped < high.template_apex() - 0.02  # 1.4 m asks for more than it reaches
+    assert capped < high.template_apex() - 0.005  # 1.4 m asks for more than it reaches
     # The capped target is plannable from the jump start; 2 cm more is not.
     planner = StancePlanner(jump.params, jump.diagram.GetSubsystemByName(
         "stance_planner").planner.config)

@@ -136,16 +136,19 @@ class JumpConfig:
     # Whole-body/W-SLIP mismatch correction. The robot's CoM apex a_r comes out
     # as apex_fit_offset + apex_fit_slope * a_t for a template (W-SLIP) apex
     # target a_t, so the planners aim at a_t = (apex - offset) / slope. Fitted
-    # by least squares on jumps that are not the paper's cases (template 0.85 m
-    # at 1.5 m/s, 0.9 m at 0 and 0.5 m/s, 1.0 m at 0, 0.5 and 1.0 m/s, 1.08 m
-    # at 0.5 m/s: robot 0.904, 0.978, 0.978, 1.136, 1.135, 1.135, 1.259 m;
-    # residuals < 2.1 mm; with this file's other defaults). The robot
+    # by least squares on jumps that are not the paper's cases, by
+    # apps/fit_apex_correction.py (template 0.85 m at 1.5 m/s, 0.9 m at 0 and
+    # 0.5 m/s, 1.0 m at 0, 0.5 and 1.0 m/s, 1.08 m at 0.5 m/s: robot 0.909,
+    # 0.985, 0.985, 1.148, 1.148, 1.148, 1.270 m; residuals < 3.0 mm; with
+    # this file's other defaults). Refitted when the station's plant step
+    # became a discrete update (one sample per tick, 1 ms more latency): the
+    # previous (-0.418, 1.553) then left residuals up to 13 mm. The robot
     # over-jumps the template: its legs overshoot the planned take-off Ldot.
     # A request beyond the stance planner's reach is capped there (the jump
     # diagram), so it comes out lower. (0, 1) turns the correction off.
-    apex_fit_offset: float = bounded(-0.418, -2.0, 2.0)
+    apex_fit_offset: float = bounded(-0.442, -2.0, 2.0)
     # See apex_fit_offset.
-    apex_fit_slope: float = bounded(1.553, 0.1, 10.0)
+    apex_fit_slope: float = bounded(1.588, 0.1, 10.0)
     # Fraction of the robot's leg force kept for the controllers' feedback.
     # 5% (and the stance planner's own 3% on top): the 1.4 m jump from rest
     # reaches 1.338 m (5% and 5%: 1.324 m; 10% and 10%: 1.27 m); the lower
