@@ -82,6 +82,8 @@ def main() -> int:
         configured_slope=base.apex_fit_slope,
         configured_max_residual_m=float(np.max(np.abs(robot - configured))),
         refit_max_residual_m=float(np.max(np.abs(robot - refit))),
+        configured_rms_residual_m=float(np.sqrt(np.mean((robot - configured) ** 2))),
+        refit_rms_residual_m=float(np.sqrt(np.mean((robot - refit) ** 2))),
         jumps=[dict(template_apex_m=a, speed_m_s=v, robot_apex_m=float(r))
                for (a, v), r in zip(FIT_JUMPS, robot, strict=True)])))
     return 0 if math.isfinite(offset + slope) else 1
