@@ -1,0 +1,310 @@
+"""Closed-form kinematics of Nezha's legs for the 500 Hz controllers.
+
+Each leg of ``models/nezha.urdf`` is a planar chain in the torso frame T: the
+hip turns the thigh about T's y axis, the knee turns the shank about the same
+direction, and the wheel spins about it at the shank's end. So every point of
+a leg, in T, is a rotation about y of its zero-pose position (the rotations
+compose in the x-z plane; y stays), and its velocity and acceleration bias
+are the planar cross products with y. :class:`LegKinematics` reads the zero
+pose (joint points, bodies' CoMs, masses) from the plant once and then
+evaluates, from a plant state, in scalar arithmetic:
+
+- R_WB, the torso's rotation (from the floating base's quaternion);
+- in T, the axles (wheel joint origins) and the m_b CoM (torso and thighs,
+  ``M_B_BODIES``): positions, Jacobians with respect to the leg joint rates
+  (``LEG_JOINT_NAMES`` order; the base drops out in T) and acceleration
+  biases (Jdot qdot);
+- the gravity generalized forces on the leg joints;
+- the whole robot's CoM velocity in world, and each shank's spin rate about
+  its wheel axle.
+
+These are what :class:`~wslip_drake.control.task_space.TaskSpaceController`
+asked the plant for in ~20 calls per tick (plus the small numpy algebra
+around them); one evaluation here does it in a few hundred float operations.
+
+The model is exact for this robot (to rounding) and is checked at
+construction: the zero-pose extraction is compared with the plant at random
+joint angles, and a plant whose legs are not such planar chains (an axis off
+T's y, a wheel CoM off its axle) is refused with a ``ValueError``. The tests
+compare every output with the plant's own kinematics (``tests/
+test_leg_kinematics.py``).
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from wslip_drake.station import (
+    BASE_BODY,
+    LEG_JOINT_NAMES,
+    M_B_BODIES,
+    WHEEL_JOINT_NAMES,
+    nezha_instance,
+)
+
+#: The thigh and shank bodies of each leg (left, right).
+_LEG_BODIES = (("left_thigh", "left_shank", "left_wheel"),
+               ("right_thigh", "right_shank", "right_wheel"))
+#: Largest mismatch to the plant accepted at construction [m].
+_CHECK_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class _Leg:
+    """One leg's zero-pose geometry in T: points as (x, y, z), masses [kg]."""
+
+    hip: tuple      # hip joint point (on the thigh's axis)
+    knee: tuple     # knee joint point at zero angles
+    axle: tuple     # wheel joint origin at zero angles
+    thigh_com: tuple
+    shank_com: tuple
+    wheel_com: tuple  # on the axle (checked)
+    thigh_mass: float
+    shank_mass: float
+    wheel_mass: float
+
+
+@dataclass(frozen=True)
+class LegState:
+    """Kinematics of both legs at one plant state (see the module doc)."""
+
+    # R_WB, the torso's rotation in world (3, 3).
+    R_WB: np.ndarray
+    # Axle positions in T, rows (left, right) (2, 3) [m].
+    axle: np.ndarray
+    # Their Jacobians in T with respect to the leg joint rates (2, 3, 4).
+    axle_jacobian: np.ndarray
+    # Their acceleration biases Jdot qdot_c in T (2, 3) [m/s^2].
+    axle_bias: np.ndarray
+    # The m_b CoM in T (3,), its Jacobian (3, 4) and bias (3,).
+    m_b_com: np.ndarray
+    m_b_jacobian: np.ndarray
+    m_b_bias: np.ndarray
+    # Gravity generalized forces on the leg joints (4,) [N m].
+    gravity: np.ndarray
+    # The whole robot's CoM velocity in world (3,) [m/s].
+    com_velocity: np.ndarray
+    # Each shank's spin rate about its wheel axle in world, (left, right) [rad/s].
+    shank_spin: np.ndarray
+
+
+def rotation_from_quaternion(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """R for the quaternion (w, x, y, z), normalised first (as Drake does)."""
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ])
+
+
+class LegKinematics:
+    """Closed-form leg kinematics of the Nezha plant (see the module doc)."""
+
+    def __init__(self, plant):
+        instance = nezha_instance(plant)
+        torso = plant.GetBodyByName(BASE_BODY, instance)
+        if not torso.is_floating_base_body() or not torso.has_quaternion_dofs():
+            raise ValueError("LegKinematics: the torso must be a quaternion floating base")
+        self._q_base = torso.floating_positions_start()
+        nq = plant.num_positions()
+        self._v_base_row = nq + torso.floating_velocities_start_in_v()  # state row of w_WB
+        joints = [plant.GetJointByName(n, instance) for n in LEG_JOINT_NAMES]
+        self._q_legs = tuple(j.position_start() for j in joints)
+        self._v_legs = tuple(nq + j.velocity_start() for j in joints)  # state rows
+        self.leg_velocity_indices = np.array([j.velocity_start() for j in joints])
+        wheels = [plant.GetJointByName(n, instance) for n in WHEEL_JOINT_NAMES]
+        self.wheel_velocity_indices = np.array([j.velocity_start() for j in wheels])
+        self._q_wheels = tuple(j.position_start() for j in wheels)
+
+        context = plant.CreateDefaultContext()
+        zero = np.zeros(plant.num_positions())
+        zero[self._q_base] = 1.0  # identity quaternion, the base at the origin
+        plant.SetPositions(context, zero)
+        T = torso.body_frame()
+
+        def body(name):
+            return plant.GetBodyByName(name, instance)
+
+        def in_T(name, p_B=(0.0, 0.0, 0.0)):
+            X_TB = plant.CalcRelativeTransform(context, T, body(name).body_frame())
+            return tuple(float(c) for c in X_TB @ np.asarray(p_B, dtype=float))
+
+        def com(name):
+            return in_T(name, body(name).CalcCenterOfMassInBodyFrame(context))
+
+        legs = []
+        for thigh, shank, wheel in _LEG_BODIES:
+            legs.append(_Leg(
+                hip=in_T(thigh), knee=in_T(shank), axle=in_T(wheel),
+                thigh_com=com(thigh), shank_com=com(shank), wheel_com=com(wheel),
+                thigh_mass=body(thigh).get_mass(context),
+                shank_mass=body(shank).get_mass(context),
+                wheel_mass=body(wheel).get_mass(context)))
+        self._legs = tuple(legs)
+        self._torso_mass = torso.get_mass(context)
+        self._torso_com = com(BASE_BODY)
+        self._m_b = sum(body(n).get_mass(context) for n in M_B_BODIES)
+        self._total_mass = plant.CalcTotalMass(context, [instance])
+        self._gravity = tuple(float(g) for g in plant.gravity_field().gravity_vector())
+        if set(M_B_BODIES) != {BASE_BODY, _LEG_BODIES[0][0], _LEG_BODIES[1][0]}:
+            raise ValueError("LegKinematics: m_b must be the torso and the thighs")
+        self._check(plant, instance, context)
+
+    # ------------------------------------------------------------------
+
+    def _check(self, plant, instance, context) -> None:
+        """Refuses a plant whose legs this model does not describe: the axles,
+        the wheels' CoMs and the m_b CoM against the plant at random angles."""
+        rng = np.random.default_rng(0)
+        T = plant.GetBodyByName(BASE_BODY, instance).body_frame()
+        state = plant.GetPositionsAndVelocities(context)
+
+        def com_in_T(name):
+            b = plant.GetBodyByName(name, instance)
+            X_TB = plant.CalcRelativeTransform(context, T, b.body_frame())
+            return X_TB, X_TB @ b.CalcCenterOfMassInBodyFrame(context)
+
+        for _ in range(3):
+            q = state.copy()
+            for i in self._q_legs:
+                q[i] = rng.uniform(-1.5, 1.5)
+            for i in self._q_wheels:  # (a wheel CoM off its axle would show)
+                q[i] = rng.uniform(-3.0, 3.0)
+            plant.SetPositionsAndVelocities(context, q)
+            s = self.evaluate(q)
+            errors = []
+            for side, (*_, wheel) in enumerate(_LEG_BODIES):
+                X_TW, p_com = com_in_T(wheel)
+                errors += [X_TW.translation() - s.axle[side], p_com - s.axle[side]]
+            p_C = sum(plant.GetBodyByName(n, instance).get_mass(context) * com_in_T(n)[1]
+                      for n in M_B_BODIES) / self._m_b
+            errors.append(p_C - s.m_b_com)
+            worst = float(np.max(np.abs(errors)))
+            if worst > _CHECK_TOLERANCE:
+                raise ValueError(
+                    f"LegKinematics: the legs are not planar chains about the torso's y axis "
+                    f"with the wheel CoMs on their axles (mismatch {worst:.2g} m)")
+        plant.SetPositionsAndVelocities(context, state)
+
+    @property
+    def total_mass(self) -> float:
+        return self._total_mass
+
+    @property
+    def m_b(self) -> float:
+        return self._m_b
+
+    def evaluate(self, plant_state) -> LegState:
+        """Everything of :class:`LegState` at ``plant_state`` (the plant's
+        positions and velocities)."""
+        x = plant_state
+        qb = self._q_base
+        R = rotation_from_quaternion(x[qb], x[qb + 1], x[qb + 2], x[qb + 3])
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+        vrow = self._v_base_row
+        wx, wy, wz = float(x[vrow]), float(x[vrow + 1]), float(x[vrow + 2])
+        vx, vy, vz = float(x[vrow + 3]), float(x[vrow + 4]), float(x[vrow + 5])
+        gxw, gyw, gzw = self._gravity
+        # Gravity in T: R^T g.
+        gx = r00 * gxw + r10 * gyw + r20 * gzw
+        gz = r02 * gxw + r12 * gyw + r22 * gzw
+        # The torso's spin about T's y axis in world (for the shank spins).
+        w_y = r01 * wx + r11 * wy + r21 * wz
+
+        axle = np.empty((2, 3))
+        axle_J = np.zeros((2, 3, 4))
+        axle_b = np.zeros((2, 3))
+        m_b_com = np.zeros(3)
+        m_b_J = np.zeros((3, 4))
+        m_b_b = np.zeros(3)
+        gravity = np.empty(4)
+        shank_spin = np.empty(2)
+        # Sum of m_i p_i and m_i (p_i)dot relative to T, over all bodies, in T.
+        tc = self._torso_com
+        mt = self._torso_mass
+        sum_p = [mt * tc[0], mt * tc[1], mt * tc[2]]
+        sum_v = [0.0, 0.0, 0.0]
+        mb_p = [mt * tc[0], mt * tc[1], mt * tc[2]]
+        for side, leg in enumerate(self._legs):
+            qh, qk = float(x[self._q_legs[2 * side]]), float(x[self._q_legs[2 * side + 1]])
+            wh, wk = float(x[self._v_legs[2 * side]]), float(x[self._v_legs[2 * side + 1]])
+            ws = wh + wk
+            ch, sh = math.cos(qh), math.sin(qh)
+            cs, ss = math.cos(qh + qk), math.sin(qh + qk)
+            hx, hz = leg.hip[0], leg.hip[2]
+            k0x, k0z = leg.knee[0], leg.knee[2]
+            # Knee point: H + R_y(qh) (K0 - H).
+            dx, dz = k0x - hx, k0z - hz
+            kx, kz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
+
+            def thigh_point(p0, ch=ch, sh=sh, hx=hx, hz=hz):
+                dx, dz = p0[0] - hx, p0[2] - hz
+                return hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
+
+            def shank_point(p0, cs=cs, ss=ss, kx=kx, kz=kz, k0x=k0x, k0z=k0z):
+                dx, dz = p0[0] - k0x, p0[2] - k0z
+                return kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
+
+            ax, az = shank_point(leg.axle)
+            tx, tz = thigh_point(leg.thigh_com)
+            sx, sz = shank_point(leg.shank_com)
+            # Velocities in T: y x r = (r_z, 0, -r_x) per joint rate.
+            col_h, col_k = 2 * side, 2 * side + 1
+            a_J = axle_J[side]
+            a_J[0, col_h], a_J[2, col_h] = az - hz, -(ax - hx)
+            a_J[0, col_k], a_J[2, col_k] = az - kz, -(ax - kx)
+            # Bias (qdd = 0): the centripetal terms of both rotations.
+            wh2, ws2 = wh * wh, ws * ws
+            axle_b[side, 0] = -wh2 * (kx - hx) - ws2 * (ax - kx)
+            axle_b[side, 2] = -wh2 * (kz - hz) - ws2 * (az - kz)
+            axle[side] = (ax, leg.axle[1], az)
+            # The thigh's CoM in the m_b sums.
+            m = leg.thigh_mass
+            mb_p[0] += m * tx
+            mb_p[1] += m * leg.thigh_com[1]
+            mb_p[2] += m * tz
+            m_b_J[0, col_h] += m * (tz - hz)
+            m_b_J[2, col_h] += -m * (tx - hx)
+            m_b_b[0] += -m * wh2 * (tx - hx)
+            m_b_b[2] += -m * wh2 * (tz - hz)
+            # Gravity on the joints: sum over the bodies below each joint of
+            # m g_T . (y x (p - joint point)), y x r = (r_z, 0, -r_x).
+            ms, mw = leg.shank_mass, leg.wheel_mass
+            below_knee_x = ms * sx + mw * ax
+            below_knee_z = ms * sz + mw * az
+            m_knee = ms + mw
+            tau_k = (gx * (below_knee_z - m_knee * kz) - gz * (below_knee_x - m_knee * kx))
+            tau_h = (gx * (m * tz + below_knee_z - (m + m_knee) * hz)
+                     - gz * (m * tx + below_knee_x - (m + m_knee) * hx))
+            gravity[col_h], gravity[col_k] = tau_h, tau_k
+            # Whole-robot sums (relative to T, in T).
+            sum_p[0] += m * tx + below_knee_x
+            sum_p[1] += m * leg.thigh_com[1] + ms * leg.shank_com[1] + mw * leg.axle[1]
+            sum_p[2] += m * tz + below_knee_z
+            sum_v[0] += (m * wh * (tz - hz) + ms * (wh * (sz - hz) + wk * (sz - kz))
+                         + mw * (wh * (az - hz) + wk * (az - kz)))
+            sum_v[2] += -(m * wh * (tx - hx) + ms * (wh * (sx - hx) + wk * (sx - kx))
+                          + mw * (wh * (ax - hx) + wk * (ax - kx)))
+            shank_spin[side] = w_y + ws
+        m_b_com[:] = mb_p
+        m_b_com /= self._m_b
+        m_b_J /= self._m_b
+        m_b_b /= self._m_b
+        # Whole-robot CoM velocity in world: v_Bo + w x (R c_T) + R cdot_T.
+        M = self._total_mass
+        cx, cy, cz = sum_p[0] / M, sum_p[1] / M, sum_p[2] / M
+        ux, uz = sum_v[0] / M, sum_v[2] / M
+        rx = r00 * cx + r01 * cy + r02 * cz
+        ry = r10 * cx + r11 * cy + r12 * cz
+        rz = r20 * cx + r21 * cy + r22 * cz
+        com_velocity = np.array([
+            vx + wy * rz - wz * ry + r00 * ux + r02 * uz,
+            vy + wz * rx - wx * rz + r10 * ux + r12 * uz,
+            vz + wx * ry - wy * rx + r20 * ux + r22 * uz,
+        ])
+        return LegState(R_WB=R, axle=axle, axle_jacobian=axle_J, axle_bias=axle_b,
+                        m_b_com=m_b_com, m_b_jacobian=m_b_J, m_b_bias=m_b_b,
+                        gravity=gravity, com_velocity=com_velocity, shank_spin=shank_spin)
