@@ -143,7 +143,6 @@ import daqp
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from scipy.linalg.lapack import dgesv as _dgesv
 from scipy.linalg.lapack import dposv as _dposv
@@ -151,6 +150,7 @@ from scipy.linalg.lapack import dposv as _dposv
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
 from wslip_drake.control.twip import leg_joint_angles
+from wslip_drake.leg_kinematics import LegKinematics, LegState
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -175,6 +175,14 @@ _MODES = np.array([
     [1.0, 0.0, -1.0, 0.0],
     [0.0, 1.0, 0.0, -1.0],
 ]).T / math.sqrt(2.0)
+
+
+def _skew(p) -> np.ndarray:
+    """[p]x, the cross-product matrix of p."""
+    x, y, z = p
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
 #: Choices of TaskSpaceConfig.inertia_model.
 INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
 #: DAQP exit flags >= 1 are solutions (1 optimal, 2 soft-optimal); < 1 failures.
@@ -451,7 +459,6 @@ class TaskSpaceController(LeafSystem):
             return plant.GetBodyByName(name, self._instance)
 
         self._torso_frame = body(BASE_BODY).body_frame()
-        self._world_frame = plant.world_frame()
         if plant.num_positions() != plant.num_positions(self._instance):
             raise ValueError("TaskSpaceController: the plant must hold only the robot's "
                              "degrees of freedom (plant_state indices are the plant's)")
@@ -460,38 +467,27 @@ class TaskSpaceController(LeafSystem):
         self._wheel_v_idx = np.array(
             [plant.GetJointByName(n, self._instance).velocity_start() for n in WHEEL_JOINT_NAMES])
         self._nq = plant.num_positions()
-        self._wheel_frames = [body(n).body_frame() for n in WHEEL_BODIES]
         self._shank_bodies = [body(n) for n in _SHANK_BODIES]
         self._wheel_bodies = [body(n) for n in WHEEL_BODIES]
-        # m_b bodies: the torso's CoM is fixed in T; thighs move with the hips.
-        self._m_b_moving = []  # (frame, p_BoBcm_B, mass)
-        m_b, p_fixed = 0.0, np.zeros(3)
-        for name in M_B_BODIES:
-            b = body(name)
-            m, p_cm = b.get_mass(ctx), b.CalcCenterOfMassInBodyFrame(ctx)
-            m_b += m
-            if name == BASE_BODY:
-                p_fixed += m * p_cm
-            else:
-                self._m_b_moving.append((b.body_frame(), p_cm.reshape(3, 1), m))
-        self._m_b = m_b
+        # The closed-form kinematics of the legs (checked against this plant).
+        self._legs = LegKinematics(plant)
+        self._m_b = self._legs.m_b
         torso = body(BASE_BODY)
         self._torso_mass = torso.get_mass(ctx)
         self._torso_com = torso.CalcCenterOfMassInBodyFrame(ctx)  # from the hip-axis midpoint
         self._hip_rows = [LEG_JOINT_NAMES.index(n) for n in ("left_hip", "right_hip")]
-        self._p_C_fixed = p_fixed
         self._total_mass = plant.CalcTotalMass(ctx, [self._instance])
         self._gravity = float(np.linalg.norm(plant.gravity_field().gravity_vector()))
-        self._origin = np.zeros((3, 1))
         # Precomputed indices and per-call scratch (overwritten every call).
         self._v_rows = self._nq + self._v_idx
-        self._v_ix = np.ix_(self._v_idx, self._v_idx)
-        self._jac_scratch = np.empty((4, 4))
+        self._wheel_rows = self._nq + self._wheel_v_idx
+        w0 = torso.floating_velocities_start_in_v()
+        self._w_cols = slice(w0, w0 + 3)  # w_WB's columns in v
+        self._vb_cols = slice(w0 + 3, w0 + 6)  # v_WBo's
         self._wheel_scratch = np.empty(5)
         self._instances = [self._instance]
-        self._shank_wheel = list(zip(self._shank_bodies, self._wheel_bodies, strict=True))
         nv = plant.num_velocities()
-        self._J_axles = np.empty((5, nv))
+        self._J_axles = np.zeros((5, nv))  # (the wheel columns stay zero)
         # Right-hand sides of the mass-matrix solves: S^T (the joints' unit
         # columns), and in stance (S^T, J_a^T) (J_a written every tick).
         self._rhs_flight = np.zeros((nv, 4), order="F")
@@ -630,79 +626,50 @@ class TaskSpaceController(LeafSystem):
         Here L and Ldot are computed from the kinematics (the controller's PD
         uses the ``wslip_state`` input's values of the same quantities).
         """
-        self._set_scratch(plant_state)
-        return self._task_kinematics(plant_state)
+        plant_state = np.asarray(plant_state, dtype=float)
+        return self._task_kinematics(plant_state, self._legs.evaluate(plant_state))
 
-    def _task_kinematics(self, plant_state, R_WB=None) -> TaskKinematics:
-        # The scratch context holds plant_state (R_WB: the torso's rotation
-        # in world there, if already at hand).
-        plant, ctx, T = self._plant, self._ctx, self._torso_frame
-        kV = JacobianWrtVariable.kV
-        plant_state = np.asarray(plant_state)
+    def _task_kinematics(self, plant_state, legs: LegState) -> TaskKinematics:
+        # legs: the closed-form leg kinematics at plant_state (points in T,
+        # so base motion drops out).
         v_c = plant_state[self._v_rows]
-        cols = self._v_idx
-        origin = self._origin
-
-        # The axles (wheel frame origins) in T.
-        (p_l, J_l_ax, a_l_ax), (p_r, J_r_ax, a_r_ax) = [
-            (plant.CalcRelativeTransform(ctx, T, frame).translation(),
-             plant.CalcJacobianTranslationalVelocity(ctx, kV, frame, origin, T, T)[:, cols],
-             plant.CalcBiasTranslationalAcceleration(ctx, kV, frame, origin, T, T)[:, 0])
-            for frame in self._wheel_frames]
-        # The m_b CoM C in T (the torso's part is fixed in T).
-        p_C = self._p_C_fixed.copy()
-        J_C = np.zeros((3, 4))
-        a_C = np.zeros(3)
-        for frame, p_cm, m in self._m_b_moving:
-            X = plant.CalcRelativeTransform(ctx, T, frame)
-            p_C += m * (X.rotation().matrix() @ p_cm[:, 0] + X.translation())
-            J_C += m * plant.CalcJacobianTranslationalVelocity(ctx, kV, frame, p_cm, T, T)[:, cols]
-            a_C += m * plant.CalcBiasTranslationalAcceleration(ctx, kV, frame, p_cm, T, T)[:, 0]
-        p_C /= self._m_b
-        J_C /= self._m_b
-        a_C /= self._m_b
-
-        # Leg vector l in T, its rate and acceleration bias.
-        leg = p_C - 0.5 * (p_l + p_r)
-        J_l = J_C - 0.5 * (J_l_ax + J_r_ax)
-        a_l = a_C - 0.5 * (a_l_ax + a_r_ax)
+        (p_l, p_r), (J_l_ax, J_r_ax), (a_l_ax, a_r_ax) = (
+            legs.axle, legs.axle_jacobian, legs.axle_bias)
+        # Leg vector l in T (m_b CoM C minus the axle midpoint), its rate and
+        # acceleration bias.
+        leg = legs.m_b_com - 0.5 * (p_l + p_r)
+        J_l = legs.m_b_jacobian - 0.5 * (J_l_ax + J_r_ax)
+        a_l = legs.m_b_bias - 0.5 * (a_l_ax + a_r_ax)
         ldot = J_l @ v_c
-        lx, ly, lz = leg
-        ldx, ldy, ldz = ldot
+        lx, ly, lz = leg.tolist()
+        ldx, ldy, ldz = ldot.tolist()
+        alx, aly, alz = a_l.tolist()
         L = math.sqrt(lx * lx + ly * ly + lz * lz)
         ux, uy, uz = lx / L, ly / L, lz / L
         Ldot = ux * ldx + uy * ldy + uz * ldz
-        jac = self._jac_scratch
+        jac = np.empty((4, 4))
         # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
         jac[0] = ux * J_l[0] + uy * J_l[1] + uz * J_l[2]
-        b_L = (ux * a_l[0] + uy * a_l[1] + uz * a_l[2]
+        b_L = (ux * alx + uy * aly + uz * alz
                + (ldx * ldx + ldy * ldy + ldz * ldz - Ldot * Ldot) / L)
         # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
         rho2 = lx * lx + lz * lz
         gdot = (lz * ldx - lx * ldz) / rho2
-        jac[1] = -((lz * J_l[0] - lx * J_l[2]) / rho2)
-        b_g = ((lz * a_l[0] - lx * a_l[2]) / rho2
-               - 2.0 * gdot * (lx * ldx + lz * ldz) / rho2)
-        phi, phidot = self._torso_pitch(plant_state, R_WB)
+        jac[1] = (lx * J_l[2] - lz * J_l[0]) / rho2
+        b_g = (lz * alx - lx * alz) / rho2 - 2.0 * gdot * (lx * ldx + lz * ldz) / rho2
+        phi, phidot = self._torso_pitch(plant_state, legs.R_WB)
         # Left minus right axle, x and z in T.
         jac[2] = J_l_ax[0] - J_r_ax[0]
         jac[3] = J_l_ax[2] - J_r_ax[2]
-        jac = jac.copy()
         bias = np.array([b_L, -b_g, a_l_ax[0] - a_r_ax[0], a_l_ax[2] - a_r_ax[2]])
         value = np.array([L, phi, p_l[0] - p_r[0], p_l[2] - p_r[2]])
         rate = jac @ v_c
         rate[1] = phidot
         return TaskKinematics(value=value, rate=rate, jacobian=jac, bias=bias)
 
-    def _torso_rotation(self) -> np.ndarray:
-        """R_WB of the torso on the scratch context."""
-        return self._plant.EvalBodyPoseInWorld(
-            self._ctx, self._torso_frame.body()).rotation().matrix()
-
-    def _torso_pitch(self, plant_state, R_WB=None):
-        """Torso pitch phi about the heading frame's y axis and its rate."""
-        if R_WB is None:
-            R_WB = self._torso_rotation()
+    def _torso_pitch(self, plant_state, R_WB):
+        """Torso pitch phi about the heading frame's y axis and its rate (R_WB
+        the torso's rotation at plant_state)."""
         psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
         c, s = math.cos(psi), math.sin(psi)
         # R_HB = R_HW R_WB with R_HW = [[c, s, 0], [-s, c, 0], [0, 0, 1]]: its
@@ -713,8 +680,9 @@ class TaskSpaceController(LeafSystem):
 
     def CalcJointModel(self, plant_state, mode: ControlMode = ControlMode.STANCE) -> JointModel:
         """H_c and G_c of eq. (wbcmodel) at ``plant_state`` (see the module doc)."""
+        plant_state = np.asarray(plant_state, dtype=float)
         self._set_scratch(plant_state)
-        return self._joint_model(mode)
+        return self._joint_model(mode, self._legs.evaluate(plant_state))
 
     @staticmethod
     def _solve_mass(M, rhs):
@@ -724,27 +692,28 @@ class TaskSpaceController(LeafSystem):
             X = np.linalg.inv(M) @ rhs
         return X
 
-    def _joint_model(self, mode: ControlMode, R_WB=None) -> JointModel:
-        # The scratch context holds the plant state (R_WB: the torso's
-        # rotation in world there, if already at hand).
-        plant, ctx, W = self._plant, self._ctx, self._world_frame
-        M = plant.CalcMassMatrix(ctx)
+    def _joint_model(self, mode: ControlMode, legs: LegState) -> JointModel:
+        # The scratch context holds the plant state (for M); legs: the
+        # closed-form leg kinematics there.
+        M = self._plant.CalcMassMatrix(self._ctx)
         stance = mode == ControlMode.STANCE
         v = self._v_idx
+        R_WB = legs.R_WB
         if stance:
-            if R_WB is None:
-                R_WB = self._torso_rotation()
-            kV = JacobianWrtVariable.kV
-            J_left, J_right = [
-                plant.CalcJacobianTranslationalVelocity(ctx, kV, f, self._origin, W, W)
-                for f in self._wheel_frames]
             # The axle velocities in the torso frame T, less the right axle's
             # y_T row: the legs move in T's x-z plane, so at symmetric poses
-            # both axles' y_T rates are equal and that row is redundant.
+            # both axles' y_T rates are equal and that row is redundant. In
+            # T, an axle at p moves with R_TW (v_WBo + w_WB x R_WB p) + J_p qdot_c:
+            # columns -[p]x R_TW (w_WB), R_TW (v_WBo), J_p (the leg joints).
             R_TW = R_WB.T
             J = self._J_axles
-            np.matmul(R_TW, J_left, out=J[:3])
-            np.matmul(R_TW[0::2], J_right, out=J[3:])
+            for rows, p, J_p in ((slice(0, 3), legs.axle[0], legs.axle_jacobian[0]),
+                                 (slice(3, 5), legs.axle[1], legs.axle_jacobian[1])):
+                block = -_skew(p) @ R_TW
+                keep = [0, 1, 2] if rows.start == 0 else [0, 2]
+                J[rows, self._w_cols] = block[keep]
+                J[rows, self._vb_cols] = R_TW[keep]
+                J[rows.start:rows.stop, v] = J_p[keep]
             # Only the joint block of P = M^-1 - MJ (J MJ)^-1 MJ^T is needed:
             # M^-1 (S^T, J^T) in one Cholesky solve (S selects the joints).
             rhs = self._rhs_stance
@@ -772,10 +741,10 @@ class TaskSpaceController(LeafSystem):
             Hinv = (_MODES * mobility) @ _MODES.T
         if stance:
             # The statics of each leg below its joints, loaded by the ground
-            # (F = (0, 0, m g / 2) at each axle: J_a^T F).
-            tau_g = plant.CalcGravityGeneralizedForces(ctx)[v]
-            f = self._half_weight
-            gravity = -(tau_g + (f * J_left[2, v] + f * J_right[2, v]))
+            # (F = (0, 0, m g / 2) at each axle: J_a^T F, with the axles'
+            # world z rows R_WB[2] J_p).
+            gravity = -(legs.gravity + self._half_weight
+                        * (R_WB[2] @ (legs.axle_jacobian[0] + legs.axle_jacobian[1])))
             # The hips' common part from the statics of the torso above them:
             # both hips share its gravity moment about their common axis.
             # (The leg-side value differs from it by the whole robot's moment
@@ -796,9 +765,9 @@ class TaskSpaceController(LeafSystem):
                              self._wslip_state.Eval(context), self._reference.Eval(context))
 
     def _calc_qp(self, context, x, wslip, reference: TrackingReference,
-                 R_WB=None) -> TaskSpaceQp:
-        # x, wslip, reference: this system's inputs in context. Sets the
-        # scratch context to x.
+                 legs: LegState | None = None) -> TaskSpaceQp:
+        # x, wslip, reference: this system's inputs in context (legs: the leg
+        # kinematics at x, if already at hand). Sets the scratch context to x.
         mode = reference.mode
         sample = reference.sample(context.get_time())
         stance = mode == ControlMode.STANCE
@@ -811,10 +780,10 @@ class TaskSpaceController(LeafSystem):
             if math.isfinite(D_c.sum()):
                 D = self._D_share @ D_c
         self._set_scratch(x)
-        if R_WB is None:
-            R_WB = self._torso_rotation()
-        model = self._joint_model(mode, R_WB)
-        kin = self._task_kinematics(x, R_WB)
+        if legs is None:
+            legs = self._legs.evaluate(x)
+        model = self._joint_model(mode, legs)
+        kin = self._task_kinematics(x, legs)
         p, pdot = kin.value.copy(), kin.rate.copy()
         p[0], pdot[0] = wslip[2], wslip[6]  # measured L, Ldot (W-SLIP state)
         p_ref = np.array([sample.leg_length, 0.0, 0.0, 0.0])
@@ -894,7 +863,8 @@ class TaskSpaceController(LeafSystem):
             context, self._plant_state.Eval(context), self._wslip_state.Eval(context))
         discrete_state.get_mutable_vector(self._xd_last).SetFromVector(last)
         reference = self._reference.Eval(context)
-        qp = self._calc_qp(context, x, wslip, reference)
+        legs = self._legs.evaluate(x)
+        qp = self._calc_qp(context, x, wslip, reference, legs)
         tau, flag, ok = self.SolveQp(qp)
         status = context.get_discrete_state(self._xd_status).get_value()
         failures = status[1] + (0.0 if ok else 1.0)
@@ -905,7 +875,7 @@ class TaskSpaceController(LeafSystem):
         discrete_state.get_mutable_vector(self._xd_status).SetFromVector([flag, failures])
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
-        command, rate = self._wheel_speed(x)
+        command, rate = self._wheel_speed(x, legs)
         wheel = self._wheel_scratch
         wheel[0] = 1.0 if flight else 0.0
         if flight:
@@ -984,25 +954,19 @@ class TaskSpaceController(LeafSystem):
         hi = float(np.min(limit - rolling_command))
         return np.full(2, min(max(offset, lo), hi) if lo <= hi else 0.0)
 
-    def _wheel_speed(self, plant_state):
+    def _wheel_speed(self, plant_state, legs: LegState):
         """Flight wheel joint-rate command (left, right) and the joint rates.
 
         A wheel meets the ground at its speed when its spin about its axle in
         world is omega* = c_xdot / r; the joint rate is that minus the shank's
-        spin about the same axis. The scratch context holds plant_state.
+        spin about the same axis. ``legs``: the leg kinematics at plant_state.
         """
-        plant, ctx = self._plant, self._ctx
-        R_WB = self._torso_rotation()
+        R_WB = legs.R_WB
         psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
-        c_dot = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, self._instances)
+        c_dot = legs.com_velocity
         omega = (c_dot[0] * math.cos(psi) + c_dot[1] * math.sin(psi)) / WHEEL_RADIUS
-        command = np.empty(2)
-        for i, (shank, wheel) in enumerate(self._shank_wheel):
-            axis = plant.EvalBodyPoseInWorld(ctx, wheel).rotation().matrix()[:, 1]
-            w_shank = plant.EvalBodySpatialVelocityInWorld(ctx, shank).rotational()
-            command[i] = omega - (w_shank[0] * axis[0] + w_shank[1] * axis[1]
-                                  + w_shank[2] * axis[2])
-        rates = np.asarray(plant_state)[self._nq + self._wheel_v_idx]
+        command = omega - legs.shank_spin
+        rates = plant_state[self._wheel_rows]
         return command, rates
 
     def _make_copy(self, group, s: slice):
