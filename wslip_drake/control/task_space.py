@@ -487,13 +487,19 @@ class TaskSpaceController(LeafSystem):
         self._wheel_scratch = np.empty(5)
         self._instances = [self._instance]
         nv = plant.num_velocities()
-        self._J_axles = np.zeros((5, nv))  # (the wheel columns stay zero)
-        # Right-hand sides of the mass-matrix solves: S^T (the joints' unit
-        # columns), and in stance (S^T, J_a^T) (J_a written every tick).
+        # Right-hand side of the flight mass-matrix solve: S^T (the joints'
+        # unit columns).
         self._rhs_flight = np.zeros((nv, 4), order="F")
         self._rhs_flight[self._v_idx, np.arange(4)] = 1.0
-        self._rhs_stance = np.zeros((nv, 9), order="F")
-        self._rhs_stance[:, :4] = self._rhs_flight
+        # The stance KKT system [[M', J'^T], [J', 0]] [X; Lambda] = [S^T; 0]
+        # in base coordinates expressed in T (see _joint_model): its right-
+        # hand side, and J' with its constant entries (v_T: the identity).
+        self._kkt_rhs = np.zeros((nv + 5, 4), order="F")
+        self._kkt_rhs[:nv] = self._rhs_flight
+        self._J_axles = np.zeros((5, nv))  # (the wheel columns stay zero)
+        b = self._vb_cols.start
+        self._J_axles[[0, 1, 2, 3, 4], [b, b + 1, b + 2, b, b + 2]] = 1.0
+        self._base_to_T = np.eye(nv)  # blockdiag(R_WB, R_WB, I), written each tick
         # F_z of each wheel in the stance gravity model: m g / 2.
         self._half_weight = 0.5 * self._total_mass * self._gravity
 
@@ -700,31 +706,39 @@ class TaskSpaceController(LeafSystem):
         v = self._v_idx
         R_WB = legs.R_WB
         if stance:
-            # The axle velocities in the torso frame T, less the right axle's
-            # y_T row: the legs move in T's x-z plane, so at symmetric poses
-            # both axles' y_T rates are equal and that row is redundant. In
-            # T, an axle at p moves with R_TW (v_WBo + w_WB x R_WB p) + J_p qdot_c:
-            # columns -[p]x R_TW (w_WB), R_TW (v_WBo), J_p (the leg joints).
-            R_TW = R_WB.T
+            # The joint block A of P = M^-1 - M^-1 J^T (J M^-1 J^T)^-1 J M^-1,
+            # J the axle velocities in the torso frame T less the right
+            # axle's y_T row (the legs move in T's x-z plane, so at symmetric
+            # poses both axles' y_T rates are equal and that row is
+            # redundant). With the base velocities expressed in T (v = Tb v',
+            # Tb = blockdiag(R_WB, R_WB, I): M' = Tb^T M Tb, J' = J Tb) an
+            # axle at p moves with v_T + w_T x p + J_p qdot_c, so J' =
+            # (-[p]x, I, J_p); A is the same (Tb leaves the joints alone).
+            # A = the joint rows of X in [[M', J'^T], [J', 0]] [X; .] = [S^T; 0].
+            Tb = self._base_to_T
+            w, b = self._w_cols.start, self._vb_cols.start
+            Tb[w:w + 3, w:w + 3] = R_WB
+            Tb[b:b + 3, b:b + 3] = R_WB
+            M_T = Tb.T @ M @ Tb
             J = self._J_axles
-            for rows, p, J_p in ((slice(0, 3), legs.axle[0], legs.axle_jacobian[0]),
-                                 (slice(3, 5), legs.axle[1], legs.axle_jacobian[1])):
-                block = -_skew(p) @ R_TW
-                keep = [0, 1, 2] if rows.start == 0 else [0, 2]
-                J[rows, self._w_cols] = block[keep]
-                J[rows, self._vb_cols] = R_TW[keep]
-                J[rows.start:rows.stop, v] = J_p[keep]
-            # Only the joint block of P = M^-1 - MJ (J MJ)^-1 MJ^T is needed:
-            # M^-1 (S^T, J^T) in one Cholesky solve (S selects the joints).
-            rhs = self._rhs_stance
-            rhs[:, 4:] = J.T
-            X = self._solve_mass(M, rhs)
-            MJ = X[:, 4:]
-            MJ_c = MJ[v]
-            _, _, Y, info = _dgesv(J @ MJ, MJ_c.T)  # (LAPACK's LU solve, as numpy's)
+            (lx, _, lz), (rx, _, rz) = legs.axle[0].tolist(), legs.axle[1].tolist()
+            ly, ry = float(legs.axle[0, 1]), float(legs.axle[1, 1])
+            J[0, w + 1], J[0, w + 2] = lz, -ly  # -[p]x: (0, z, -y), (-z, 0, x),
+            J[1, w], J[1, w + 2] = -lz, lx      # (y, -x, 0)
+            J[2, w], J[2, w + 1] = ly, -lx
+            J[3, w + 1], J[3, w + 2] = rz, -ry  # (the right axle's x, z rows)
+            J[4, w], J[4, w + 1] = ry, -rx
+            J[0:3, v] = legs.axle_jacobian[0]
+            J[3:5, v] = legs.axle_jacobian[1, 0::2]
+            n = len(M)
+            kkt = np.zeros((n + 5, n + 5), order="F")
+            kkt[:n, :n] = M_T
+            kkt[n:, :n] = J
+            kkt[:n, n:] = J.T
+            _, _, X, info = _dgesv(kkt, self._kkt_rhs)  # (LAPACK's LU solve, as numpy's)
             if info != 0:
-                Y = np.linalg.solve(J @ MJ, MJ_c.T)  # (raises as before)
-            A = X[v, :4] - MJ_c @ Y
+                X = np.linalg.solve(kkt, self._kkt_rhs)  # (raises as before)
+            A = X[v]
         else:
             A = self._solve_mass(M, self._rhs_flight)[v]
         # Mobility (inverse inertia) of each mirror mode, v_k^T A v_k.
