@@ -67,26 +67,30 @@ class _Leg:
 
 @dataclass(frozen=True)
 class LegState:
-    """Kinematics of both legs at one plant state (see the module doc)."""
+    """Kinematics of both legs at one plant state (see the module doc).
+
+    R_WB is an array; the rest are (nested) sequences of Python floats, for
+    the controllers' scalar arithmetic (``np.asarray`` gives the arrays).
+    """
 
     # R_WB, the torso's rotation in world (3, 3).
     R_WB: np.ndarray
     # Axle positions in T, rows (left, right) (2, 3) [m].
-    axle: np.ndarray
+    axle: list
     # Their Jacobians in T with respect to the leg joint rates (2, 3, 4).
-    axle_jacobian: np.ndarray
+    axle_jacobian: list
     # Their acceleration biases Jdot qdot_c in T (2, 3) [m/s^2].
-    axle_bias: np.ndarray
-    # The m_b CoM in T (3,), its Jacobian (3, 4) and bias (3,).
-    m_b_com: np.ndarray
-    m_b_jacobian: np.ndarray
-    m_b_bias: np.ndarray
-    # Gravity generalized forces on the leg joints (4,) [N m].
-    gravity: np.ndarray
-    # The whole robot's CoM velocity in world (3,) [m/s].
-    com_velocity: np.ndarray
+    axle_bias: list
+    # The m_b CoM in T (3), its Jacobian (3, 4) and bias (3).
+    m_b_com: list
+    m_b_jacobian: list
+    m_b_bias: list
+    # Gravity generalized forces on the leg joints (4) [N m].
+    gravity: list
+    # The whole robot's CoM velocity in world (3) [m/s].
+    com_velocity: list
     # Each shank's spin rate about its wheel axle in world, (left, right) [rad/s].
-    shank_spin: np.ndarray
+    shank_spin: list
 
 
 def rotation_from_quaternion(w: float, x: float, y: float, z: float) -> np.ndarray:
@@ -199,14 +203,14 @@ class LegKinematics:
 
     def evaluate(self, plant_state) -> LegState:
         """Everything of :class:`LegState` at ``plant_state`` (the plant's
-        positions and velocities)."""
-        x = plant_state
+        positions and velocities). Scalar arithmetic on Python floats: at
+        this size numpy's per-call overhead would dominate."""
+        x = plant_state.tolist() if isinstance(plant_state, np.ndarray) else list(plant_state)
         qb = self._q_base
         R = rotation_from_quaternion(x[qb], x[qb + 1], x[qb + 2], x[qb + 3])
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
         vrow = self._v_base_row
-        wx, wy, wz = float(x[vrow]), float(x[vrow + 1]), float(x[vrow + 2])
-        vx, vy, vz = float(x[vrow + 3]), float(x[vrow + 4]), float(x[vrow + 5])
+        wx, wy, wz, vx, vy, vz = x[vrow:vrow + 6]
         gxw, gyw, gzw = self._gravity
         # Gravity in T: R^T g.
         gx = r00 * gxw + r10 * gyw + r20 * gzw
@@ -214,97 +218,85 @@ class LegKinematics:
         # The torso's spin about T's y axis in world (for the shank spins).
         w_y = r01 * wx + r11 * wy + r21 * wz
 
-        axle = np.empty((2, 3))
-        axle_J = np.zeros((2, 3, 4))
-        axle_b = np.zeros((2, 3))
-        m_b_com = np.zeros(3)
-        m_b_J = np.zeros((3, 4))
-        m_b_b = np.zeros(3)
-        gravity = np.empty(4)
-        shank_spin = np.empty(2)
-        # Sum of m_i p_i and m_i (p_i)dot relative to T, over all bodies, in T.
-        tc = self._torso_com
-        mt = self._torso_mass
-        sum_p = [mt * tc[0], mt * tc[1], mt * tc[2]]
-        sum_v = [0.0, 0.0, 0.0]
-        mb_p = [mt * tc[0], mt * tc[1], mt * tc[2]]
+        axle, axle_J, axle_b, gravity, shank_spin = [], [], [], [], []
+        tc, mt = self._torso_com, self._torso_mass
+        # m_b sums (torso, thighs): m p, its Jacobian rows x and z, its bias.
+        mb_x, mb_y, mb_z = mt * tc[0], mt * tc[1], mt * tc[2]
+        mbJx, mbJz = [0.0] * 4, [0.0] * 4
+        mbb_x = mbb_z = 0.0
+        # Whole-robot sums relative to T, in T: m p and m pdot (x, z).
+        sum_x, sum_y, sum_z = mb_x, mb_y, mb_z
+        sum_vx = sum_vz = 0.0
         for side, leg in enumerate(self._legs):
-            qh, qk = float(x[self._q_legs[2 * side]]), float(x[self._q_legs[2 * side + 1]])
-            wh, wk = float(x[self._v_legs[2 * side]]), float(x[self._v_legs[2 * side + 1]])
+            col_h, col_k = 2 * side, 2 * side + 1
+            qh, qk = x[self._q_legs[col_h]], x[self._q_legs[col_k]]
+            wh, wk = x[self._v_legs[col_h]], x[self._v_legs[col_k]]
             ws = wh + wk
             ch, sh = math.cos(qh), math.sin(qh)
             cs, ss = math.cos(qh + qk), math.sin(qh + qk)
-            hx, hz = leg.hip[0], leg.hip[2]
-            k0x, k0z = leg.knee[0], leg.knee[2]
-            # Knee point: H + R_y(qh) (K0 - H).
+            hx, _, hz = leg.hip
+            k0x, _, k0z = leg.knee
+            # Thigh points: H + R_y(qh) (P0 - H); the knee is one.
             dx, dz = k0x - hx, k0z - hz
             kx, kz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
-
-            def thigh_point(p0, ch=ch, sh=sh, hx=hx, hz=hz):
-                dx, dz = p0[0] - hx, p0[2] - hz
-                return hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
-
-            def shank_point(p0, cs=cs, ss=ss, kx=kx, kz=kz, k0x=k0x, k0z=k0z):
-                dx, dz = p0[0] - k0x, p0[2] - k0z
-                return kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
-
-            ax, az = shank_point(leg.axle)
-            tx, tz = thigh_point(leg.thigh_com)
-            sx, sz = shank_point(leg.shank_com)
+            dx, dz = leg.thigh_com[0] - hx, leg.thigh_com[2] - hz
+            tx, tz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
+            # Shank points: K + R_y(qh + qk) (P0 - K0).
+            dx, dz = leg.axle[0] - k0x, leg.axle[2] - k0z
+            ax, az = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
+            dx, dz = leg.shank_com[0] - k0x, leg.shank_com[2] - k0z
+            sx, sz = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
             # Velocities in T: y x r = (r_z, 0, -r_x) per joint rate.
-            col_h, col_k = 2 * side, 2 * side + 1
-            a_J = axle_J[side]
-            a_J[0, col_h], a_J[2, col_h] = az - hz, -(ax - hx)
-            a_J[0, col_k], a_J[2, col_k] = az - kz, -(ax - kx)
+            Jx, Jz = [0.0] * 4, [0.0] * 4
+            Jx[col_h], Jz[col_h] = az - hz, hx - ax
+            Jx[col_k], Jz[col_k] = az - kz, kx - ax
+            axle_J.append((Jx, [0.0] * 4, Jz))
             # Bias (qdd = 0): the centripetal terms of both rotations.
             wh2, ws2 = wh * wh, ws * ws
-            axle_b[side, 0] = -wh2 * (kx - hx) - ws2 * (ax - kx)
-            axle_b[side, 2] = -wh2 * (kz - hz) - ws2 * (az - kz)
-            axle[side] = (ax, leg.axle[1], az)
+            axle_b.append((-wh2 * (kx - hx) - ws2 * (ax - kx), 0.0,
+                           -wh2 * (kz - hz) - ws2 * (az - kz)))
+            axle.append((ax, leg.axle[1], az))
             # The thigh's CoM in the m_b sums.
             m = leg.thigh_mass
-            mb_p[0] += m * tx
-            mb_p[1] += m * leg.thigh_com[1]
-            mb_p[2] += m * tz
-            m_b_J[0, col_h] += m * (tz - hz)
-            m_b_J[2, col_h] += -m * (tx - hx)
-            m_b_b[0] += -m * wh2 * (tx - hx)
-            m_b_b[2] += -m * wh2 * (tz - hz)
+            mb_x += m * tx
+            mb_y += m * leg.thigh_com[1]
+            mb_z += m * tz
+            mbJx[col_h] += m * (tz - hz)
+            mbJz[col_h] += m * (hx - tx)
+            mbb_x -= m * wh2 * (tx - hx)
+            mbb_z -= m * wh2 * (tz - hz)
             # Gravity on the joints: sum over the bodies below each joint of
             # m g_T . (y x (p - joint point)), y x r = (r_z, 0, -r_x).
             ms, mw = leg.shank_mass, leg.wheel_mass
-            below_knee_x = ms * sx + mw * ax
-            below_knee_z = ms * sz + mw * az
-            m_knee = ms + mw
-            tau_k = (gx * (below_knee_z - m_knee * kz) - gz * (below_knee_x - m_knee * kx))
-            tau_h = (gx * (m * tz + below_knee_z - (m + m_knee) * hz)
-                     - gz * (m * tx + below_knee_x - (m + m_knee) * hx))
-            gravity[col_h], gravity[col_k] = tau_h, tau_k
-            # Whole-robot sums (relative to T, in T).
-            sum_p[0] += m * tx + below_knee_x
-            sum_p[1] += m * leg.thigh_com[1] + ms * leg.shank_com[1] + mw * leg.axle[1]
-            sum_p[2] += m * tz + below_knee_z
-            sum_v[0] += (m * wh * (tz - hz) + ms * (wh * (sz - hz) + wk * (sz - kz))
-                         + mw * (wh * (az - hz) + wk * (az - kz)))
-            sum_v[2] += -(m * wh * (tx - hx) + ms * (wh * (sx - hx) + wk * (sx - kx))
-                          + mw * (wh * (ax - hx) + wk * (ax - kx)))
-            shank_spin[side] = w_y + ws
-        m_b_com[:] = mb_p
-        m_b_com /= self._m_b
-        m_b_J /= self._m_b
-        m_b_b /= self._m_b
+            knee_mx, knee_mz, m_knee = ms * sx + mw * ax, ms * sz + mw * az, ms + mw
+            gravity += [gx * (m * tz + knee_mz - (m + m_knee) * hz)
+                        - gz * (m * tx + knee_mx - (m + m_knee) * hx),
+                        gx * (knee_mz - m_knee * kz) - gz * (knee_mx - m_knee * kx)]
+            # Whole-robot sums.
+            sum_x += m * tx + knee_mx
+            sum_y += m * leg.thigh_com[1] + ms * leg.shank_com[1] + mw * leg.axle[1]
+            sum_z += m * tz + knee_mz
+            sum_vx += (m * wh * (tz - hz) + ms * (wh * (sz - hz) + wk * (sz - kz))
+                       + mw * (wh * (az - hz) + wk * (az - kz)))
+            sum_vz -= (m * wh * (tx - hx) + ms * (wh * (sx - hx) + wk * (sx - kx))
+                       + mw * (wh * (ax - hx) + wk * (ax - kx)))
+            shank_spin.append(w_y + ws)
+        inv = 1.0 / self._m_b
+        m_b_com = [mb_x * inv, mb_y * inv, mb_z * inv]
+        m_b_J = [[j * inv for j in mbJx], [0.0] * 4, [j * inv for j in mbJz]]
+        m_b_b = [mbb_x * inv, 0.0, mbb_z * inv]
         # Whole-robot CoM velocity in world: v_Bo + w x (R c_T) + R cdot_T.
-        M = self._total_mass
-        cx, cy, cz = sum_p[0] / M, sum_p[1] / M, sum_p[2] / M
-        ux, uz = sum_v[0] / M, sum_v[2] / M
+        inv = 1.0 / self._total_mass
+        cx, cy, cz = sum_x * inv, sum_y * inv, sum_z * inv
+        ux, uz = sum_vx * inv, sum_vz * inv
         rx = r00 * cx + r01 * cy + r02 * cz
         ry = r10 * cx + r11 * cy + r12 * cz
         rz = r20 * cx + r21 * cy + r22 * cz
-        com_velocity = np.array([
+        com_velocity = [
             vx + wy * rz - wz * ry + r00 * ux + r02 * uz,
             vy + wz * rx - wx * rz + r10 * ux + r12 * uz,
             vz + wx * ry - wy * rx + r20 * ux + r22 * uz,
-        ])
+        ]
         return LegState(R_WB=R, axle=axle, axle_jacobian=axle_J, axle_bias=axle_b,
-                        m_b_com=m_b_com, m_b_jacobian=m_b_J, m_b_bias=m_b_b,
-                        gravity=gravity, com_velocity=com_velocity, shank_spin=shank_spin)
+                        m_b_com=m_b_com, m_b_jacobian=m_b_J, m_b_bias=m_b_b, gravity=gravity,
+                        com_velocity=com_velocity, shank_spin=shank_spin)

@@ -183,6 +183,13 @@ def _skew(p) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def _mirror_matrix(hip_common, knee_common, hip_opposed, knee_opposed) -> np.ndarray:
+    """sum_k v_k v_k^T w_k over the mirror modes (_MODES) with weights w_k."""
+    h, h_ = 0.5 * (hip_common + hip_opposed), 0.5 * (hip_common - hip_opposed)
+    k, k_ = 0.5 * (knee_common + knee_opposed), 0.5 * (knee_common - knee_opposed)
+    return np.array([[h, 0.0, h_, 0.0], [0.0, k, 0.0, k_], [h_, 0.0, h, 0.0], [0.0, k_, 0.0, k]])
+
+
 #: Choices of TaskSpaceConfig.inertia_model.
 INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
 #: DAQP exit flags >= 1 are solutions (1 optimal, 2 soft-optimal); < 1 failures.
@@ -500,6 +507,8 @@ class TaskSpaceController(LeafSystem):
         b = self._vb_cols.start
         self._J_axles[[0, 1, 2, 3, 4], [b, b + 1, b + 2, b, b + 2]] = 1.0
         self._base_to_T = np.eye(nv)  # blockdiag(R_WB, R_WB, I), written each tick
+        self._kkt = np.zeros((nv + 5, nv + 5), order="F")  # written each tick
+        self._leg_cols = (tuple(self._v_idx[:2]), tuple(self._v_idx[2:]))  # (left, right)
         # F_z of each wheel in the stance gravity model: m g / 2.
         self._half_weight = 0.5 * self._total_mass * self._gravity
 
@@ -637,41 +646,43 @@ class TaskSpaceController(LeafSystem):
 
     def _task_kinematics(self, plant_state, legs: LegState) -> TaskKinematics:
         # legs: the closed-form leg kinematics at plant_state (points in T,
-        # so base motion drops out).
-        v_c = plant_state[self._v_rows]
-        (p_l, p_r), (J_l_ax, J_r_ax), (a_l_ax, a_r_ax) = (
-            legs.axle, legs.axle_jacobian, legs.axle_bias)
-        # Leg vector l in T (m_b CoM C minus the axle midpoint), its rate and
-        # acceleration bias.
-        leg = legs.m_b_com - 0.5 * (p_l + p_r)
-        J_l = legs.m_b_jacobian - 0.5 * (J_l_ax + J_r_ax)
-        a_l = legs.m_b_bias - 0.5 * (a_l_ax + a_r_ax)
-        ldot = J_l @ v_c
-        lx, ly, lz = leg.tolist()
-        ldx, ldy, ldz = ldot.tolist()
-        alx, aly, alz = a_l.tolist()
+        # so base motion drops out). Scalar arithmetic on 3- and 4-vectors
+        # (cheaper than numpy's per-call overhead at this size).
+        v_c = plant_state[self._v_rows].tolist()
+        (pl, pr), (Jla, Jra), (bl, br) = legs.axle, legs.axle_jacobian, legs.axle_bias
+        C, J_C, b_C = legs.m_b_com, legs.m_b_jacobian, legs.m_b_bias
+        # Leg vector l in T (m_b CoM C minus the axle midpoint), its Jacobian
+        # rows, rate and acceleration bias.
+        lx, ly, lz = (C[i] - 0.5 * (pl[i] + pr[i]) for i in range(3))
+        Jx, Jy, Jz = ([J_C[i][j] - 0.5 * (Jla[i][j] + Jra[i][j]) for j in range(4)]
+                      for i in range(3))
+        alx, aly, alz = (b_C[i] - 0.5 * (bl[i] + br[i]) for i in range(3))
+        v0, v1, v2, v3 = v_c
+        ldx = Jx[0] * v0 + Jx[1] * v1 + Jx[2] * v2 + Jx[3] * v3
+        ldy = Jy[0] * v0 + Jy[1] * v1 + Jy[2] * v2 + Jy[3] * v3
+        ldz = Jz[0] * v0 + Jz[1] * v1 + Jz[2] * v2 + Jz[3] * v3
         L = math.sqrt(lx * lx + ly * ly + lz * lz)
         ux, uy, uz = lx / L, ly / L, lz / L
         Ldot = ux * ldx + uy * ldy + uz * ldz
-        jac = np.empty((4, 4))
         # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
-        jac[0] = ux * J_l[0] + uy * J_l[1] + uz * J_l[2]
+        row_L = [ux * Jx[j] + uy * Jy[j] + uz * Jz[j] for j in range(4)]
         b_L = (ux * alx + uy * aly + uz * alz
                + (ldx * ldx + ldy * ldy + ldz * ldz - Ldot * Ldot) / L)
         # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
         rho2 = lx * lx + lz * lz
         gdot = (lz * ldx - lx * ldz) / rho2
-        jac[1] = (lx * J_l[2] - lz * J_l[0]) / rho2
+        row_phi = [(lx * Jz[j] - lz * Jx[j]) / rho2 for j in range(4)]
         b_g = (lz * alx - lx * alz) / rho2 - 2.0 * gdot * (lx * ldx + lz * ldz) / rho2
         phi, phidot = self._torso_pitch(plant_state, legs.R_WB)
         # Left minus right axle, x and z in T.
-        jac[2] = J_l_ax[0] - J_r_ax[0]
-        jac[3] = J_l_ax[2] - J_r_ax[2]
-        bias = np.array([b_L, -b_g, a_l_ax[0] - a_r_ax[0], a_l_ax[2] - a_r_ax[2]])
-        value = np.array([L, phi, p_l[0] - p_r[0], p_l[2] - p_r[2]])
-        rate = jac @ v_c
-        rate[1] = phidot
-        return TaskKinematics(value=value, rate=rate, jacobian=jac, bias=bias)
+        row_dx = [Jla[0][j] - Jra[0][j] for j in range(4)]
+        row_dz = [Jla[2][j] - Jra[2][j] for j in range(4)]
+        rates = [sum(r[j] * v_c[j] for j in range(4)) for r in (row_L, row_dx, row_dz)]
+        return TaskKinematics(
+            value=np.array([L, phi, pl[0] - pr[0], pl[2] - pr[2]]),
+            rate=np.array([rates[0], phidot, rates[1], rates[2]]),
+            jacobian=np.array([row_L, row_phi, row_dx, row_dz]),
+            bias=np.array([b_L, -b_g, bl[0] - br[0], bl[2] - br[2]]))
 
     def _torso_pitch(self, plant_state, R_WB):
         """Torso pitch phi about the heading frame's y axis and its rate (R_WB
@@ -719,20 +730,19 @@ class TaskSpaceController(LeafSystem):
             w, b = self._w_cols.start, self._vb_cols.start
             Tb[w:w + 3, w:w + 3] = R_WB
             Tb[b:b + 3, b:b + 3] = R_WB
-            M_T = Tb.T @ M @ Tb
-            J = self._J_axles
-            (lx, _, lz), (rx, _, rz) = legs.axle[0].tolist(), legs.axle[1].tolist()
-            ly, ry = float(legs.axle[0, 1]), float(legs.axle[1, 1])
+            (lx, ly, lz), (rx, ry, rz) = legs.axle
+            (Jl, _, Jl_z), (Jr, _, Jr_z) = legs.axle_jacobian  # (the y rows are 0)
+            J = self._J_axles  # its v_T columns (the identity) are constant
             J[0, w + 1], J[0, w + 2] = lz, -ly  # -[p]x: (0, z, -y), (-z, 0, x),
             J[1, w], J[1, w + 2] = -lz, lx      # (y, -x, 0)
             J[2, w], J[2, w + 1] = ly, -lx
             J[3, w + 1], J[3, w + 2] = rz, -ry  # (the right axle's x, z rows)
             J[4, w], J[4, w + 1] = ry, -rx
-            J[0:3, v] = legs.axle_jacobian[0]
-            J[3:5, v] = legs.axle_jacobian[1, 0::2]
-            n = len(M)
-            kkt = np.zeros((n + 5, n + 5), order="F")
-            kkt[:n, :n] = M_T
+            (c0, c1), (c2, c3) = self._leg_cols
+            J[0, c0], J[0, c1], J[2, c0], J[2, c1] = Jl[0], Jl[1], Jl_z[0], Jl_z[1]
+            J[3, c2], J[3, c3], J[4, c2], J[4, c3] = Jr[2], Jr[3], Jr_z[2], Jr_z[3]
+            kkt, n = self._kkt, len(M)
+            kkt[:n, :n] = Tb.T @ M @ Tb
             kkt[n:, :n] = J
             kkt[:n, n:] = J.T
             _, _, X, info = _dgesv(kkt, self._kkt_rhs)  # (LAPACK's LU solve, as numpy's)
@@ -741,24 +751,35 @@ class TaskSpaceController(LeafSystem):
             A = X[v]
         else:
             A = self._solve_mass(M, self._rhs_flight)[v]
-        # Mobility (inverse inertia) of each mirror mode, v_k^T A v_k.
-        mobility = (_MODES * (A @ _MODES)).sum(axis=0)
-        np.maximum(mobility, 1e-9, out=mobility)
+        # Mobility (inverse inertia) of each mirror mode (_MODES: the pairs
+        # (left, right) = joints (0, 2) and (1, 3), together or opposed),
+        # v_k^T A v_k = (A_ii + A_jj +- (A_ij + A_ji)) / 2.
+        (a00, _, a02, _), (_, a11, _, a13), (a20, _, a22, _), (_, a31, _, a33) = A.tolist()
+        mobility = [max(0.5 * m, 1e-9) for m in (
+            a00 + a22 + a02 + a20, a11 + a33 + a13 + a31,
+            a00 + a22 - a02 - a20, a11 + a33 - a13 - a31)]
+        m_hc, m_kc, m_hd, m_kd = mobility
         if self._config.inertia_model == "joint_diagonal":
             # Diagonal in the joints, each joint at its common-mode inertia.
-            common = np.concatenate([mobility[:2], mobility[:2]])
-            H = np.diag(1.0 / common)
-            Hinv = np.diag(common)
+            H = np.diag([1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hc, 1.0 / m_kc])
+            Hinv = np.diag([m_hc, m_kc, m_hc, m_kc])
         else:
-            # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T.
-            H = (_MODES / mobility) @ _MODES.T
-            Hinv = (_MODES * mobility) @ _MODES.T
+            # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T,
+            # which couples each joint with its mirror only.
+            H = _mirror_matrix(1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hd, 1.0 / m_kd)
+            Hinv = _mirror_matrix(m_hc, m_kc, m_hd, m_kd)
         if stance:
             # The statics of each leg below its joints, loaded by the ground
             # (F = (0, 0, m g / 2) at each axle: J_a^T F, with the axles'
             # world z rows R_WB[2] J_p).
-            gravity = -(legs.gravity + self._half_weight
-                        * (R_WB[2] @ (legs.axle_jacobian[0] + legs.axle_jacobian[1])))
+            r20, r21, r22 = R_WB[2].tolist()
+            f = self._half_weight
+            g0, g1, g2, g3 = legs.gravity
+            gravity = np.array([
+                -(g0 + f * (r20 * Jl[0] + r22 * Jl_z[0])),
+                -(g1 + f * (r20 * Jl[1] + r22 * Jl_z[1])),
+                -(g2 + f * (r20 * Jr[2] + r22 * Jr_z[2])),
+                -(g3 + f * (r20 * Jr[3] + r22 * Jr_z[3]))])
             # The hips' common part from the statics of the torso above them:
             # both hips share its gravity moment about their common axis.
             # (The leg-side value differs from it by the whole robot's moment
@@ -771,7 +792,7 @@ class TaskSpaceController(LeafSystem):
         else:
             gravity = np.zeros(4)
         return JointModel(inertia=H, inertia_inverse=Hinv, gravity=gravity,
-                          mode_inertia=1.0 / mobility)
+                          mode_inertia=1.0 / np.array(mobility))
 
     def CalcQp(self, context) -> TaskSpaceQp:
         """The reduced QP for the inputs in ``context`` (this system's context)."""
@@ -979,7 +1000,7 @@ class TaskSpaceController(LeafSystem):
         psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
         c_dot = legs.com_velocity
         omega = (c_dot[0] * math.cos(psi) + c_dot[1] * math.sin(psi)) / WHEEL_RADIUS
-        command = omega - legs.shank_spin
+        command = np.array([omega - spin for spin in legs.shank_spin])
         rates = plant_state[self._wheel_rows]
         return command, rates
 
