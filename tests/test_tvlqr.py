@@ -213,7 +213,8 @@ def test_saturates_each_wheel_and_models_the_applied_torque(controller):
     assert np.max(np.abs(unsaturated)) > 10.0
     np.testing.assert_allclose(tau, np.clip(unsaturated, -10.0, 10.0))
     _, A, B, _ = controller.gain_schedule(context).at(0.0)
-    np.testing.assert_allclose(rate, A @ e + B @ (tau - 2.0))
+    # (atol: the yaw row is the difference of two equal terms, zero to rounding)
+    np.testing.assert_allclose(rate, A @ e + B @ (tau - 2.0), atol=1e-12)
 
 
 def test_flight_has_no_wheel_feedback(controller):

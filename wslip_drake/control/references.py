@@ -23,6 +23,7 @@ returns zero rates and accelerations.
 
 import enum
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -37,9 +38,9 @@ class ControlMode(enum.Enum):
     FLIGHT = "flight"
 
 
-@dataclass(frozen=True)
-class ReferenceSample:
-    """The reference at one time instant."""
+class ReferenceSample(NamedTuple):
+    """The reference at one time instant (a named tuple: the controllers make
+    one per tick, and it is cheaper to build than a frozen dataclass)."""
 
     leg_length: float
     leg_length_rate: float
@@ -90,33 +91,39 @@ class TrackingReference:
     def t_end(self) -> float:
         return self.leg_length.end_time()
 
+    def _clamped(self, t: float) -> tuple[float, bool]:
+        """(t clamped to [t_start, t_end], whether t was inside)."""
+        t_start, t_end = self.leg_length.start_time(), self.leg_length.end_time()
+        return min(max(t, t_start), t_end), t_start <= t <= t_end
+
+    def leg_length_sample(self, t: float) -> tuple[float, float, float]:
+        """(L*, Ldot*, Lddot*) at absolute time t, as in :meth:`sample` (the
+        task-space controller's stance needs only these)."""
+        tc, inside = self._clamped(t)
+        pp = self.leg_length
+        value = float(pp.value(tc)[0, 0])
+        if not inside or pp.get_number_of_segments() == 0:
+            return value, 0.0, 0.0
+        return value, float(pp.EvalDerivative(tc, 1)[0, 0]), float(pp.EvalDerivative(tc, 2)[0, 0])
+
     def sample(self, t: float) -> ReferenceSample:
         """Evaluate at absolute time t with explicit end-of-plan handling."""
-        t_start, t_end = self.leg_length.start_time(), self.leg_length.end_time()
-        inside = t_start <= t <= t_end
-        tc = min(max(t, t_start), t_end)
-
-        def val(pp):
-            return float(pp.value(tc)[0, 0])
-
-        def der(pp, k):
-            if not inside or pp.get_number_of_segments() == 0:
-                return 0.0
-            return float(pp.EvalDerivative(tc, k)[0, 0])
-
-        leg_length = self.leg_length
-        sample = ReferenceSample(
-            leg_length=val(leg_length),
-            leg_length_rate=der(leg_length, 1),
-            leg_length_accel=der(leg_length, 2),
-            tilt=val(self.tilt),
-            tilt_rate=der(self.tilt, 1),
-            forward_speed=val(self.forward_speed),
-            forward_accel=der(self.forward_speed, 1),
-            yaw_rate=val(self.yaw_rate),
-            wheel_torque=val(self.wheel_torque),
+        tc, inside = self._clamped(t)
+        tilt, speed = self.tilt, self.forward_speed
+        L, Ld, Ldd = self.leg_length_sample(t)
+        moving = inside and tilt.get_number_of_segments() > 0
+        return ReferenceSample(
+            leg_length=L,
+            leg_length_rate=Ld,
+            leg_length_accel=Ldd,
+            tilt=float(tilt.value(tc)[0, 0]),
+            tilt_rate=float(tilt.EvalDerivative(tc, 1)[0, 0]) if moving else 0.0,
+            forward_speed=float(speed.value(tc)[0, 0]),
+            forward_accel=(float(speed.EvalDerivative(tc, 1)[0, 0])
+                           if inside and speed.get_number_of_segments() > 0 else 0.0),
+            yaw_rate=float(self.yaw_rate.value(tc)[0, 0]),
+            wheel_torque=float(self.wheel_torque.value(tc)[0, 0]),
         )
-        return sample
 
 
 def _constant(value: float, t0: float, t1: float) -> PiecewisePolynomial:

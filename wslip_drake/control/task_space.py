@@ -190,6 +190,18 @@ def _mirror_matrix(hip_common, knee_common, hip_opposed, knee_opposed) -> np.nda
     return np.array([[h, 0.0, h_, 0.0], [0.0, k, 0.0, k_], [h_, 0.0, h, 0.0], [0.0, k_, 0.0, k]])
 
 
+#: The controller's discrete state vector: tau_c, the observer's model rate
+#: H_c^-1 (tau_c - G_c), the QP status (exit flag, failures), the flight
+#: flag, the flight wheel torques and the wheel rate command; then the last
+#: finite plant_state and wslip_state.
+_XD_TORQUE = slice(0, 4)
+_XD_MODEL_RATE = slice(4, 8)
+_XD_STATUS = slice(8, 10)
+_XD_FLIGHT = slice(10, 11)
+_XD_WHEEL_TORQUE = slice(11, 13)
+_XD_WHEEL_COMMAND = slice(13, 15)
+_XD_LAST = slice(15, None)
+
 #: Choices of TaskSpaceConfig.inertia_model.
 INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
 #: DAQP exit flags >= 1 are solutions (1 optimal, 2 soft-optimal); < 1 failures.
@@ -491,7 +503,6 @@ class TaskSpaceController(LeafSystem):
         w0 = torso.floating_velocities_start_in_v()
         self._w_cols = slice(w0, w0 + 3)  # w_WB's columns in v
         self._vb_cols = slice(w0 + 3, w0 + 6)  # v_WBo's
-        self._wheel_scratch = np.empty(5)
         self._instances = [self._instance]
         nv = plant.num_velocities()
         # Right-hand side of the flight mass-matrix solve: S^T (the joints'
@@ -519,6 +530,10 @@ class TaskSpaceController(LeafSystem):
         self._kp = np.asarray(config.kp, dtype=float)
         self._kd = np.asarray(config.kd, dtype=float)
         self._w = np.asarray(config.q_weights, dtype=float)
+        self._w.flags.writeable = False  # (shared by every TaskSpaceQp)
+        self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
+        self._no_disturbance = np.zeros(4)
+        self._no_disturbance.flags.writeable = False
         self._limit = config.torque_limit
         # D_c -> the part that is compensated (mirror-mode projection).
         self._D_share = (_MODES * np.asarray(config.disturbance_modes, dtype=float)) @ _MODES.T
@@ -545,43 +560,42 @@ class TaskSpaceController(LeafSystem):
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
         self._standing_L = float(standing_L)
 
-        # Discrete state groups.
-        self._xd_torque = self.DeclareDiscreteState(4)
-        self._xd_model_rate = self.DeclareDiscreteState(4)
-        self._xd_status = self.DeclareDiscreteState(2)  # exit flag, failures
-        self._xd_wheel = self.DeclareDiscreteState(5)  # flight flag, torque (2), command (2)
-        # The last finite plant_state and wslip_state (the guards), from the
-        # default (standing) state: at rest, L the standing leg length.
+        # One discrete state vector (written once per tick), in _XD_* slices:
+        # tau_c (4), the model rate (4), the QP status (exit flag, failures),
+        # the wheels (flight flag, torque (2), command (2)) and the last
+        # finite plant_state and wslip_state (the guards), from the default
+        # (standing) state: at rest, L the standing leg length.
         self._n_plant_state = n_state
         standing_wslip = np.zeros(8)
         standing_wslip[[1, 2]] = WHEEL_RADIUS, standing_L
-        self._xd_last = self.DeclareDiscreteState(np.concatenate([
+        self._xd = self.DeclareDiscreteState(np.concatenate([
+            np.zeros(_XD_LAST.start),
             plant.GetPositionsAndVelocities(ctx, self._instance), standing_wslip]))
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
         xd = {self.xd_ticket()}
         self._joint_torque = self.DeclareVectorOutputPort(
-            "joint_torque", BasicVector(4), self._make_copy(self._xd_torque, slice(0, 4)),
+            "joint_torque", BasicVector(4), self._make_copy(_XD_TORQUE),
             prerequisites_of_calc=xd)
         self._observer_measured = self.DeclareVectorOutputPort(
             "observer_measured", BasicVector(4), self._calc_observer_measured,
             prerequisites_of_calc={self.input_port_ticket(self._plant_state.get_index())})
         self._observer_model_rate = self.DeclareVectorOutputPort(
             "observer_model_rate", BasicVector(4),
-            self._make_copy(self._xd_model_rate, slice(0, 4)), prerequisites_of_calc=xd)
+            self._make_copy(_XD_MODEL_RATE), prerequisites_of_calc=xd)
         self._qp_status = self.DeclareVectorOutputPort(
-            "qp_status", BasicVector(2), self._make_copy(self._xd_status, slice(0, 2)),
+            "qp_status", BasicVector(2), self._make_copy(_XD_STATUS),
             prerequisites_of_calc=xd)
         self._wheel_torque = self.DeclareVectorOutputPort(
             "wheel_torque", BasicVector(2), self._calc_wheel_torque,
             prerequisites_of_calc={
                 self.xd_ticket(), self.input_port_ticket(self._stance_wheel.get_index())})
         self._wheel_speed_command = self.DeclareVectorOutputPort(
-            "wheel_speed_command", BasicVector(2), self._make_copy(self._xd_wheel, slice(3, 5)),
+            "wheel_speed_command", BasicVector(2), self._make_copy(_XD_WHEEL_COMMAND),
             prerequisites_of_calc=xd)
         self._flight_mode = self.DeclareVectorOutputPort(
-            "flight_mode", BasicVector(1), self._make_copy(self._xd_wheel, slice(0, 1)),
+            "flight_mode", BasicVector(1), self._make_copy(_XD_FLIGHT),
             prerequisites_of_calc=xd)
 
     # ------------------------------------------------------------------
@@ -804,12 +818,20 @@ class TaskSpaceController(LeafSystem):
         # x, wslip, reference: this system's inputs in context (legs: the leg
         # kinematics at x, if already at hand). Sets the scratch context to x.
         mode = reference.mode
-        sample = reference.sample(context.get_time())
         stance = mode == ControlMode.STANCE
+        tilt_task = not stance and self._config.flight_tilt_task
+        t = context.get_time()
+        if tilt_task:
+            sample = reference.sample(t)
+            L_ref = (sample.leg_length, sample.leg_length_rate, sample.leg_length_accel)
+        else:
+            L_ref = reference.leg_length_sample(t)
+        if not math.isfinite(sum(L_ref)):  # (a guard)
+            L_ref = (self._standing_L, 0.0, 0.0)
         # D_c (its compensated modes) in stance only: the observer holds its
         # stance estimate through a flight, where it does not apply. Not in
         # the safe mode, and a non-finite estimate counts as zero.
-        D = np.zeros(4)
+        D = self._no_disturbance
         if stance and self._disturbance.HasValue(context) and not self._safe(context):
             D_c = self._disturbance.Eval(context)
             if math.isfinite(D_c.sum()):
@@ -819,29 +841,29 @@ class TaskSpaceController(LeafSystem):
             legs = self._legs.evaluate(x)
         model = self._joint_model(mode, legs)
         kin = self._task_kinematics(x, legs)
-        p, pdot = kin.value.copy(), kin.rate.copy()
-        p[0], pdot[0] = wslip[2], wslip[6]  # measured L, Ldot (W-SLIP state)
-        p_ref = np.array([sample.leg_length, 0.0, 0.0, 0.0])
-        pdot_ref = np.array([sample.leg_length_rate, 0.0, 0.0, 0.0])
-        pdd_ref = np.array([sample.leg_length_accel, 0.0, 0.0, 0.0])
-        if not math.isfinite(p_ref[0] + pdot_ref[0] + pdd_ref[0]):  # (a guard)
-            p_ref[0], pdot_ref[0], pdd_ref[0] = self._standing_L, 0.0, 0.0
-        if not stance and self._config.flight_tilt_task:
+        p, pdot = kin.value.tolist(), kin.rate.tolist()
+        p[0], pdot[0] = float(wslip[2]), float(wslip[6])  # measured L, Ldot (W-SLIP state)
+        # References: (L*, 0, 0, 0) and its derivatives.
+        p_ref, pdot_ref, pdd_ref = [L_ref[0], 0.0, 0.0, 0.0], [L_ref[1], 0.0, 0.0, 0.0], \
+            [L_ref[2], 0.0, 0.0, 0.0]
+        if tilt_task:
             # In flight no wheel torque can tilt the robot: the hips swing the
             # legs instead. The second task becomes the leg tilt theta = phi +
             # gamma(q_c) with the torso pitch phi exogenous (free), tracking the
             # reference's tilt (the landing angle), so its row is +dgamma/dq_c.
             kin.jacobian[1] *= -1.0
             kin.bias[1] *= -1.0
-            p[1], pdot[1] = wslip[3], wslip[7]
+            p[1], pdot[1] = float(wslip[3]), float(wslip[7])
             p_ref[1], pdot_ref[1] = sample.tilt, sample.tilt_rate
         # Eq. (stancecontrolPD).
-        rdd = pdd_ref + self._kp * (p_ref - p) + self._kd * (pdot_ref - pdot)
+        kp, kd = self._kp_list, self._kd_list
+        rdd = np.array([pdd_ref[i] + kp[i] * (p_ref[i] - p[i]) + kd[i] * (pdot_ref[i] - pdot[i])
+                        for i in range(4)])
         # qdd = H^-1 (tau - G) + D  =>  J qdd + b - rdd = A tau - c.
         Hinv = model.inertia_inverse
         A = kin.jacobian @ Hinv
         c = rdd - kin.bias - kin.jacobian @ (D - Hinv @ model.gravity)
-        return TaskSpaceQp(A=A, c=c, weights=self._w.copy(),
+        return TaskSpaceQp(A=A, c=c, weights=self._w,
                            regularization=self._config.torque_regularization,
                            limit=self._limit, task_accel=rdd, kinematics=kin, model=model,
                            disturbance=D)
@@ -881,10 +903,9 @@ class TaskSpaceController(LeafSystem):
     def _safe(self, context) -> bool:
         return self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
 
-    def _finite_inputs(self, context, x, wslip):
+    def _finite_inputs(self, last, x, wslip):
         """(plant_state, wslip_state) with each non-finite entry replaced by the
-        last finite one (the guards); also the new last-finite vector."""
-        last = context.get_discrete_state(self._xd_last).get_value()
+        ``last`` finite one (the guards); also the new last-finite vector."""
         both = np.concatenate([x, wslip])
         if not math.isfinite(both.sum()):
             bad = ~np.isfinite(both)
@@ -894,38 +915,36 @@ class TaskSpaceController(LeafSystem):
 
     def _update(self, context, discrete_state):
         # Each input is evaluated once per tick.
-        x, wslip, last = self._finite_inputs(
-            context, self._plant_state.Eval(context), self._wslip_state.Eval(context))
-        discrete_state.get_mutable_vector(self._xd_last).SetFromVector(last)
+        old = context.get_discrete_state(self._xd).get_value()
+        new = np.empty(len(old))
+        x, wslip, new[_XD_LAST] = self._finite_inputs(
+            old[_XD_LAST], self._plant_state.Eval(context), self._wslip_state.Eval(context))
         reference = self._reference.Eval(context)
         legs = self._legs.evaluate(x)
         qp = self._calc_qp(context, x, wslip, reference, legs)
         tau, flag, ok = self.SolveQp(qp)
-        status = context.get_discrete_state(self._xd_status).get_value()
-        failures = status[1] + (0.0 if ok else 1.0)
         model = qp.model
-        discrete_state.get_mutable_vector(self._xd_torque).SetFromVector(tau)
-        discrete_state.get_mutable_vector(self._xd_model_rate).SetFromVector(
-            model.inertia_inverse @ (tau - model.gravity))
-        discrete_state.get_mutable_vector(self._xd_status).SetFromVector([flag, failures])
+        new[_XD_TORQUE] = tau
+        new[_XD_MODEL_RATE] = model.inertia_inverse @ (tau - model.gravity)
+        new[_XD_STATUS] = flag, old[_XD_STATUS.stop - 1] + (0.0 if ok else 1.0)
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
         command, rate = self._wheel_speed(x, legs)
-        wheel = self._wheel_scratch
-        wheel[0] = 1.0 if flight else 0.0
         if flight:
             c = self._config
             if self._tilt_model is not None and not self._safe(context):
                 command = command + self.CalcFlightWheelTiltOffset(
                     context.get_time(), reference, x, wslip, command)
-            wheel[1:3] = np.clip(c.wheel_speed_gain * (command - rate),
-                                 -c.wheel_torque_limit, c.wheel_torque_limit)
-            if not math.isfinite(wheel[1] + wheel[2]):  # (a guard)
-                wheel[1:3] = 0.0
+            wheel = np.clip(c.wheel_speed_gain * (command - rate),
+                            -c.wheel_torque_limit, c.wheel_torque_limit)
+            if not math.isfinite(wheel[0] + wheel[1]):  # (a guard)
+                wheel[:] = 0.0
+            new[_XD_WHEEL_TORQUE] = wheel
         else:
-            wheel[1:3] = 0.0
-        wheel[3:5] = command
-        discrete_state.get_mutable_vector(self._xd_wheel).SetFromVector(wheel)
+            new[_XD_WHEEL_TORQUE] = 0.0
+        new[_XD_FLIGHT] = 1.0 if flight else 0.0
+        new[_XD_WHEEL_COMMAND] = command
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
         return EventStatus.Succeeded()
 
     def CalcFlightWheelTiltOffset(self, t: float, reference: TrackingReference, plant_state,
@@ -1004,18 +1023,18 @@ class TaskSpaceController(LeafSystem):
         rates = plant_state[self._wheel_rows]
         return command, rates
 
-    def _make_copy(self, group, s: slice):
+    def _make_copy(self, s: slice):
         def calc(context, output):
-            output.SetFromVector(context.get_discrete_state(group).get_value()[s])
+            output.SetFromVector(context.get_discrete_state(self._xd).get_value()[s])
         return calc
 
     def _calc_observer_measured(self, context, output):
         output.SetFromVector(self._plant_state.Eval(context)[self._nq + self._v_idx])
 
     def _calc_wheel_torque(self, context, output):
-        wheel = context.get_discrete_state(self._xd_wheel).get_value()
-        if wheel[0] > 0.5:
-            output.SetFromVector(wheel[1:3])
+        xd = context.get_discrete_state(self._xd).get_value()
+        if xd[_XD_FLIGHT.start] > 0.5:
+            output.SetFromVector(xd[_XD_WHEEL_TORQUE])
         elif self._stance_wheel.HasValue(context):
             output.SetFromVector(self._stance_wheel.Eval(context))
         else:

@@ -77,6 +77,7 @@ discrete state), a non-finite D_w counts as zero, and a non-finite torque
 output is always finite and within the torque limit.
 """
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -266,6 +267,13 @@ class GainSchedule:
         self.count = count
         # Computed for a flight reference (K = 0: no wheel feedback).
         self.flight = flight
+        # Per node (K, A, B, B^+) flattened (row-major) into one row of 40,
+        # for the 500 Hz path's one interpolation (packed_at).
+        n = len(self.times)
+        self._packed = np.concatenate([
+            np.reshape(X, (n, size)) for X, size in (
+                (self.K, 8), (self.A, 16), (self.B, 8), (self.B_pinv, 8))], axis=1)
+        self._times = self.times.tolist()
 
     @classmethod
     def empty(cls):
@@ -273,24 +281,37 @@ class GainSchedule:
                    A=np.zeros((0, 4, 4)), B=np.zeros((0, 4, 2)),
                    truncated=False, constant=False, count=0)
 
+    def packed_at(self, t: float) -> list:
+        """(K, A, B, B^+) at time t, linear between the nodes, flattened
+        row-major into 40 floats (8, 16, 8, 8)."""
+        times = self._times
+        if not times:  # before initialisation: no feedback
+            return [0.0] * 40
+        P = self._packed
+        if len(times) == 1 or t <= times[0]:
+            return P[0].tolist()
+        if t >= times[-1]:
+            return P[-1].tolist()
+        i = bisect.bisect_right(times, t) - 1
+        w = (t - times[i]) / (times[i + 1] - times[i])
+        return ((1.0 - w) * P[i] + w * P[i + 1]).tolist()
+
     def at(self, t: float):
         """(K, A, B, B^+) at time t, linear between the nodes."""
-        times = self.times
-        if len(times) == 0:  # before initialisation: no feedback
-            return np.zeros((2, 4)), np.zeros((4, 4)), np.zeros((4, 2)), np.zeros((2, 4))
-        if len(times) == 1 or t <= times[0]:
-            i, w = 0, 0.0
-        elif t >= times[-1]:
-            i, w = len(times) - 2, 1.0
-        else:
-            i = int(np.searchsorted(times, t, side="right")) - 1
-            w = (t - times[i]) / (times[i + 1] - times[i])
-        j = min(i + 1, len(times) - 1)
+        p = np.array(self.packed_at(t))
+        return (p[:8].reshape(2, 4), p[8:24].reshape(4, 4), p[24:32].reshape(4, 2),
+                p[32:].reshape(2, 4))
 
-        def lerp(X):
-            return X[i] if w == 0.0 else (1.0 - w) * X[i] + w * X[j]
 
-        return lerp(self.K), lerp(self.A), lerp(self.B), lerp(self.B_pinv)
+def _interp(x: float, xs: list, ys: list) -> float:
+    """np.interp for one scalar (clamped at the ends), without numpy's overhead."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect.bisect_right(xs, x) - 1
+    w = (x - xs[i]) / (xs[i + 1] - xs[i])
+    return (1.0 - w) * ys[i] + w * ys[i + 1]
 
 
 # ---------------------------------------------------------------------------
@@ -352,6 +373,8 @@ class TvlqrWheelController(LeafSystem):
         self._Q = np.diag(np.asarray(config.q, dtype=float))
         self._R = np.diag(np.asarray(config.r, dtype=float))
         self._offset_table = self._model.params(self._model.leg_lengths).com_offset_angle
+        self._table_L = np.asarray(self._model.leg_lengths, dtype=float).tolist()
+        self._table_offset = np.asarray(self._offset_table, dtype=float).tolist()
         # The safe mode's fixed gain: balancing at rest at the safe leg length.
         L_safe = default_leg_length(plant) if safe_leg_length is None else safe_leg_length
         self._safe = self.compute_schedule(constant_reference(leg_length=L_safe), 0.0)
@@ -428,12 +451,16 @@ class TvlqrWheelController(LeafSystem):
     def reference_state(self, sample):
         """(x_c^ref, L*, per-wheel tau*) that the controller tracks for one
         :class:`ReferenceSample` (tilt shifted when ``track_pendulum_com``)."""
-        x_ref = sample.twip_state()
-        L = sample.leg_length
+        x_ref, tau = self._reference_scalars(sample)
+        return np.array(x_ref), sample.leg_length, np.array([tau, tau])
+
+    def _reference_scalars(self, sample) -> tuple[list, float]:
+        """(x_c^ref as a list, per-wheel tau*) of :meth:`reference_state`."""
+        tilt = sample.tilt
         if self._config.track_pendulum_com:
-            x_ref[0] -= np.interp(L, self._model.leg_lengths, self._offset_table)
-        tau = np.full(2, 0.5 * sample.wheel_torque)
-        return x_ref, L, tau
+            tilt -= _interp(sample.leg_length, self._table_L, self._table_offset)
+        return ([tilt, sample.tilt_rate, sample.forward_speed, sample.yaw_rate],
+                0.5 * sample.wheel_torque)
 
     def _reference_states(self, reference: TrackingReference, times):
         """:meth:`reference_state` of ``reference.sample(t)`` at each of
@@ -512,7 +539,7 @@ class TvlqrWheelController(LeafSystem):
         return EventStatus.Succeeded()
 
     @staticmethod
-    def _unmatched_compensation(K, A, B, B_pinv, e, D) -> np.ndarray:
+    def _unmatched_compensation(gains: list, e: list, D: list) -> list:
         """dtau = du - K (e - dx), with the steady offset (dx, du) that cancels D.
 
         The paper's -B_c^+ D_w cancels only the part of D_w in range(B_c): a
@@ -525,35 +552,46 @@ class TvlqrWheelController(LeafSystem):
         the robot leans against the disturbance. For a matched D_w this is
         dtheta = 0, du = -B_c^+ D_w: the paper's law.
         """
+        # gains: packed (K, A, B, B^+) (GainSchedule.packed_at); scalar
+        # arithmetic on these 2- and 4-vectors.
+        K, A, B, Bp = gains[:8], gains[8:24], gains[24:32], gains[32:]
         # Least squares in (lean, du): project range(B_c) out, P = I - B B^+.
-        a = A[:, 0]
-        Pa, PD = a - B @ (B_pinv @ a), D - B @ (B_pinv @ D)
-        norm2 = float(Pa @ Pa)
-        lean = -float(Pa @ PD) / norm2 if norm2 > 1e-12 else 0.0
+        a = [A[0], A[4], A[8], A[12]]  # A_c's tilt column
+        Bpa = (Bp[0] * a[0] + Bp[1] * a[1] + Bp[2] * a[2] + Bp[3] * a[3],
+               Bp[4] * a[0] + Bp[5] * a[1] + Bp[6] * a[2] + Bp[7] * a[3])
+        BpD = (Bp[0] * D[0] + Bp[1] * D[1] + Bp[2] * D[2] + Bp[3] * D[3],
+               Bp[4] * D[0] + Bp[5] * D[1] + Bp[6] * D[2] + Bp[7] * D[3])
+        Pa = [a[r] - B[2 * r] * Bpa[0] - B[2 * r + 1] * Bpa[1] for r in range(4)]
+        PD = [D[r] - B[2 * r] * BpD[0] - B[2 * r + 1] * BpD[1] for r in range(4)]
+        norm2 = Pa[0] * Pa[0] + Pa[1] * Pa[1] + Pa[2] * Pa[2] + Pa[3] * Pa[3]
+        lean = (-(Pa[0] * PD[0] + Pa[1] * PD[1] + Pa[2] * PD[2] + Pa[3] * PD[3]) / norm2
+                if norm2 > 1e-12 else 0.0)
         # A steady lean, not a transient one: bounded, so the observer's fast
         # transients (a jump's push) do not tilt the reference.
         lean = min(max(lean, -MAX_LEAN), MAX_LEAN)
-        du = -B_pinv @ (D + a * lean)
-        dx = np.array([lean, 0.0, 0.0, 0.0])
-        return du - K @ (e - dx)
+        # du = -B^+ (D + a lean); dtau = du - K (e - dx), dx = (lean, 0, 0, 0).
+        du = (-(BpD[0] + Bpa[0] * lean), -(BpD[1] + Bpa[1] * lean))
+        f = (e[0] - lean, e[1], e[2], e[3])
+        return [du[r] - (K[4 * r] * f[0] + K[4 * r + 1] * f[1] + K[4 * r + 2] * f[2]
+                         + K[4 * r + 3] * f[3]) for r in range(2)]
 
     def _control(self, context, schedule: GainSchedule) -> np.ndarray:
         """[wheel torque (2), e_c (4), A e_c + B dtau (4), last finite x_c (4)]
-        at the context's time."""
+        at the context's time. (Scalar arithmetic on these 2- and 4-vectors:
+        numpy's per-call overhead would dominate at this size.)"""
         t = context.get_time()
         reference = self._reference.Eval(context)
-        x_ref, _, tau_ff = self.reference_state(reference.sample(t))
-        out = np.empty(14)
+        x_ref, tau_ff = self._reference_scalars(reference.sample(t))
         # Guards: hold the last finite measurement of each entry (zero before any).
-        x = out[10:14]
-        x[:] = self._twip_state.Eval(context)
-        if not math.isfinite(x.sum()):
-            held = context.get_discrete_state(self._xd).get_value()[10:14]
-            bad = ~np.isfinite(x)
-            x[bad] = np.where(np.isfinite(held[bad]), held[bad], 0.0)
-        if not math.isfinite(x_ref.sum() + tau_ff.sum()):
-            x_ref, tau_ff = np.nan_to_num(x_ref), np.nan_to_num(tau_ff)
-        e = x - x_ref
+        x = self._twip_state.Eval(context).tolist()
+        if not math.isfinite(sum(x)):
+            held = context.get_discrete_state(self._xd).get_value()[10:14].tolist()
+            x = [xi if math.isfinite(xi) else (h if math.isfinite(h) else 0.0)
+                 for xi, h in zip(x, held, strict=True)]
+        if not math.isfinite(sum(x_ref) + tau_ff):
+            x_ref = np.nan_to_num(x_ref).tolist()
+            tau_ff = float(np.nan_to_num(tau_ff))
+        e = [x[0] - x_ref[0], x[1] - x_ref[1], x[2] - x_ref[2], x[3] - x_ref[3]]
         safe = self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
         # From touchdown to the next gain tick (up to gain_period, 40 ms) the
         # schedule is still the flight's K = 0: the stance reference gets the
@@ -561,27 +599,35 @@ class TvlqrWheelController(LeafSystem):
         # (1.0 m at 0.5 m/s, torso mass x1.2): with K = 0 for the 32 ms after
         # touchdown the landing fell; with the balance gain at once it lands.
         stale = schedule.flight and reference.mode != ControlMode.FLIGHT
-        K, A, B, B_pinv = (self._safe if safe or stale else schedule).at(t)
+        gains = (self._safe if safe or stale else schedule).packed_at(t)
+        K = gains[:8]
         if reference.mode == ControlMode.FLIGHT:
-            dtau = np.zeros(2)
+            dtau = [0.0, 0.0]
         elif safe:
-            dtau = -K @ e  # fixed balance gain, the observer's D_w unused
+            # Fixed balance gain, the observer's D_w unused.
+            dtau = [-(K[4 * r] * e[0] + K[4 * r + 1] * e[1] + K[4 * r + 2] * e[2]
+                      + K[4 * r + 3] * e[3]) for r in range(2)]
         else:
-            D = (self._disturbance.Eval(context) if self._disturbance.HasValue(context)
-                 else np.zeros(4))
-            if not math.isfinite(D.sum()):
-                D = np.zeros(4)
+            D = (self._disturbance.Eval(context).tolist() if self._disturbance.HasValue(context)
+                 else [0.0] * 4)
+            if not math.isfinite(sum(D)):
+                D = [0.0] * 4
             if self._config.compensate_unmatched:
-                dtau = self._unmatched_compensation(K, A, B, B_pinv, e, D)
+                dtau = self._unmatched_compensation(gains, e, D)
             else:
-                dtau = -K @ e - B_pinv @ D
+                Bp = gains[32:]
+                dtau = [-(K[4 * r] * e[0] + K[4 * r + 1] * e[1] + K[4 * r + 2] * e[2]
+                          + K[4 * r + 3] * e[3])
+                        - (Bp[4 * r] * D[0] + Bp[4 * r + 1] * D[1] + Bp[4 * r + 2] * D[2]
+                           + Bp[4 * r + 3] * D[3]) for r in range(2)]
         limit = self._config.wheel_torque_limit
-        tau = out[:2]
-        tau[:] = tau_ff + dtau
-        if not math.isfinite(tau.sum()):  # (a last guard; finite inputs give finite torques)
-            tau[:] = np.where(np.isfinite(tau_ff), tau_ff, 0.0)
-        tau[0] = min(max(tau[0], -limit), limit)
-        tau[1] = min(max(tau[1], -limit), limit)
-        out[2:6] = e
-        out[6:10] = A @ e + B @ (tau - tau_ff)
-        return out
+        tau = [tau_ff + dtau[0], tau_ff + dtau[1]]
+        if not math.isfinite(tau[0] + tau[1]):  # (a last guard; finite inputs give finite torques)
+            tau = [tau_ff if math.isfinite(tau_ff) else 0.0] * 2
+        tau = [min(max(tau[0], -limit), limit), min(max(tau[1], -limit), limit)]
+        # The model rate A e_c + B dtau (the T-WIP observer's f).
+        A, B = gains[8:24], gains[24:32]
+        d0, d1 = tau[0] - tau_ff, tau[1] - tau_ff
+        rate = [A[4 * r] * e[0] + A[4 * r + 1] * e[1] + A[4 * r + 2] * e[2] + A[4 * r + 3] * e[3]
+                + B[2 * r] * d0 + B[2 * r + 1] * d1 for r in range(4)]
+        return np.array(tau + e + rate + x)
