@@ -57,11 +57,18 @@ def _finite(v) -> bool:
 
 
 def super_twisting_step(xi, z, y, f, k1, k2, h):
-    """One discrete step of eq. (dob); returns (xi+, z+, D)."""
-    s = xi - y
-    sgn = np.sign(s)
-    D = -k1 * np.sqrt(np.abs(s)) * sgn - k2 * z
-    return xi + h * (f + D), z + h * sgn, D
+    """One discrete step of eq. (dob), per entry of the sequences xi, z, y, f;
+    returns (xi+, z+, D) as lists. (Scalar arithmetic: these are 2- and
+    4-vectors, where numpy's per-call overhead would dominate.)"""
+    xi_next, z_next, D = [], [], []
+    for xi_i, z_i, y_i, f_i in zip(xi, z, y, f, strict=True):
+        s = xi_i - y_i
+        sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+        D_i = -k1 * math.sqrt(abs(s)) * sgn - k2 * z_i
+        xi_next.append(xi_i + h * (f_i + D_i))
+        z_next.append(z_i + h * sgn)
+        D.append(D_i)
+    return xi_next, z_next, D
 
 
 class SuperTwistingObserver(LeafSystem):
@@ -126,7 +133,6 @@ class SuperTwistingObserver(LeafSystem):
     def _update(self, context, discrete_state):
         n = self._n
         x = context.get_discrete_state(self._state).get_value()
-        xi, z = x[:n], x[n:2 * n]
         initialised, was_frozen = x[3 * n] > 0.5, x[3 * n + 1] > 0.5
         new = x.copy()
         if self._reset.HasValue(context) and self._reset.Eval(context)[0] != 0.0:
@@ -148,8 +154,10 @@ class SuperTwistingObserver(LeafSystem):
             if not _finite(f):
                 return EventStatus.DidNothing()
             g = self._gains
-            xi_next, z_next, D_now = super_twisting_step(xi, z, y, f, g.k1, g.k2, g.period)
-            new[:n], new[n:2 * n], new[2 * n:3 * n] = xi_next, z_next, D_now
+            xl = x.tolist()
+            xi_next, z_next, D_now = super_twisting_step(
+                xl[:n], xl[n:2 * n], y.tolist(), f.tolist(), g.k1, g.k2, g.period)
+            new[:3 * n] = xi_next + z_next + D_now
         discrete_state.get_mutable_vector(self._state).SetFromVector(new)
         return EventStatus.Succeeded()
 
