@@ -248,6 +248,12 @@ class GainSchedule:
 
     Held in the controller's abstract state. Past the last node the last
     values hold (the reference holds there too).
+
+    Immutable (its arrays are read-only): the controller replaces its
+    schedule, never edits it, so copies share one object. Drake copies the
+    abstract state at every unrestricted update, even one that does nothing
+    (the 25 Hz gain tick): measured, 0.7 ms per copy of a 60 s schedule
+    (its node times held as a Python list).
     """
 
     def __init__(self, *, version, times, K, A, B, truncated, constant, count,
@@ -273,7 +279,15 @@ class GainSchedule:
         self._packed = np.concatenate([
             np.reshape(X, (n, size)) for X, size in (
                 (self.K, 8), (self.A, 16), (self.B, 8), (self.B_pinv, 8))], axis=1)
-        self._times = self.times.tolist()
+        self._times = tuple(self.times.tolist())
+        for array in (self.times, self.K, self.A, self.B, self.B_pinv, self._packed):
+            array.flags.writeable = False
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
 
     @classmethod
     def empty(cls):
