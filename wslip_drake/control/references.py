@@ -76,6 +76,16 @@ class TrackingReference:
     # A number that changes whenever the plan changes (gain recomputation key).
     version: int = 0
 
+    def __post_init__(self):
+        # Derived constants of the (immutable) trajectories, read at 500 Hz:
+        # [t_start, t_end] and whether each channel has segments (a plain
+        # Python read instead of a binding call each).
+        object.__setattr__(self, "_interval",
+                           (self.leg_length.start_time(), self.leg_length.end_time()))
+        object.__setattr__(self, "_has_segments", {
+            name: getattr(self, name).get_number_of_segments() > 0
+            for name in ("leg_length", "tilt", "forward_speed")})
+
     # Immutable: copies (Drake clones abstract values) share the trajectories.
     def __copy__(self):
         return self
@@ -85,15 +95,15 @@ class TrackingReference:
 
     @property
     def t_start(self) -> float:
-        return self.leg_length.start_time()
+        return self._interval[0]
 
     @property
     def t_end(self) -> float:
-        return self.leg_length.end_time()
+        return self._interval[1]
 
     def _clamped(self, t: float) -> tuple[float, bool]:
         """(t clamped to [t_start, t_end], whether t was inside)."""
-        t_start, t_end = self.leg_length.start_time(), self.leg_length.end_time()
+        t_start, t_end = self._interval
         return min(max(t, t_start), t_end), t_start <= t <= t_end
 
     def leg_length_sample(self, t: float) -> tuple[float, float, float]:
@@ -102,7 +112,7 @@ class TrackingReference:
         tc, inside = self._clamped(t)
         pp = self.leg_length
         value = float(pp.value(tc)[0, 0])
-        if not inside or pp.get_number_of_segments() == 0:
+        if not inside or not self._has_segments["leg_length"]:
             return value, 0.0, 0.0
         return value, float(pp.EvalDerivative(tc, 1)[0, 0]), float(pp.EvalDerivative(tc, 2)[0, 0])
 
@@ -111,7 +121,7 @@ class TrackingReference:
         tc, inside = self._clamped(t)
         tilt, speed = self.tilt, self.forward_speed
         L, Ld, Ldd = self.leg_length_sample(t)
-        moving = inside and tilt.get_number_of_segments() > 0
+        moving = inside and self._has_segments["tilt"]
         return ReferenceSample(
             leg_length=L,
             leg_length_rate=Ld,
@@ -120,7 +130,7 @@ class TrackingReference:
             tilt_rate=float(tilt.EvalDerivative(tc, 1)[0, 0]) if moving else 0.0,
             forward_speed=float(speed.value(tc)[0, 0]),
             forward_accel=(float(speed.EvalDerivative(tc, 1)[0, 0])
-                           if inside and speed.get_number_of_segments() > 0 else 0.0),
+                           if inside and self._has_segments["forward_speed"] else 0.0),
             yaw_rate=float(self.yaw_rate.value(tc)[0, 0]),
             wheel_torque=float(self.wheel_torque.value(tc)[0, 0]),
         )
