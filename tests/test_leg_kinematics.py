@@ -84,6 +84,9 @@ def test_leg_kinematics_matches_the_plant(plant):
         np.testing.assert_allclose(s.m_b_bias, a_C, atol=1e-11)
         np.testing.assert_allclose(
             s.gravity, plant.CalcGravityGeneralizedForces(context)[cols], atol=1e-10)
+        X_WB = plant.EvalBodyPoseInWorld(context, T.body())
+        np.testing.assert_allclose(
+            X_WB @ np.asarray(s.com), plant.CalcCenterOfMassPositionInWorld(context), atol=1e-12)
         np.testing.assert_allclose(
             s.com_velocity, plant.CalcCenterOfMassTranslationalVelocityInWorld(context),
             atol=1e-12)

@@ -15,8 +15,8 @@ evaluates, from a plant state, in scalar arithmetic:
   (``LEG_JOINT_NAMES`` order; the base drops out in T) and acceleration
   biases (Jdot qdot);
 - the gravity generalized forces on the leg joints;
-- the whole robot's CoM velocity in world, and each shank's spin rate about
-  its wheel axle.
+- the whole robot's CoM in T and its velocity in world, and each shank's
+  spin rate about its wheel axle.
 
 These are what :class:`~wslip_drake.control.task_space.TaskSpaceController`
 asked the plant for in ~20 calls per tick (plus the small numpy algebra
@@ -87,7 +87,8 @@ class LegState:
     m_b_bias: list
     # Gravity generalized forces on the leg joints (4) [N m].
     gravity: list
-    # The whole robot's CoM velocity in world (3) [m/s].
+    # The whole robot's CoM in T (3) [m] and its velocity in world (3) [m/s].
+    com: list
     com_velocity: list
     # Each shank's spin rate about its wheel axle in world, (left, right) [rad/s].
     shank_spin: list
@@ -109,6 +110,9 @@ class LegKinematics:
 
     def __init__(self, plant):
         instance = nezha_instance(plant)
+        if plant.num_positions() != plant.num_positions(instance):
+            raise ValueError("LegKinematics: the plant must hold only the robot's degrees of "
+                             "freedom (its state indices are the robot's)")
         torso = plant.GetBodyByName(BASE_BODY, instance)
         if not torso.is_floating_base_body() or not torso.has_quaternion_dofs():
             raise ValueError("LegKinematics: the torso must be a quaternion floating base")
@@ -192,6 +196,11 @@ class LegKinematics:
                     f"LegKinematics: the legs are not planar chains about the torso's y axis "
                     f"with the wheel CoMs on their axles (mismatch {worst:.2g} m)")
         plant.SetPositionsAndVelocities(context, state)
+
+    @property
+    def hips(self) -> tuple:
+        """The hip joint points in T, (left, right), each (x, y, z) [m]."""
+        return tuple(leg.hip for leg in self._legs)
 
     @property
     def total_mass(self) -> float:
@@ -299,4 +308,4 @@ class LegKinematics:
         ]
         return LegState(R_WB=R, axle=axle, axle_jacobian=axle_J, axle_bias=axle_b,
                         m_b_com=m_b_com, m_b_jacobian=m_b_J, m_b_bias=m_b_b, gravity=gravity,
-                        com_velocity=com_velocity, shank_spin=shank_spin)
+                        com=[cx, cy, cz], com_velocity=com_velocity, shank_spin=shank_spin)

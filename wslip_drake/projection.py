@@ -33,12 +33,11 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 from wslip_drake.config_loader import bounded
+from wslip_drake.leg_kinematics import LegKinematics
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
-    M_B_BODIES,
-    THIGH_BODIES,
-    WHEEL_BODIES,
+    LEG_JOINT_NAMES,
     WHEEL_JOINT_NAMES,
     StationConfig,
     TerrainConfig,
@@ -136,8 +135,8 @@ class StateProjection(LeafSystem):
       (positive rolls forward).
 
     All outputs are pure functions of ``plant_state``; they are computed
-    together once per input value (a cache entry) on a scratch plant
-    Context, which is overwritten on every evaluation.
+    together once per input value (a cache entry), from the closed-form leg
+    kinematics (:mod:`wslip_drake.leg_kinematics`, checked against the plant).
     """
 
     def __init__(self, plant, terrain: TerrainConfig | StationConfig | None = None):
@@ -147,26 +146,16 @@ class StateProjection(LeafSystem):
         self._plant = plant
         self._terrain = terrain
         self._instance = nezha_instance(plant)
-        self._plant_context = plant.CreateDefaultContext()
-        def body(name):
-            return plant.GetBodyByName(name, self._instance)
-
-        self._base = body(BASE_BODY)
-        self._m_b_bodies = [body(name) for name in M_B_BODIES]
-        self._wheels = [body(name) for name in WHEEL_BODIES]
-        self._thigh_frames = [body(name).body_frame() for name in THIGH_BODIES]
+        self._base = plant.GetBodyByName(BASE_BODY, self._instance)
         self._wheel_joints = [plant.GetJointByName(n, self._instance) for n in WHEEL_JOINT_NAMES]
-        # Constants of the scratch context's (default) parameters: per m_b
-        # body (torso, thighs) its mass and CoM in its frame (m, c_x, c_y, c_z).
-        ctx = self._plant_context
-        self._m_b_data = [(b.get_mass(ctx), *b.CalcCenterOfMassInBodyFrame(ctx))
-                          for b in self._m_b_bodies]
-        self._inv_m_b = 1.0 / sum(m for m, *_ in self._m_b_data)
-        # The bodies whose poses and velocities _calc_all reads, in this order:
-        # torso, left and right thigh (= M_B_BODIES), left and right wheel.
-        assert [b.name() for b in self._m_b_bodies] == [BASE_BODY, *THIGH_BODIES]
-        self._pose_bodies = [*self._m_b_bodies, *self._wheels]
-        self._instances = [self._instance]
+        # The closed-form leg kinematics (checked against this plant) and the
+        # rows of the base pose, base velocity and leg joint rates in plant_state.
+        self._legs = LegKinematics(plant)
+        nq = plant.num_positions()
+        self._base_rows = (self._base.floating_positions_start(),
+                           nq + self._base.floating_velocities_start_in_v())
+        self._leg_rate_rows = [nq + plant.GetJointByName(n, self._instance).velocity_start()
+                               for n in LEG_JOINT_NAMES]
         # The ground profile (a function of the terrain config alone).
         self._segments = None if terrain is None else terrain_segments(terrain)
         # Rows of the wheel joint rates in plant_state (q, v of the instance).
@@ -231,22 +220,31 @@ class StateProjection(LeafSystem):
 
     def _calc_all(self, context, value) -> None:
         # Scalar arithmetic on Python floats (3-vectors: numpy's per-call
-        # overhead dominates); the same formulas as the module doc. One pose
-        # (3x4 [R | p]) and one spatial velocity (w, v) per body in world, then
-        # everything else from them: each Drake call costs ~1 us of binding.
-        plant, ctx = self._plant, self._plant_context
-        x = self._plant_state.Eval(context)
-        plant.SetPositionsAndVelocities(ctx, self._instance, x)
+        # overhead dominates); the same formulas as the module doc. The
+        # closed-form leg kinematics give the points in the torso frame T and
+        # their rates relative to T (J qdot_c); a point at p_T moving with u_T
+        # relative to T is at p_WB + r in world, r = R p_T, and moves with
+        # v_WB + w x r + R u_T. No plant calls.
+        x = self._plant_state.Eval(context).tolist()
+        legs = self._legs.evaluate(x)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = legs.R_WB.tolist()
+        qb, vb = self._base_rows
+        px, py, pz = x[qb + 4:qb + 7]
+        wx, wy, wz, vx, vy, vz = x[vb:vb + 6]
+        q0, q1, q2, q3 = (x[i] for i in self._leg_rate_rows)
+        points = []  # (position, velocity) in world: left axle, right axle, m_b CoM
+        for p, J in ((legs.axle[0], legs.axle_jacobian[0]), (legs.axle[1], legs.axle_jacobian[1]),
+                     (legs.m_b_com, legs.m_b_jacobian)):
+            ux, uy, uz = (r[0] * q0 + r[1] * q1 + r[2] * q2 + r[3] * q3 for r in J)
+            rx = r00 * p[0] + r01 * p[1] + r02 * p[2]
+            ry = r10 * p[0] + r11 * p[1] + r12 * p[2]
+            rz = r20 * p[0] + r21 * p[1] + r22 * p[2]
+            points.append((px + rx, py + ry, pz + rz,
+                           vx + wy * rz - wz * ry + r00 * ux + r01 * uy + r02 * uz,
+                           vy + wz * rx - wx * rz + r10 * ux + r11 * uy + r12 * uz,
+                           vz + wx * ry - wy * rx + r20 * ux + r21 * uy + r22 * uz, ux, uz))
         out = np.empty(_N_ALL)
-        poses = [plant.EvalBodyPoseInWorld(ctx, b).GetAsMatrix34().tolist()
-                 for b in self._pose_bodies]
-        rates = [plant.EvalBodySpatialVelocityInWorld(ctx, b).get_coeffs().tolist()
-                 for b in self._pose_bodies]
-        (R0, R1, R2), (lw, rw) = poses[0], poses[3:5]
-        wx, wy, wz = rates[0][:3]
-
         # Heading frame H from the torso's yaw.
-        r00, r10, r20 = R0[0], R1[0], R2[0]
         psi = math.atan2(r10, r00)
         # d/dt R = [w]x R, its (0, 0) and (1, 0) entries.
         rdot00 = -wz * r10 + wy * r20
@@ -255,10 +253,7 @@ class StateProjection(LeafSystem):
         c, s = math.cos(psi), math.sin(psi)
 
         # Wheel point (the wheel frames' origins) and the m_b CoM.
-        plx, ply, plz = lw[0][3], lw[1][3], lw[2][3]
-        prx, pry, prz = rw[0][3], rw[1][3], rw[2][3]
-        vlx, vly, vlz = rates[3][3:]
-        vrx, vry, vrz = rates[4][3:]
+        (plx, ply, plz, vlx, vly, vlz, *_), (prx, pry, prz, vrx, vry, vrz, *_) = points[:2]
         pWx, pWy, pWz = 0.5 * plx + 0.5 * prx, 0.5 * ply + 0.5 * pry, 0.5 * plz + 0.5 * prz
         vWx, vWy, vWz = 0.5 * vlx + 0.5 * vrx, 0.5 * vly + 0.5 * vry, 0.5 * vlz + 0.5 * vrz
         segments = self._segments
@@ -274,23 +269,7 @@ class StateProjection(LeafSystem):
         # feeding that back destabilises the yaw loop.
         ax, ay = plx - prx, ply - pry
         axle_yaw_rate = (ax * (vly - vry) - ay * (vlx - vrx)) / (ax ** 2 + ay ** 2)
-        # m_b CoM: sum of m_i (p_i + r_i) and m_i (v_i + w_i x r_i), r_i = R_i c_i
-        # (c_i: body i's CoM in its frame; torso and thighs, poses 0..2).
-        pCx = pCy = pCz = vCx = vCy = vCz = 0.0
-        for (A0, A1, A2), (ox, oy, oz, ux, uy, uz), (m, cx, cy, cz) in zip(
-                poses, rates, self._m_b_data, strict=False):
-            rx = A0[0] * cx + A0[1] * cy + A0[2] * cz
-            ry = A1[0] * cx + A1[1] * cy + A1[2] * cz
-            rz = A2[0] * cx + A2[1] * cy + A2[2] * cz
-            pCx += m * (A0[3] + rx)
-            pCy += m * (A1[3] + ry)
-            pCz += m * (A2[3] + rz)
-            vCx += m * (ux + oy * rz - oz * ry)
-            vCy += m * (uy + oz * rx - ox * rz)
-            vCz += m * (uz + ox * ry - oy * rx)
-        inv_m = self._inv_m_b
-        pCx, pCy, pCz = pCx * inv_m, pCy * inv_m, pCz * inv_m
-        vCx, vCy, vCz = vCx * inv_m, vCy * inv_m, vCz * inv_m
+        pCx, pCy, pCz, vCx, vCy, vCz, *_ = points[2]
 
         # Leg vector in H (R_WH^T (p_C - p_W)) and its rate relative to H,
         # R_WH^T (v_C - v_W) - psidot z x leg, with z x (a, b, c) = (-b, a, 0).
@@ -307,28 +286,20 @@ class StateProjection(LeafSystem):
         out[0:8] = (pWx * c + pWy * s, pWz - ground_z, L, theta, xdot,
                     vWz - ground_slope * vWx, (lx * ldx + ly * ldy + lz * ldz) / L, thetadot)
         out[8:12] = (theta, thetadot, xdot, axle_yaw_rate)
-
-        instances = self._instances
-        out[12:15] = plant.CalcCenterOfMassPositionInWorld(ctx, instances)
-        out[15:18] = plant.CalcCenterOfMassTranslationalVelocityInWorld(ctx, instances)
-
-        # Hip axis (thigh frame's y axis through its origin) to wheel axle: the
-        # axle in the thigh frame, p = R^T (p_w - p_t), and its velocity measured
-        # in the thigh frame, R^T (v_w - v_t - w_t x (p_w - p_t)); x and z rows.
-        for i, (thigh, wheel) in enumerate(((1, 3), (2, 4))):
-            (A0, A1, A2), (ox, oy, oz, ux, uy, uz) = poses[thigh], rates[thigh]
-            B0, B1, B2 = poses[wheel]
-            qx, qy, qz = B0[3] - A0[3], B1[3] - A1[3], B2[3] - A2[3]
-            _, _, _, wvx, wvy, wvz = rates[wheel]
-            ex, ey, ez = (wvx - ux - (oy * qz - oz * qy), wvy - uy - (oz * qx - ox * qz),
-                          wvz - uz - (ox * qy - oy * qx))
-            p0 = A0[0] * qx + A1[0] * qy + A2[0] * qz
-            p2 = A0[2] * qx + A1[2] * qy + A2[2] * qz
-            v0 = A0[0] * ex + A1[0] * ey + A2[0] * ez
-            v2 = A0[2] * ex + A1[2] * ey + A2[2] * ez
+        # The whole robot's CoM in world.
+        cx, cy, cz = legs.com
+        out[12:15] = (px + r00 * cx + r01 * cy + r02 * cz, py + r10 * cx + r11 * cy + r12 * cz,
+                      pz + r20 * cx + r21 * cy + r22 * cz)
+        out[15:18] = legs.com_velocity
+        # Hip axis (T's y axis through the hip joint) to wheel axle in T's x-z
+        # plane (the thigh's: it turns about y), and its rate (the axle's
+        # velocity relative to T, x and z).
+        for i, ((hx, _, hz), (ax_, _, az_), point) in enumerate(
+                zip(self._legs.hips, legs.axle, points, strict=False)):
+            p0, p2 = ax_ - hx, az_ - hz
             d = math.hypot(p0, p2)
             out[18 + i] = d
-            out[20 + i] = (p0 * v0 + p2 * v2) / d
+            out[20 + i] = (p0 * point[6] + p2 * point[7]) / d
         out[22] = psi
         out[23:25] = wheel_heights
         out[25] = x[self._wheel_rate_rows[0]]
