@@ -106,33 +106,47 @@ class TrackingReference:
         t_start, t_end = self._interval
         return min(max(t, t_start), t_end), t_start <= t <= t_end
 
+    def _leg_length_rates(self, tc: float, inside: bool) -> tuple[float, float]:
+        if not inside or not self._has_segments["leg_length"]:
+            return 0.0, 0.0
+        pp = self.leg_length
+        return float(pp.EvalDerivative(tc, 1)[0, 0]), float(pp.EvalDerivative(tc, 2)[0, 0])
+
     def leg_length_sample(self, t: float) -> tuple[float, float, float]:
         """(L*, Ldot*, Lddot*) at absolute time t, as in :meth:`sample` (the
         task-space controller's stance needs only these)."""
         tc, inside = self._clamped(t)
-        pp = self.leg_length
-        value = float(pp.value(tc)[0, 0])
-        if not inside or not self._has_segments["leg_length"]:
-            return value, 0.0, 0.0
-        return value, float(pp.EvalDerivative(tc, 1)[0, 0]), float(pp.EvalDerivative(tc, 2)[0, 0])
+        return (float(self.leg_length.value(tc)[0, 0]), *self._leg_length_rates(tc, inside))
+
+    def twip_sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """(theta*, thetadot*, xdot*, psidot*, L*, tau_w*) at absolute time t,
+        as in :meth:`sample` (what the TV-LQR needs at 500 Hz)."""
+        tc, inside = self._clamped(t)
+        tilt = self.tilt
+        return (float(tilt.value(tc)[0, 0]),
+                float(tilt.EvalDerivative(tc, 1)[0, 0])
+                if inside and self._has_segments["tilt"] else 0.0,
+                float(self.forward_speed.value(tc)[0, 0]),
+                float(self.yaw_rate.value(tc)[0, 0]),
+                float(self.leg_length.value(tc)[0, 0]),
+                float(self.wheel_torque.value(tc)[0, 0]))
 
     def sample(self, t: float) -> ReferenceSample:
         """Evaluate at absolute time t with explicit end-of-plan handling."""
         tc, inside = self._clamped(t)
-        tilt, speed = self.tilt, self.forward_speed
-        L, Ld, Ldd = self.leg_length_sample(t)
-        moving = inside and self._has_segments["tilt"]
+        tilt, tilt_rate, speed, yaw_rate, L, torque = self.twip_sample(t)
+        Ld, Ldd = self._leg_length_rates(tc, inside)
         return ReferenceSample(
             leg_length=L,
             leg_length_rate=Ld,
             leg_length_accel=Ldd,
-            tilt=float(tilt.value(tc)[0, 0]),
-            tilt_rate=float(tilt.EvalDerivative(tc, 1)[0, 0]) if moving else 0.0,
-            forward_speed=float(speed.value(tc)[0, 0]),
-            forward_accel=(float(speed.EvalDerivative(tc, 1)[0, 0])
+            tilt=tilt,
+            tilt_rate=tilt_rate,
+            forward_speed=speed,
+            forward_accel=(float(self.forward_speed.EvalDerivative(tc, 1)[0, 0])
                            if inside and self._has_segments["forward_speed"] else 0.0),
-            yaw_rate=float(self.yaw_rate.value(tc)[0, 0]),
-            wheel_torque=float(self.wheel_torque.value(tc)[0, 0]),
+            yaw_rate=yaw_rate,
+            wheel_torque=torque,
         )
 
 

@@ -465,16 +465,18 @@ class TvlqrWheelController(LeafSystem):
     def reference_state(self, sample):
         """(x_c^ref, L*, per-wheel tau*) that the controller tracks for one
         :class:`ReferenceSample` (tilt shifted when ``track_pendulum_com``)."""
-        x_ref, tau = self._reference_scalars(sample)
+        x_ref, tau = self._reference_scalars(
+            sample.tilt, sample.tilt_rate, sample.forward_speed, sample.yaw_rate,
+            sample.leg_length, sample.wheel_torque)
         return np.array(x_ref), sample.leg_length, np.array([tau, tau])
 
-    def _reference_scalars(self, sample) -> tuple[list, float]:
-        """(x_c^ref as a list, per-wheel tau*) of :meth:`reference_state`."""
-        tilt = sample.tilt
+    def _reference_scalars(self, tilt, tilt_rate, speed, yaw_rate, L, torque
+                           ) -> tuple[list, float]:
+        """(x_c^ref as a list, per-wheel tau*) of :meth:`reference_state` from
+        the reference's values (as ``TrackingReference.twip_sample`` gives them)."""
         if self._config.track_pendulum_com:
-            tilt -= _interp(sample.leg_length, self._table_L, self._table_offset)
-        return ([tilt, sample.tilt_rate, sample.forward_speed, sample.yaw_rate],
-                0.5 * sample.wheel_torque)
+            tilt -= _interp(L, self._table_L, self._table_offset)
+        return [tilt, tilt_rate, speed, yaw_rate], 0.5 * torque
 
     def _reference_states(self, reference: TrackingReference, times):
         """:meth:`reference_state` of ``reference.sample(t)`` at each of
@@ -595,7 +597,7 @@ class TvlqrWheelController(LeafSystem):
         numpy's per-call overhead would dominate at this size.)"""
         t = context.get_time()
         reference = self._reference.Eval(context)
-        x_ref, tau_ff = self._reference_scalars(reference.sample(t))
+        x_ref, tau_ff = self._reference_scalars(*reference.twip_sample(t))
         # Guards: hold the last finite measurement of each entry (zero before any).
         x = self._twip_state.Eval(context).tolist()
         if not math.isfinite(sum(x)):
