@@ -30,12 +30,13 @@ level over flat ground). The commanded task acceleration is the PD law of eq.
 (stancecontrolPD), rdd = pdd* + K_P (p* - p) + K_D (pdot* - pdot); the
 paper's zero part of the command (0, pdd_c) is the (phi, dx, dz) block here.
 L and Ldot are read from the ``wslip_state`` input (the projection's W-SLIP
-state, the same |l|); J_t and Jdot_t qdot_c come from the plant kinematics
-on a scratch context (points relative to the torso frame, so base motion
-drops out).
+state, the same |l|); J_t and Jdot_t qdot_c come from the closed-form leg
+kinematics of :mod:`wslip_drake.leg_kinematics` (points relative to the
+torso frame, so base motion drops out; checked against the plant).
 
 The joint model (eq. wbcmodel), recomputed each tick at the current
-configuration on the controller's own (nominal) plant context:
+configuration: the mass matrix M from the controller's own (nominal) plant
+context, the rest from the closed-form leg kinematics:
 
 - H_c: "diagonal" needs a choice of coordinates. From the plant, the joint
   block A of the inverse inertia: in stance constrained with the wheel axles
