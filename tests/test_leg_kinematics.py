@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable, SpatialInertia
 
 from wslip_drake.leg_kinematics import LegKinematics
 from wslip_drake.station import (
@@ -109,4 +109,17 @@ def test_a_leg_that_is_not_planar_is_refused():
     Parser(plant).AddModelsFromString(text, "urdf")
     plant.Finalize()
     with pytest.raises(ValueError, match="not planar chains"):
+        LegKinematics(plant)
+
+
+def test_a_plant_with_other_degrees_of_freedom_is_refused():
+    # plant_state is the robot's state: with another free body in the plant
+    # its indices would be wrong, so the model says so.
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(
+        resolve_model("package://wslip_drake/nezha.urdf").read_text(), "urdf")
+    plant.AddRigidBody("ball", plant.AddModelInstance("ball"),
+                       SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.Finalize()
+    with pytest.raises(ValueError, match="only the robot's degrees of freedom"):
         LegKinematics(plant)
