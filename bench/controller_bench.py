@@ -17,6 +17,14 @@
    is not part of the tick (it only recomputes when the plan changes; here
    the plan is swept once at start). Each part is timed too.
 
+4. The tick inside the simulation: another drive (at most 5 s) with the
+   controllers' 500 Hz handlers timed (TV-LQR, task space, both observers;
+   the projection is computed inside the first of them that reads it), as
+   ``jump_bench`` does. Inside the simulation the plant's step runs between
+   two ticks, and the tick is slower than replayed (caches); this is the
+   figure a user's simulation sees. Not the issue's target, which is the
+   replayed tick.
+
 If the tick's median is above the 0.3 ms target, the replay is run again
 under cProfile and the functions with the most own time are printed.
 
@@ -31,9 +39,13 @@ import pstats
 import time
 
 import numpy as np
+from handler_timing import timed_handlers
 from pydrake.systems.analysis import Simulator
 
 from wslip_drake.cli import ArgumentParser, check_flag, run_app
+from wslip_drake.control.observers import SuperTwistingObserver
+from wslip_drake.control.task_space import TaskSpaceController
+from wslip_drake.control.tvlqr import TvlqrWheelController
 from wslip_drake.drive import (
     DriveConfig,
     drive_reference,
@@ -46,6 +58,21 @@ from wslip_drake.station import make_nezha_station
 TICK_TARGET_MS = 0.3
 RATIO_TARGET = 3.0
 CONTROLLERS = ("tvlqr", "task_space", "twip_observer", "upper_body_observer")
+#: The 500 Hz handlers timed inside the simulation: (class, method) by name.
+HANDLERS = {"tvlqr": (TvlqrWheelController, "_update_control"),
+            "task_space": (TaskSpaceController, "_update"),
+            "observer": (SuperTwistingObserver, "_update")}
+
+
+def in_simulation_tick(config: DriveConfig) -> dict:
+    """Median wall time [ms] per call of each 500 Hz handler in a drive built
+    with them wrapped, and their sum per tick (two observers)."""
+    times = {name: [] for name in HANDLERS}
+    with timed_handlers(HANDLERS, times):
+        simulate_drive(config)
+    medians = {name: float(np.median(v)) for name, v in times.items()}
+    medians["tick"] = medians["tvlqr"] + medians["task_space"] + 2.0 * medians["observer"]
+    return medians
 
 
 def passive_wall_time(duration: float) -> tuple[float, float]:
@@ -142,6 +169,9 @@ def main() -> int:
         print(f"  {name:20s} {np.median(v):7.3f} {np.percentile(v, 95):7.3f}")
     tick_median = float(np.median(ms["tick"]))
     tick_p95 = float(np.percentile(ms["tick"], 95))
+    in_sim = in_simulation_tick(DriveConfig(duration=min(duration, 5.0)))
+    print("tick inside the simulation, median per call [ms]: " + ", ".join(
+        f"{name} {value:.3f}" for name, value in in_sim.items()))
 
     if tick_median > TICK_TARGET_MS:
         print(f"tick median {tick_median:.3f} ms > {TICK_TARGET_MS} ms: cProfile of the "
@@ -162,6 +192,7 @@ def main() -> int:
         tick_p95_ms=round(tick_p95, 4),
         tick_parts_median_ms={name: round(float(np.median(v)), 4) for name, v in ms.items()
                               if name != "tick"},
+        tick_in_simulation_ms=round(in_sim["tick"], 4),
         drive_rtf=round(duration / drive_wall, 4),
         passive_rtf=round(duration / passive_wall, 4),
         closed_loop_over_passive=round(drive_wall / passive_wall, 3),

@@ -22,6 +22,7 @@ import time
 from collections import defaultdict
 
 import numpy as np
+from handler_timing import timed_handlers
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
@@ -37,19 +38,6 @@ from wslip_drake.station import make_nezha_station
 from wslip_drake.wslip.stance_planner import StancePlanner
 
 TIMES = defaultdict(list)
-
-
-def timed(cls, name, key):
-    original = getattr(cls, name)
-
-    def wrapper(*args, **kwargs):
-        tic = time.perf_counter()
-        try:
-            return original(*args, **kwargs)
-        finally:
-            TIMES[key].append(1e3 * (time.perf_counter() - tic))
-
-    setattr(cls, name, wrapper)
 
 
 def passive_rtf(duration: float) -> tuple[float, float]:
@@ -72,23 +60,23 @@ def main():
     args = parser.parse_args()
 
     # Wrap the handlers before any system is built (they are bound at construction).
-    timed(StancePlanner, "plan", "planner")
-    timed(TaskSpaceController, "_update", "task_space")
-    timed(TvlqrWheelController, "_update_control", "tvlqr")
-    timed(SuperTwistingObserver, "_update", "observer")
-    timed(PhaseSwitcher, "_update", "switcher")
-
+    handlers = {
+        "planner": (StancePlanner, "plan"), "task_space": (TaskSpaceController, "_update"),
+        "tvlqr": (TvlqrWheelController, "_update_control"),
+        "observer": (SuperTwistingObserver, "_update"), "switcher": (PhaseSwitcher, "_update"),
+    }
     config = JumpConfig(apex=args.apex, speed=args.speed)
     jump_rtfs, passive_rtfs, jump_cpu, passive_cpu = [], [], [], []
-    for _ in range(args.repeats):
-        jump = make_jump_diagram(config, log=True)
-        cpu = time.process_time()
-        log = simulate_jump(config, jump=jump)
-        jump_cpu.append(log.sim_time / (time.process_time() - cpu))
-        jump_rtfs.append(log.sim_time / log.wall_time)
-        wall_rtf, cpu_rtf = passive_rtf(log.sim_time)
-        passive_rtfs.append(wall_rtf)
-        passive_cpu.append(cpu_rtf)
+    with timed_handlers(handlers, TIMES):
+        for _ in range(args.repeats):
+            jump = make_jump_diagram(config, log=True)
+            cpu = time.process_time()
+            log = simulate_jump(config, jump=jump)
+            jump_cpu.append(log.sim_time / (time.process_time() - cpu))
+            jump_rtfs.append(log.sim_time / log.wall_time)
+            wall_rtf, cpu_rtf = passive_rtf(log.sim_time)
+            passive_rtfs.append(wall_rtf)
+            passive_cpu.append(cpu_rtf)
     per_tick = {k: float(np.median(v)) for k, v in TIMES.items() if k != "planner"}
     # Two observers run per tick.
     tick = sum(per_tick.values()) + per_tick.get("observer", 0.0)

@@ -1,0 +1,35 @@
+"""Smoke tests of the benchmark scripts (short runs): they finish and their
+last line is the JSON object the README and the issues read. No timing is
+asserted here (timings live in the benchmarks' output, not in tests)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run(script, *args):
+    result = subprocess.run(
+        [sys.executable, str(REPO / "bench" / script), *args], capture_output=True, text=True,
+        timeout=600, cwd=REPO, env=dict(os.environ, MPLBACKEND="Agg"))
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def test_controller_bench_reports_its_figures():
+    figures = _run("controller_bench.py", "--duration", "0.3", "--ticks", "10")
+    for key in ("tick_median_ms", "tick_p95_ms", "drive_rtf", "passive_rtf",
+                "closed_loop_over_passive", "tick_in_simulation_ms"):
+        assert figures[key] > 0.0, key
+    assert set(figures["tick_parts_median_ms"]) >= {
+        "projection", "tvlqr", "task_space", "twip_observer", "upper_body_observer"}
+
+
+def test_jump_bench_reports_its_figures():
+    figures = _run("jump_bench.py")
+    for key in ("jump_rtf", "passive_rtf", "planner_ms_median", "controller_ms_median"):
+        assert figures[key] > 0.0, key
+    assert set(figures["controller_parts_ms"]) == {"task_space", "tvlqr", "observer", "switcher"}
