@@ -132,9 +132,11 @@ last finite measurement of it (discrete state), a non-finite D_c counts as
 zero, a non-finite reference leg length is the standing one, and the
 torques are finite (see :meth:`TaskSpaceController.SolveQp`).
 
-The DAQP workspace and the scratch plant context are scratch memory, not
-state: the QP is strictly convex, so its solution does not depend on the
-warm start, and the scratch context is overwritten every tick.
+The DAQP workspace, the scratch plant context and the joint model's
+scratch arrays (the KKT matrix and the constraint Jacobian) are scratch
+memory, not state: the QP is strictly convex, so its solution does not
+depend on the warm start, and the scratch context and arrays are
+overwritten every tick before they are read.
 """
 
 import math
@@ -176,12 +178,6 @@ _MODES = np.array([
     [1.0, 0.0, -1.0, 0.0],
     [0.0, 1.0, 0.0, -1.0],
 ]).T / math.sqrt(2.0)
-
-
-def _skew(p) -> np.ndarray:
-    """[p]x, the cross-product matrix of p."""
-    x, y, z = p
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def _mirror_matrix(hip_common, knee_common, hip_opposed, knee_opposed) -> np.ndarray:
