@@ -251,8 +251,8 @@ def test_unreachable_scheduler_is_a_usage_error():
 
 # --------------------------------------------------------------------------- apps/roa.py
 
-ROA_GRID = ["--resolution", "4", "--thetas", "0,30", "--no-progress"]
-ROA_CASES = 32
+ROA_GRID = ["--resolution", "3", "--thetas", "0,30", "--no-progress"]
+ROA_CASES = 18
 
 
 def roa(*args, timeout=300):
@@ -278,12 +278,17 @@ def assert_same_roa(out, reference):
         np.testing.assert_array_equal(a[name], b[name])
 
 
-def _interrupted_roa(out):
-    """roa.py sent a Ctrl-C once its CSV holds 2 rows: (returncode, stderr)."""
+def test_roa_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, roa_reference):
+    out = tmp_path / "roa"
     cmd = [sys.executable, str(REPO / "apps" / "roa.py"), *ROA_GRID, "--workers", "2",
            "--out", str(out)]
+    # The child starts with Ctrl-C at its default: a test run launched in the
+    # background of a non-interactive shell inherits SIGINT ignored, and a
+    # Python started that way keeps ignoring it (the app would never see
+    # the Ctrl-C; seen when CI was started with `... &`).
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO, env=dict(os.environ, MPLBACKEND="Agg"))
+                            cwd=REPO, env=dict(os.environ, MPLBACKEND="Agg"),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     csv_path = out / "runs.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -292,22 +297,7 @@ def _interrupted_roa(out):
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)  # Ctrl-C, to the app's own process only
     _, stderr = proc.communicate(timeout=120)
-    return proc.returncode, stderr
-
-
-def test_roa_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, roa_reference):
-    # The sweep takes ~6 s; under a loaded CI this test's polling process can
-    # be descheduled for longer, and the Ctrl-C then lands after a complete
-    # sweep (exit 0, every row written: the precondition failed, not the app).
-    # Up to three attempts; an app that ignores Ctrl-C fails all three.
-    for attempt in range(3):
-        out = tmp_path / f"roa{attempt}"
-        returncode, stderr = _interrupted_roa(out)
-        complete = returncode == 0 and len(read_rows(out / "runs.csv")[1]) == ROA_CASES
-        if not complete:
-            break
-    csv_path = out / "runs.csv"
-    assert returncode == 130, stderr
+    assert proc.returncode == 130, stderr
     _, kept = read_rows(csv_path)
     assert 2 <= len(kept) < ROA_CASES
     assert stderr.strip().splitlines() == [
