@@ -98,11 +98,13 @@ def test_leg_kinematics_matches_the_plant(plant):
             assert s.shank_spin[side] == pytest.approx(w @ axis, abs=1e-12)
 
 
-def test_a_leg_that_is_not_planar_is_refused():
-    # The left knee's axis tilted by 0.1 rad about x: the closed form no
-    # longer describes the leg, and the check at construction says so.
+@pytest.mark.parametrize("joint", ["left_knee", "right_wheel"])
+def test_a_leg_that_is_not_planar_is_refused(joint):
+    # The joint's axis tilted by 0.1 rad about x: the closed form no longer
+    # describes the leg (for the wheel only its spin axis, which no position
+    # shows), and the check at construction says so.
     text = resolve_model("package://wslip_drake/nezha.urdf").read_text()
-    knee = text.index('<joint name="left_knee"')
+    knee = text.index(f'<joint name="{joint}"')
     axis = text.index('<axis xyz="0 1 0"/>', knee)
     text = text[:axis] + '<axis xyz="0 0.995 0.0998"/>' + text[axis + len('<axis xyz="0 1 0"/>'):]
     plant = MultibodyPlant(0.0)

@@ -190,11 +190,17 @@ class LegKinematics:
             p_C = sum(plant.GetBodyByName(n, instance).get_mass(context) * com_in_T(n)[1]
                       for n in M_B_BODIES) / self._m_b
             errors.append(p_C - s.m_b_com)
+            # Every leg and wheel joint turns about T's y axis (a tilted wheel
+            # axle would not show in the positions).
+            for name in (*LEG_JOINT_NAMES, *WHEEL_JOINT_NAMES):
+                joint = plant.GetJointByName(name, instance)
+                R_TF = plant.CalcRelativeTransform(context, T, joint.frame_on_parent()).rotation()
+                errors.append(R_TF.matrix() @ joint.revolute_axis() - np.array([0.0, 1.0, 0.0]))
             worst = float(np.max(np.abs(errors)))
             if worst > _CHECK_TOLERANCE:
                 raise ValueError(
                     f"LegKinematics: the legs are not planar chains about the torso's y axis "
-                    f"with the wheel CoMs on their axles (mismatch {worst:.2g} m)")
+                    f"with the wheel CoMs on their axles (mismatch {worst:.2g})")
         plant.SetPositionsAndVelocities(context, state)
 
     @property
