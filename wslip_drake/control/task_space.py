@@ -167,8 +167,6 @@ from wslip_drake.station import (
 
 #: The task vector p of eq. (stancecontrolPD), in order.
 TASK_NAMES = ("leg_length", "torso_pitch", "axle_dx", "axle_dz")
-#: Shank links (left, right): the wheels' parents.
-_SHANK_BODIES = ("left_shank", "right_shank")
 #: Mirror modes of the leg joints: both legs together or in opposition.
 MODE_NAMES = ("hip_common", "knee_common", "hip_differential", "knee_differential")
 #: Their unit vectors in joint coordinates (LEG_JOINT_NAMES order), as columns.
@@ -483,7 +481,6 @@ class TaskSpaceController(LeafSystem):
         self._wheel_v_idx = np.array(
             [plant.GetJointByName(n, self._instance).velocity_start() for n in WHEEL_JOINT_NAMES])
         self._nq = plant.num_positions()
-        self._shank_bodies = [body(n) for n in _SHANK_BODIES]
         self._wheel_bodies = [body(n) for n in WHEEL_BODIES]
         # The closed-form kinematics of the legs (checked against this plant).
         self._legs = LegKinematics(plant)
@@ -500,7 +497,6 @@ class TaskSpaceController(LeafSystem):
         w0 = torso.floating_velocities_start_in_v()
         self._w_cols = slice(w0, w0 + 3)  # w_WB's columns in v
         self._vb_cols = slice(w0 + 3, w0 + 6)  # v_WBo's
-        self._instances = [self._instance]
         nv = plant.num_velocities()
         # Right-hand side of the flight mass-matrix solve: S^T (the joints'
         # unit columns).
