@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from wslip_drake.station import (
     BASE_BODY,
@@ -69,40 +70,166 @@ class _Leg:
 class LegState:
     """Kinematics of both legs at one plant state (see the module doc).
 
-    R_WB is an array; the rest are (nested) sequences of Python floats, for
-    the controllers' scalar arithmetic (``np.asarray`` gives the arrays).
+    Every field is an array: a view into the kernel's one flat output
+    (``_LAYOUT``).
     """
 
     # R_WB, the torso's rotation in world (3, 3).
     R_WB: np.ndarray
     # Axle positions in T, rows (left, right) (2, 3) [m].
-    axle: list
+    axle: np.ndarray
     # Their Jacobians in T with respect to the leg joint rates (2, 3, 4).
-    axle_jacobian: list
+    axle_jacobian: np.ndarray
     # Their acceleration biases Jdot qdot_c in T (2, 3) [m/s^2].
-    axle_bias: list
+    axle_bias: np.ndarray
     # The m_b CoM in T (3), its Jacobian (3, 4) and bias (3).
-    m_b_com: list
-    m_b_jacobian: list
-    m_b_bias: list
+    m_b_com: np.ndarray
+    m_b_jacobian: np.ndarray
+    m_b_bias: np.ndarray
     # Gravity generalized forces on the leg joints (4) [N m].
-    gravity: list
+    gravity: np.ndarray
     # The whole robot's CoM in T (3) [m] and its velocity in world (3) [m/s].
-    com: list
-    com_velocity: list
+    com: np.ndarray
+    com_velocity: np.ndarray
     # Each shank's spin rate about its wheel axle in world, (left, right) [rad/s].
-    shank_spin: list
+    shank_spin: np.ndarray
 
 
-def rotation_from_quaternion(w: float, x: float, y: float, z: float) -> np.ndarray:
-    """R for the quaternion (w, x, y, z), normalised first (as Drake does)."""
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w * n, x * n, y * n, z * n
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
+#: Layout of :func:`leg_kinematics_kernel`'s flat output: LegState's fields
+#: in order, (name, offset, shape). Offsets are module constants so that the
+#: compiled kernels can index by them.
+R_WB, AXLE, AXLE_J, AXLE_B, MB_COM, MB_J, MB_B, GRAVITY, COM, COM_V, SPIN, N_OUT = (
+    0, 9, 15, 39, 45, 48, 60, 63, 67, 70, 73, 75)
+_LAYOUT = (("R_WB", R_WB, (3, 3)), ("axle", AXLE, (2, 3)), ("axle_jacobian", AXLE_J, (2, 3, 4)),
+           ("axle_bias", AXLE_B, (2, 3)), ("m_b_com", MB_COM, (3,)),
+           ("m_b_jacobian", MB_J, (3, 4)), ("m_b_bias", MB_B, (3,)), ("gravity", GRAVITY, (4,)),
+           ("com", COM, (3,)), ("com_velocity", COM_V, (3,)), ("shank_spin", SPIN, (2,)))
+#: Layout of the geometry vector: per leg (left at 0, right at _LEG_SIZE) the
+#: zero-pose points in T (hip, knee, axle, thigh CoM, shank CoM: 3 each) and
+#: the masses (thigh, shank, wheel); then the torso's CoM in T and mass, m_b,
+#: the total mass and the gravity vector in world.
+_LEG_SIZE = 18
+_TORSO_COM, _TORSO_MASS, _M_B, _TOTAL_MASS, _G = 36, 39, 40, 41, 42
+_N_GEOMETRY = 45
+
+
+@njit(cache=True)
+def leg_kinematics_kernel(x, rows, geometry, out):
+    """LegState at the plant state ``x`` into ``out`` (layout ``_LAYOUT``).
+
+    rows: the state rows of the base quaternion, of the base's angular
+    velocity, of the leg joint angles (4) and of their rates (4);
+    geometry: the zero-pose geometry (layout above). Compiled (numba).
+    """
+    qb = rows[0]
+    w, qx, qy, qz = x[qb], x[qb + 1], x[qb + 2], x[qb + 3]
+    n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)  # (normalised, as Drake does)
+    w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - w * qz)
+    r02 = 2.0 * (qx * qz + w * qy)
+    r10 = 2.0 * (qx * qy + w * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - w * qx)
+    r20 = 2.0 * (qx * qz - w * qy)
+    r21 = 2.0 * (qy * qz + w * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    out[0], out[1], out[2], out[3], out[4] = r00, r01, r02, r10, r11
+    out[5], out[6], out[7], out[8] = r12, r20, r21, r22
+    vrow = rows[1]
+    wx, wy, wz = x[vrow], x[vrow + 1], x[vrow + 2]
+    vx, vy, vz = x[vrow + 3], x[vrow + 4], x[vrow + 5]
+    gxw, gyw, gzw = geometry[_G], geometry[_G + 1], geometry[_G + 2]
+    # Gravity in T: R^T g.
+    gx = r00 * gxw + r10 * gyw + r20 * gzw
+    gz = r02 * gxw + r12 * gyw + r22 * gzw
+    # The torso's spin about T's y axis in world (for the shank spins).
+    w_y = r01 * wx + r11 * wy + r21 * wz
+    for i in range(AXLE_J, AXLE_J + 24):
+        out[i] = 0.0
+    for i in range(MB_J, MB_J + 12):
+        out[i] = 0.0
+    mt = geometry[_TORSO_MASS]
+    tc = _TORSO_COM
+    # m_b sums (torso, thighs): m p, its Jacobian (accumulated in out), its bias.
+    mb_x, mb_y, mb_z = mt * geometry[tc], mt * geometry[tc + 1], mt * geometry[tc + 2]
+    mbb_x = mbb_z = 0.0
+    # Whole-robot sums relative to T, in T: m p and m pdot (x, z).
+    sum_x, sum_y, sum_z = mb_x, mb_y, mb_z
+    sum_vx = sum_vz = 0.0
+    for side in range(2):
+        g = _LEG_SIZE * side
+        col_h, col_k = 2 * side, 2 * side + 1
+        qh, qk = x[rows[2 + col_h]], x[rows[2 + col_k]]
+        wh, wk = x[rows[6 + col_h]], x[rows[6 + col_k]]
+        ws = wh + wk
+        ch, sh = math.cos(qh), math.sin(qh)
+        cs, ss = math.cos(qh + qk), math.sin(qh + qk)
+        hx, hz = geometry[g], geometry[g + 2]
+        k0x, k0z = geometry[g + 3], geometry[g + 5]
+        # Thigh points: H + R_y(qh) (P0 - H); the knee is one.
+        dx, dz = k0x - hx, k0z - hz
+        kx, kz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
+        dx, dz = geometry[g + 9] - hx, geometry[g + 11] - hz
+        tx, tz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
+        # Shank points: K + R_y(qh + qk) (P0 - K0).
+        dx, dz = geometry[g + 6] - k0x, geometry[g + 8] - k0z
+        ax, az = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
+        dx, dz = geometry[g + 12] - k0x, geometry[g + 14] - k0z
+        sx, sz = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
+        # Velocities in T: y x r = (r_z, 0, -r_x) per joint rate (rows x, y, z).
+        j = AXLE_J + 12 * side
+        out[j + col_h], out[j + 8 + col_h] = az - hz, hx - ax
+        out[j + col_k], out[j + 8 + col_k] = az - kz, kx - ax
+        # Bias (qdd = 0): the centripetal terms of both rotations.
+        wh2, ws2 = wh * wh, ws * ws
+        b = AXLE_B + 3 * side
+        out[b] = -wh2 * (kx - hx) - ws2 * (ax - kx)
+        out[b + 1] = 0.0
+        out[b + 2] = -wh2 * (kz - hz) - ws2 * (az - kz)
+        out[AXLE + 3 * side], out[AXLE + 3 * side + 1], out[AXLE + 3 * side + 2] = (
+            ax, geometry[g + 7], az)
+        # The thigh's CoM in the m_b sums.
+        m = geometry[g + 15]
+        mb_x += m * tx
+        mb_y += m * geometry[g + 10]
+        mb_z += m * tz
+        out[MB_J + col_h] += m * (tz - hz)
+        out[MB_J + 8 + col_h] += m * (hx - tx)
+        mbb_x -= m * wh2 * (tx - hx)
+        mbb_z -= m * wh2 * (tz - hz)
+        # Gravity on the joints: sum over the bodies below each joint of
+        # m g_T . (y x (p - joint point)), y x r = (r_z, 0, -r_x).
+        ms, mw = geometry[g + 16], geometry[g + 17]
+        knee_mx, knee_mz, m_knee = ms * sx + mw * ax, ms * sz + mw * az, ms + mw
+        out[GRAVITY + col_h] = (gx * (m * tz + knee_mz - (m + m_knee) * hz)
+                                - gz * (m * tx + knee_mx - (m + m_knee) * hx))
+        out[GRAVITY + col_k] = gx * (knee_mz - m_knee * kz) - gz * (knee_mx - m_knee * kx)
+        # Whole-robot sums.
+        sum_x += m * tx + knee_mx
+        sum_y += m * geometry[g + 10] + ms * geometry[g + 13] + mw * geometry[g + 7]
+        sum_z += m * tz + knee_mz
+        sum_vx += (m * wh * (tz - hz) + ms * (wh * (sz - hz) + wk * (sz - kz))
+                   + mw * (wh * (az - hz) + wk * (az - kz)))
+        sum_vz -= (m * wh * (tx - hx) + ms * (wh * (sx - hx) + wk * (sx - kx))
+                   + mw * (wh * (ax - hx) + wk * (ax - kx)))
+        out[SPIN + side] = w_y + ws
+    inv = 1.0 / geometry[_M_B]
+    out[MB_COM], out[MB_COM + 1], out[MB_COM + 2] = mb_x * inv, mb_y * inv, mb_z * inv
+    for i in range(MB_J, MB_J + 12):
+        out[i] *= inv
+    out[MB_B], out[MB_B + 1], out[MB_B + 2] = mbb_x * inv, 0.0, mbb_z * inv
+    # Whole-robot CoM velocity in world: v_Bo + w x (R c_T) + R cdot_T.
+    inv = 1.0 / geometry[_TOTAL_MASS]
+    cx, cy, cz = sum_x * inv, sum_y * inv, sum_z * inv
+    ux, uz = sum_vx * inv, sum_vz * inv
+    rx = r00 * cx + r01 * cy + r02 * cz
+    ry = r10 * cx + r11 * cy + r12 * cz
+    rz = r20 * cx + r21 * cy + r22 * cz
+    out[COM], out[COM + 1], out[COM + 2] = cx, cy, cz
+    out[COM_V] = vx + wy * rz - wz * ry + r00 * ux + r02 * uz
+    out[COM_V + 1] = vy + wz * rx - wx * rz + r10 * ux + r12 * uz
+    out[COM_V + 2] = vz + wx * ry - wy * rx + r20 * ux + r22 * uz
 
 
 class LegKinematics:
@@ -157,6 +284,17 @@ class LegKinematics:
         self._m_b = sum(body(n).get_mass(context) for n in M_B_BODIES)
         self._total_mass = plant.CalcTotalMass(context, [instance])
         self._gravity = tuple(float(g) for g in plant.gravity_field().gravity_vector())
+        # The kernel's inputs (see leg_kinematics_kernel): state rows, geometry.
+        self.rows = np.array([self._q_base, self._v_base_row, *self._q_legs, *self._v_legs],
+                             dtype=np.int64)
+        geometry = []
+        for leg in self._legs:
+            geometry += [*leg.hip, *leg.knee, *leg.axle, *leg.thigh_com, *leg.shank_com,
+                         leg.thigh_mass, leg.shank_mass, leg.wheel_mass]
+        geometry += [*self._torso_com, self._torso_mass, self._m_b, self._total_mass,
+                     *self._gravity]
+        self.geometry = np.array(geometry)
+        assert len(self.geometry) == _N_GEOMETRY
         if set(M_B_BODIES) != {BASE_BODY, _LEG_BODIES[0][0], _LEG_BODIES[1][0]}:
             raise ValueError("LegKinematics: m_b must be the torso and the thighs")
         self._check(plant, instance, context)
@@ -218,100 +356,8 @@ class LegKinematics:
 
     def evaluate(self, plant_state) -> LegState:
         """Everything of :class:`LegState` at ``plant_state`` (the plant's
-        positions and velocities). Scalar arithmetic on Python floats: at
-        this size numpy's per-call overhead would dominate."""
-        x = plant_state.tolist() if isinstance(plant_state, np.ndarray) else list(plant_state)
-        qb = self._q_base
-        R = rotation_from_quaternion(x[qb], x[qb + 1], x[qb + 2], x[qb + 3])
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-        vrow = self._v_base_row
-        wx, wy, wz, vx, vy, vz = x[vrow:vrow + 6]
-        gxw, gyw, gzw = self._gravity
-        # Gravity in T: R^T g.
-        gx = r00 * gxw + r10 * gyw + r20 * gzw
-        gz = r02 * gxw + r12 * gyw + r22 * gzw
-        # The torso's spin about T's y axis in world (for the shank spins).
-        w_y = r01 * wx + r11 * wy + r21 * wz
-
-        axle, axle_J, axle_b, gravity, shank_spin = [], [], [], [], []
-        tc, mt = self._torso_com, self._torso_mass
-        # m_b sums (torso, thighs): m p, its Jacobian rows x and z, its bias.
-        mb_x, mb_y, mb_z = mt * tc[0], mt * tc[1], mt * tc[2]
-        mbJx, mbJz = [0.0] * 4, [0.0] * 4
-        mbb_x = mbb_z = 0.0
-        # Whole-robot sums relative to T, in T: m p and m pdot (x, z).
-        sum_x, sum_y, sum_z = mb_x, mb_y, mb_z
-        sum_vx = sum_vz = 0.0
-        for side, leg in enumerate(self._legs):
-            col_h, col_k = 2 * side, 2 * side + 1
-            qh, qk = x[self._q_legs[col_h]], x[self._q_legs[col_k]]
-            wh, wk = x[self._v_legs[col_h]], x[self._v_legs[col_k]]
-            ws = wh + wk
-            ch, sh = math.cos(qh), math.sin(qh)
-            cs, ss = math.cos(qh + qk), math.sin(qh + qk)
-            hx, _, hz = leg.hip
-            k0x, _, k0z = leg.knee
-            # Thigh points: H + R_y(qh) (P0 - H); the knee is one.
-            dx, dz = k0x - hx, k0z - hz
-            kx, kz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
-            dx, dz = leg.thigh_com[0] - hx, leg.thigh_com[2] - hz
-            tx, tz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
-            # Shank points: K + R_y(qh + qk) (P0 - K0).
-            dx, dz = leg.axle[0] - k0x, leg.axle[2] - k0z
-            ax, az = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
-            dx, dz = leg.shank_com[0] - k0x, leg.shank_com[2] - k0z
-            sx, sz = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
-            # Velocities in T: y x r = (r_z, 0, -r_x) per joint rate.
-            Jx, Jz = [0.0] * 4, [0.0] * 4
-            Jx[col_h], Jz[col_h] = az - hz, hx - ax
-            Jx[col_k], Jz[col_k] = az - kz, kx - ax
-            axle_J.append((Jx, [0.0] * 4, Jz))
-            # Bias (qdd = 0): the centripetal terms of both rotations.
-            wh2, ws2 = wh * wh, ws * ws
-            axle_b.append((-wh2 * (kx - hx) - ws2 * (ax - kx), 0.0,
-                           -wh2 * (kz - hz) - ws2 * (az - kz)))
-            axle.append((ax, leg.axle[1], az))
-            # The thigh's CoM in the m_b sums.
-            m = leg.thigh_mass
-            mb_x += m * tx
-            mb_y += m * leg.thigh_com[1]
-            mb_z += m * tz
-            mbJx[col_h] += m * (tz - hz)
-            mbJz[col_h] += m * (hx - tx)
-            mbb_x -= m * wh2 * (tx - hx)
-            mbb_z -= m * wh2 * (tz - hz)
-            # Gravity on the joints: sum over the bodies below each joint of
-            # m g_T . (y x (p - joint point)), y x r = (r_z, 0, -r_x).
-            ms, mw = leg.shank_mass, leg.wheel_mass
-            knee_mx, knee_mz, m_knee = ms * sx + mw * ax, ms * sz + mw * az, ms + mw
-            gravity += [gx * (m * tz + knee_mz - (m + m_knee) * hz)
-                        - gz * (m * tx + knee_mx - (m + m_knee) * hx),
-                        gx * (knee_mz - m_knee * kz) - gz * (knee_mx - m_knee * kx)]
-            # Whole-robot sums.
-            sum_x += m * tx + knee_mx
-            sum_y += m * leg.thigh_com[1] + ms * leg.shank_com[1] + mw * leg.axle[1]
-            sum_z += m * tz + knee_mz
-            sum_vx += (m * wh * (tz - hz) + ms * (wh * (sz - hz) + wk * (sz - kz))
-                       + mw * (wh * (az - hz) + wk * (az - kz)))
-            sum_vz -= (m * wh * (tx - hx) + ms * (wh * (sx - hx) + wk * (sx - kx))
-                       + mw * (wh * (ax - hx) + wk * (ax - kx)))
-            shank_spin.append(w_y + ws)
-        inv = 1.0 / self._m_b
-        m_b_com = [mb_x * inv, mb_y * inv, mb_z * inv]
-        m_b_J = [[j * inv for j in mbJx], [0.0] * 4, [j * inv for j in mbJz]]
-        m_b_b = [mbb_x * inv, 0.0, mbb_z * inv]
-        # Whole-robot CoM velocity in world: v_Bo + w x (R c_T) + R cdot_T.
-        inv = 1.0 / self._total_mass
-        cx, cy, cz = sum_x * inv, sum_y * inv, sum_z * inv
-        ux, uz = sum_vx * inv, sum_vz * inv
-        rx = r00 * cx + r01 * cy + r02 * cz
-        ry = r10 * cx + r11 * cy + r12 * cz
-        rz = r20 * cx + r21 * cy + r22 * cz
-        com_velocity = [
-            vx + wy * rz - wz * ry + r00 * ux + r02 * uz,
-            vy + wz * rx - wx * rz + r10 * ux + r12 * uz,
-            vz + wx * ry - wy * rx + r20 * ux + r22 * uz,
-        ]
-        return LegState(R_WB=R, axle=axle, axle_jacobian=axle_J, axle_bias=axle_b,
-                        m_b_com=m_b_com, m_b_jacobian=m_b_J, m_b_bias=m_b_b, gravity=gravity,
-                        com=[cx, cy, cz], com_velocity=com_velocity, shank_spin=shank_spin)
+        positions and velocities), from the compiled kernel."""
+        out = np.empty(N_OUT)
+        leg_kinematics_kernel(np.asarray(plant_state, dtype=float), self.rows, self.geometry, out)
+        return LegState(**{name: out[start:start + math.prod(shape)].reshape(shape)
+                           for name, start, shape in _LAYOUT})

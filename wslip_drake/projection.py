@@ -27,13 +27,24 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 from wslip_drake.config_loader import bounded
-from wslip_drake.leg_kinematics import LegKinematics
+from wslip_drake.leg_kinematics import (
+    AXLE,
+    AXLE_J,
+    COM,
+    COM_V,
+    MB_COM,
+    MB_J,
+    N_OUT,
+    LegKinematics,
+    leg_kinematics_kernel,
+)
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -85,22 +96,127 @@ assert [(s.start, s.stop) for s in _SLICES.values()] == [
     (0, 8), (8, 12), (12, 18), (18, 20), (20, 22), (22, 23), (23, 25), (25, 27)]
 
 
+@njit(cache=True)
 def _height(segments, x: float) -> float:
-    """station.terrain_height on the profile's ``terrain_segments``."""
-    for x0, x1, z0, z1 in segments:
+    """station.terrain_height on the profile's ``terrain_segments`` (n, 4)."""
+    for i in range(segments.shape[0]):
+        x0, x1, z0, z1 = segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3]
         if x < x1:
             if x1 == x0:
                 return z0
             return z0 + (z1 - z0) * (max(x, x0) - x0) / (x1 - x0)
-    return segments[-1][3]
+    return segments[segments.shape[0] - 1, 3]
 
 
+@njit(cache=True)
 def _slope(segments, x: float) -> float:
-    """station.terrain_slope on the profile's ``terrain_segments``."""
-    for x0, x1, z0, z1 in segments:
+    """station.terrain_slope on the profile's ``terrain_segments`` (n, 4)."""
+    for i in range(segments.shape[0]):
+        x0, x1, z0, z1 = segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3]
         if x < x1:
             return (z1 - z0) / (x1 - x0)
     return 0.0
+
+
+@njit(cache=True)
+def _world_point(legs, p, J, x, rows):
+    """A point of the legs (at legs[p:p+3] in T, its Jacobian at legs[J:J+12])
+    in world: position, velocity, and its velocity relative to T (x, z)."""
+    q0, q1, q2, q3 = x[rows[2]], x[rows[3]], x[rows[4]], x[rows[5]]
+    qb, vb = rows[0], rows[1]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = legs[0:9]
+    wx, wy, wz, vx, vy, vz = x[vb:vb + 6]
+    ux = legs[J] * q0 + legs[J + 1] * q1 + legs[J + 2] * q2 + legs[J + 3] * q3
+    uy = legs[J + 4] * q0 + legs[J + 5] * q1 + legs[J + 6] * q2 + legs[J + 7] * q3
+    uz = legs[J + 8] * q0 + legs[J + 9] * q1 + legs[J + 10] * q2 + legs[J + 11] * q3
+    rx = r00 * legs[p] + r01 * legs[p + 1] + r02 * legs[p + 2]
+    ry = r10 * legs[p] + r11 * legs[p + 1] + r12 * legs[p + 2]
+    rz = r20 * legs[p] + r21 * legs[p + 1] + r22 * legs[p + 2]
+    return (x[qb + 4] + rx, x[qb + 5] + ry, x[qb + 6] + rz,
+            vx + wy * rz - wz * ry + r00 * ux + r01 * uy + r02 * uz,
+            vy + wz * rx - wx * rz + r10 * ux + r11 * uy + r12 * uz,
+            vz + wx * ry - wy * rx + r20 * ux + r21 * uy + r22 * uz, ux, uz)
+
+
+@njit(cache=True)
+def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, out):
+    """All outputs (layout ``_SLICES``) at the plant state ``x``; the module
+    doc's formulas. ``legs``: scratch for the leg kinematics (N_OUT); rows:
+    the state rows of the base pose and velocity, of the leg joint rates (4)
+    and of the wheel joint rates (2); hips: the hip points' (x, z) in T,
+    left then right; segments: the terrain profile (n, 4), or none (flat).
+
+    The closed-form leg kinematics give the points in the torso frame T and
+    their rates relative to T (J qdot_c); a point at p_T moving with u_T
+    relative to T is at p_WB + r in world, r = R p_T, and moves with
+    v_WB + w x r + R u_T. Compiled (numba).
+    """
+    leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
+    r00, r10, r20 = legs[0], legs[3], legs[6]
+    qb, vb = rows[0], rows[1]
+    wx, wy, wz = x[vb], x[vb + 1], x[vb + 2]
+    plx, ply, plz, vlx, vly, vlz, ulx, ulz = _world_point(legs, AXLE, AXLE_J, x, rows)
+    prx, pry, prz, vrx, vry, vrz, urx, urz = _world_point(legs, AXLE + 3, AXLE_J + 12, x, rows)
+    pCx, pCy, pCz, vCx, vCy, vCz, _, _ = _world_point(legs, MB_COM, MB_J, x, rows)
+    # Heading frame H from the torso's yaw.
+    psi = math.atan2(r10, r00)
+    # d/dt R = [w]x R, its (0, 0) and (1, 0) entries.
+    rdot00 = -wz * r10 + wy * r20
+    rdot10 = wz * r00 - wx * r20
+    psidot = (r00 * rdot10 - r10 * rdot00) / (r00 ** 2 + r10 ** 2)
+    c, s = math.cos(psi), math.sin(psi)
+    # Wheel point (the wheel frames' origins) and the m_b CoM.
+    pWx, pWy, pWz = 0.5 * plx + 0.5 * prx, 0.5 * ply + 0.5 * pry, 0.5 * plz + 0.5 * prz
+    vWx, vWy, vWz = 0.5 * vlx + 0.5 * vrx, 0.5 * vly + 0.5 * vry, 0.5 * vlz + 0.5 * vrz
+    if segments.shape[0] == 0:
+        height_l, height_r = plz, prz
+        ground_z = ground_slope = 0.0
+    else:
+        height_l, height_r = plz - _height(segments, plx), prz - _height(segments, prx)
+        ground_z, ground_slope = _height(segments, pWx), _slope(segments, pWx)
+    # Yaw rate of the axle line (left axle minus right axle, on the ground
+    # plane): the T-WIP's psidot. The torso's own yaw rate differs from it
+    # transiently when a differential wheel torque scissors the legs, and
+    # feeding that back destabilises the yaw loop.
+    ax, ay = plx - prx, ply - pry
+    axle_yaw_rate = (ax * (vly - vry) - ay * (vlx - vrx)) / (ax ** 2 + ay ** 2)
+    # Leg vector in H (R_WH^T (p_C - p_W)) and its rate relative to H,
+    # R_WH^T (v_C - v_W) - psidot z x leg, with z x (a, b, c) = (-b, a, 0).
+    dx, dy, lz = pCx - pWx, pCy - pWy, pCz - pWz
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    ex, ey, ldz = vCx - vWx, vCy - vWy, vCz - vWz
+    ldx = c * ex + s * ey + psidot * ly
+    ldy = -s * ex + c * ey - psidot * lx
+    L = math.sqrt(lx * lx + ly * ly + lz * lz)
+    rho2 = lx ** 2 + lz ** 2
+    theta = math.atan2(lx, lz)
+    thetadot = (lz * ldx - lx * ldz) / rho2
+    xdot = vWx * c + vWy * s
+    out[0], out[1], out[2], out[3] = pWx * c + pWy * s, pWz - ground_z, L, theta
+    out[4], out[5] = xdot, vWz - ground_slope * vWx
+    out[6], out[7] = (lx * ldx + ly * ldy + lz * ldz) / L, thetadot
+    out[8], out[9], out[10], out[11] = theta, thetadot, xdot, axle_yaw_rate
+    # The whole robot's CoM in world.
+    cx, cy, cz = legs[COM], legs[COM + 1], legs[COM + 2]
+    out[12] = x[qb + 4] + legs[0] * cx + legs[1] * cy + legs[2] * cz
+    out[13] = x[qb + 5] + legs[3] * cx + legs[4] * cy + legs[5] * cz
+    out[14] = x[qb + 6] + legs[6] * cx + legs[7] * cy + legs[8] * cz
+    out[15], out[16], out[17] = legs[COM_V], legs[COM_V + 1], legs[COM_V + 2]
+    # Hip axis (T's y axis through the hip joint) to wheel axle in T's x-z
+    # plane (the thigh's: it turns about y), and its rate (the axle's
+    # velocity relative to T, x and z).
+    for i in range(2):
+        p0 = legs[AXLE + 3 * i] - hips[2 * i]
+        p2 = legs[AXLE + 3 * i + 2] - hips[2 * i + 1]
+        d = math.hypot(p0, p2)
+        out[18 + i] = d
+        if i == 0:
+            out[20] = (p0 * ulx + p2 * ulz) / d
+        else:
+            out[21] = (p0 * urx + p2 * urz) / d
+    out[22] = psi
+    out[23], out[24] = height_l, height_r
+    out[25], out[26] = x[rows[6]], x[rows[7]]
 
 
 class StateProjection(LeafSystem):
@@ -156,14 +272,21 @@ class StateProjection(LeafSystem):
                            nq + self._base.floating_velocities_start_in_v())
         self._leg_rate_rows = [nq + plant.GetJointByName(n, self._instance).velocity_start()
                                for n in LEG_JOINT_NAMES]
-        # The ground profile (a function of the terrain config alone).
-        self._segments = None if terrain is None else terrain_segments(terrain)
+        # The ground profile (a function of the terrain config alone): (n, 4)
+        # rows (x0, x1, z0, z1), none for the flat ground.
+        self._segments = (np.zeros((0, 4)) if terrain is None
+                          else np.array(terrain_segments(terrain), dtype=float).reshape(-1, 4))
         # Rows of the wheel joint rates in plant_state (q, v of the instance).
         v_index = plant.GetVelocitiesFromArray(
             self._instance, np.arange(plant.num_velocities(), dtype=float))
         self._wheel_rate_rows = [
             plant.num_positions(self._instance)
             + int(np.flatnonzero(v_index == j.velocity_start())[0]) for j in self._wheel_joints]
+        # The kernel's rows (base pose, base velocity, leg rates, wheel rates)
+        # and the hip points' (x, z) in T (left, right).
+        self._rows = np.array([*self._base_rows, *self._leg_rate_rows, *self._wheel_rate_rows],
+                              dtype=np.int64)
+        self._hips = np.array([c for hx, _, hz in self._legs.hips for c in (hx, hz)])
 
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
@@ -219,91 +342,9 @@ class StateProjection(LeafSystem):
         return terrain_height(self._terrain, x), terrain_slope(self._terrain, x)
 
     def _calc_all(self, context, value) -> None:
-        # Scalar arithmetic on Python floats (3-vectors: numpy's per-call
-        # overhead dominates); the same formulas as the module doc. The
-        # closed-form leg kinematics give the points in the torso frame T and
-        # their rates relative to T (J qdot_c); a point at p_T moving with u_T
-        # relative to T is at p_WB + r in world, r = R p_T, and moves with
-        # v_WB + w x r + R u_T. No plant calls.
-        x = self._plant_state.Eval(context).tolist()
-        legs = self._legs.evaluate(x)
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = legs.R_WB.tolist()
-        qb, vb = self._base_rows
-        px, py, pz = x[qb + 4:qb + 7]
-        wx, wy, wz, vx, vy, vz = x[vb:vb + 6]
-        q0, q1, q2, q3 = (x[i] for i in self._leg_rate_rows)
-        points = []  # (position, velocity) in world: left axle, right axle, m_b CoM
-        for p, J in ((legs.axle[0], legs.axle_jacobian[0]), (legs.axle[1], legs.axle_jacobian[1]),
-                     (legs.m_b_com, legs.m_b_jacobian)):
-            ux, uy, uz = (r[0] * q0 + r[1] * q1 + r[2] * q2 + r[3] * q3 for r in J)
-            rx = r00 * p[0] + r01 * p[1] + r02 * p[2]
-            ry = r10 * p[0] + r11 * p[1] + r12 * p[2]
-            rz = r20 * p[0] + r21 * p[1] + r22 * p[2]
-            points.append((px + rx, py + ry, pz + rz,
-                           vx + wy * rz - wz * ry + r00 * ux + r01 * uy + r02 * uz,
-                           vy + wz * rx - wx * rz + r10 * ux + r11 * uy + r12 * uz,
-                           vz + wx * ry - wy * rx + r20 * ux + r21 * uy + r22 * uz, ux, uz))
         out = np.empty(_N_ALL)
-        # Heading frame H from the torso's yaw.
-        psi = math.atan2(r10, r00)
-        # d/dt R = [w]x R, its (0, 0) and (1, 0) entries.
-        rdot00 = -wz * r10 + wy * r20
-        rdot10 = wz * r00 - wx * r20
-        psidot = (r00 * rdot10 - r10 * rdot00) / (r00 ** 2 + r10 ** 2)
-        c, s = math.cos(psi), math.sin(psi)
-
-        # Wheel point (the wheel frames' origins) and the m_b CoM.
-        (plx, ply, plz, vlx, vly, vlz, *_), (prx, pry, prz, vrx, vry, vrz, *_) = points[:2]
-        pWx, pWy, pWz = 0.5 * plx + 0.5 * prx, 0.5 * ply + 0.5 * pry, 0.5 * plz + 0.5 * prz
-        vWx, vWy, vWz = 0.5 * vlx + 0.5 * vrx, 0.5 * vly + 0.5 * vry, 0.5 * vlz + 0.5 * vrz
-        segments = self._segments
-        if segments is None:
-            wheel_heights = (plz, prz)
-            ground_z = ground_slope = 0.0
-        else:
-            wheel_heights = (plz - _height(segments, plx), prz - _height(segments, prx))
-            ground_z, ground_slope = _height(segments, pWx), _slope(segments, pWx)
-        # Yaw rate of the axle line (left axle minus right axle, on the ground
-        # plane): the T-WIP's psidot. The torso's own yaw rate differs from it
-        # transiently when a differential wheel torque scissors the legs, and
-        # feeding that back destabilises the yaw loop.
-        ax, ay = plx - prx, ply - pry
-        axle_yaw_rate = (ax * (vly - vry) - ay * (vlx - vrx)) / (ax ** 2 + ay ** 2)
-        pCx, pCy, pCz, vCx, vCy, vCz, *_ = points[2]
-
-        # Leg vector in H (R_WH^T (p_C - p_W)) and its rate relative to H,
-        # R_WH^T (v_C - v_W) - psidot z x leg, with z x (a, b, c) = (-b, a, 0).
-        dx, dy, lz = pCx - pWx, pCy - pWy, pCz - pWz
-        lx, ly = c * dx + s * dy, -s * dx + c * dy
-        ex, ey, ldz = vCx - vWx, vCy - vWy, vCz - vWz
-        ldx = c * ex + s * ey + psidot * ly
-        ldy = -s * ex + c * ey - psidot * lx
-        L = math.sqrt(lx * lx + ly * ly + lz * lz)
-        rho2 = lx ** 2 + lz ** 2
-        theta = math.atan2(lx, lz)
-        thetadot = (lz * ldx - lx * ldz) / rho2
-        xdot = vWx * c + vWy * s
-        out[0:8] = (pWx * c + pWy * s, pWz - ground_z, L, theta, xdot,
-                    vWz - ground_slope * vWx, (lx * ldx + ly * ldy + lz * ldz) / L, thetadot)
-        out[8:12] = (theta, thetadot, xdot, axle_yaw_rate)
-        # The whole robot's CoM in world.
-        cx, cy, cz = legs.com
-        out[12:15] = (px + r00 * cx + r01 * cy + r02 * cz, py + r10 * cx + r11 * cy + r12 * cz,
-                      pz + r20 * cx + r21 * cy + r22 * cz)
-        out[15:18] = legs.com_velocity
-        # Hip axis (T's y axis through the hip joint) to wheel axle in T's x-z
-        # plane (the thigh's: it turns about y), and its rate (the axle's
-        # velocity relative to T, x and z).
-        for i, ((hx, _, hz), (ax_, _, az_), point) in enumerate(
-                zip(self._legs.hips, legs.axle, points, strict=False)):
-            p0, p2 = ax_ - hx, az_ - hz
-            d = math.hypot(p0, p2)
-            out[18 + i] = d
-            out[20 + i] = (p0 * point[6] + p2 * point[7]) / d
-        out[22] = psi
-        out[23:25] = wheel_heights
-        out[25] = x[self._wheel_rate_rows[0]]
-        out[26] = x[self._wheel_rate_rows[1]]
+        _projection_kernel(self._plant_state.Eval(context), self._legs.rows, self._legs.geometry,
+                           self._rows, self._hips, self._segments, np.empty(N_OUT), out)
         value.set_value(out)
 
 

@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from wslip_drake.config_loader import bounded
@@ -57,18 +58,26 @@ def _finite(v) -> bool:
 
 
 def super_twisting_step(xi, z, y, f, k1, k2, h):
-    """One discrete step of eq. (dob), per entry of the sequences xi, z, y, f;
-    returns (xi+, z+, D) as lists. (Scalar arithmetic: these are 2- and
-    4-vectors, where numpy's per-call overhead would dominate.)"""
-    xi_next, z_next, D = [], [], []
-    for xi_i, z_i, y_i, f_i in zip(xi, z, y, f, strict=True):
-        s = xi_i - y_i
+    """One discrete step of eq. (dob) per entry of the n-vectors xi, z, y, f;
+    returns (xi+, z+, D)."""
+    xi = np.asarray(xi, dtype=float)
+    out = np.empty(3 * len(xi))
+    _super_twisting_into(xi, np.asarray(z, dtype=float), np.asarray(y, dtype=float),
+                         np.asarray(f, dtype=float), k1, k2, h, out)
+    return np.split(out, 3)
+
+
+@njit(cache=True)
+def _super_twisting_into(xi, z, y, f, k1, k2, h, out):
+    """super_twisting_step into out[:3 n] = (xi+, z+, D). Compiled (numba)."""
+    n = xi.shape[0]
+    for i in range(n):
+        s = xi[i] - y[i]
         sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-        D_i = -k1 * math.sqrt(abs(s)) * sgn - k2 * z_i
-        xi_next.append(xi_i + h * (f_i + D_i))
-        z_next.append(z_i + h * sgn)
-        D.append(D_i)
-    return xi_next, z_next, D
+        D_i = -k1 * math.sqrt(abs(s)) * sgn - k2 * z[i]
+        out[i] = xi[i] + h * (f[i] + D_i)
+        out[n + i] = z[i] + h * sgn
+        out[2 * n + i] = D_i
 
 
 class SuperTwistingObserver(LeafSystem):
@@ -154,10 +163,7 @@ class SuperTwistingObserver(LeafSystem):
             if not _finite(f):
                 return EventStatus.DidNothing()
             g = self._gains
-            xl = x.tolist()
-            xi_next, z_next, D_now = super_twisting_step(
-                xl[:n], xl[n:2 * n], y.tolist(), f.tolist(), g.k1, g.k2, g.period)
-            new[:3 * n] = xi_next + z_next + D_now
+            _super_twisting_into(x[:n], x[n:2 * n], y, f, g.k1, g.k2, g.period, new)
         discrete_state.get_mutable_vector(self._state).SetFromVector(new)
         return EventStatus.Succeeded()
 

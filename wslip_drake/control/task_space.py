@@ -144,16 +144,28 @@ from dataclasses import dataclass, field
 
 import daqp
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
-from scipy.linalg.lapack import dgesv as _dgesv
-from scipy.linalg.lapack import dposv as _dposv
 
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
 from wslip_drake.control.twip import leg_joint_angles
-from wslip_drake.leg_kinematics import LegKinematics, LegState
+from wslip_drake.leg_kinematics import (
+    AXLE,
+    AXLE_B,
+    AXLE_J,
+    COM_V,
+    GRAVITY,
+    MB_B,
+    MB_COM,
+    MB_J,
+    N_OUT,
+    SPIN,
+    LegKinematics,
+    leg_kinematics_kernel,
+)
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -178,11 +190,274 @@ _MODES = np.array([
 ]).T / math.sqrt(2.0)
 
 
-def _mirror_matrix(hip_common, knee_common, hip_opposed, knee_opposed) -> np.ndarray:
-    """sum_k v_k v_k^T w_k over the mirror modes (_MODES) with weights w_k."""
+# ----------------------------------------------------------------------
+# The compiled (numba) per-tick arithmetic: the task kinematics, the joint
+# model and the QP's data in one flat vector (layout below), by the module
+# doc's formulas. TaskSpaceController's Calc* methods read it.
+
+#: TaskKinematics: value (4), rate (4), jacobian (4 x 4), bias (4).
+_K_VALUE, _K_RATE, _K_JAC, _K_BIAS = 0, 4, 8, 24
+#: JointModel: inertia (4 x 4), its inverse, the mode inertias (4), gravity (4).
+_M_H, _M_HINV, _M_MODE, _M_G = 28, 44, 60, 64
+#: The QP: A (4 x 4), c (4), rdd (4), and its cost H = A^T Q A + eps I (4 x 4)
+#: and f = -(Q A)^T c (4). Then the flight wheel joint-rate command (2).
+_Q_A, _Q_C, _Q_RDD, _Q_H, _Q_F, _W_COMMAND, _N_KERNEL = 68, 84, 88, 92, 108, 112, 114
+#: The kernel's integer parameters: the mirror-mode inertia model flag,
+#: num_positions, the first columns of w_WB and of v_WBo in v, the leg
+#: joints' velocity indices (4) and the hips' rows among them (2).
+_I_MIRROR, _I_NQ, _I_W_COL, _I_VB_COL, _I_V_IDX, _I_HIPS, _N_INTS = 0, 1, 2, 3, 4, 8, 10
+#: Its float parameters: K_P (4), K_D (4), diag(Q) (4), eps, the torso's CoM
+#: in T (3) and mass, |g|, m g / 2 (each wheel's load in the statics) and
+#: the wheel radius.
+(_P_KP, _P_KD, _P_W, _P_EPS, _P_TORSO_COM, _P_TORSO_MASS, _P_G, _P_HALF_WEIGHT, _P_RADIUS,
+ _N_PARAMS) = (0, 4, 8, 12, 13, 16, 17, 18, 19, 20)
+
+
+@njit(cache=True)
+def _task_kinematics_kernel(x, legs, ints, out):
+    """TaskKinematics (out[_K_VALUE:_K_BIAS + 4]) at the plant state x, from
+    the leg kinematics ``legs`` there (points in T: base motion drops out)."""
+    nq = ints[_I_NQ]
+    v = np.empty(4)
+    for j in range(4):
+        v[j] = x[nq + ints[_I_V_IDX + j]]
+    # Leg vector l in T (the m_b CoM C minus the axle midpoint), its Jacobian
+    # rows Jl (3 x 4), rate and acceleration bias.
+    Jl = np.empty((3, 4))
+    l_, ld, al = np.empty(3), np.empty(3), np.empty(3)
+    for i in range(3):
+        l_[i] = legs[MB_COM + i] - 0.5 * (legs[AXLE + i] + legs[AXLE + 3 + i])
+        al[i] = legs[MB_B + i] - 0.5 * (legs[AXLE_B + i] + legs[AXLE_B + 3 + i])
+        s = 0.0
+        for j in range(4):
+            Jl[i, j] = legs[MB_J + 4 * i + j] - 0.5 * (
+                legs[AXLE_J + 4 * i + j] + legs[AXLE_J + 12 + 4 * i + j])
+            s += Jl[i, j] * v[j]
+        ld[i] = s
+    lx, ly, lz = l_[0], l_[1], l_[2]
+    ldx, ldy, ldz = ld[0], ld[1], ld[2]
+    L = math.sqrt(lx * lx + ly * ly + lz * lz)
+    ux, uy, uz = lx / L, ly / L, lz / L
+    Ldot = ux * ldx + uy * ldy + uz * ldz
+    # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
+    rho2 = lx * lx + lz * lz
+    gdot = (lz * ldx - lx * ldz) / rho2
+    rate_L = rate_dx = rate_dz = 0.0
+    for j in range(4):
+        row_L = ux * Jl[0, j] + uy * Jl[1, j] + uz * Jl[2, j]
+        row_dx = legs[AXLE_J + j] - legs[AXLE_J + 12 + j]  # left minus right axle, x
+        row_dz = legs[AXLE_J + 8 + j] - legs[AXLE_J + 20 + j]  # and z, in T
+        out[_K_JAC + j] = row_L
+        out[_K_JAC + 4 + j] = (lx * Jl[2, j] - lz * Jl[0, j]) / rho2
+        out[_K_JAC + 8 + j] = row_dx
+        out[_K_JAC + 12 + j] = row_dz
+        rate_L += row_L * v[j]
+        rate_dx += row_dx * v[j]
+        rate_dz += row_dz * v[j]
+    # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
+    b_L = (ux * al[0] + uy * al[1] + uz * al[2]
+           + (ldx * ldx + ldy * ldy + ldz * ldz - Ldot * Ldot) / L)
+    b_g = (lz * al[0] - lx * al[2]) / rho2 - 2.0 * gdot * (lx * ldx + lz * ldz) / rho2
+    # Torso pitch phi about the heading frame's y axis, and its rate: with
+    # R_HW = [[c, s, 0], [-s, c, 0], [0, 0, 1]], R_HB = R_HW R_WB's (0, 2)
+    # and (2, 2) entries, and the y row of R_HW w_WB.
+    r00, r02, r10, r12, r22 = legs[0], legs[2], legs[3], legs[5], legs[8]
+    psi = math.atan2(r10, r00)
+    c, s = math.cos(psi), math.sin(psi)
+    phi = math.atan2(c * r02 + s * r12, r22)
+    w_row = nq + ints[_I_W_COL]
+    phidot = -s * x[w_row] + c * x[w_row + 1]
+    out[_K_VALUE], out[_K_VALUE + 1] = L, phi
+    out[_K_VALUE + 2] = legs[AXLE] - legs[AXLE + 3]
+    out[_K_VALUE + 3] = legs[AXLE + 2] - legs[AXLE + 5]
+    out[_K_RATE], out[_K_RATE + 1], out[_K_RATE + 2], out[_K_RATE + 3] = (
+        rate_L, phidot, rate_dx, rate_dz)
+    out[_K_BIAS], out[_K_BIAS + 1] = b_L, -b_g
+    out[_K_BIAS + 2] = legs[AXLE_B] - legs[AXLE_B + 3]
+    out[_K_BIAS + 3] = legs[AXLE_B + 2] - legs[AXLE_B + 5]
+
+
+@njit(cache=True)
+def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
+    """out[at:at + 16] = sum_k v_k v_k^T w_k over the mirror modes (_MODES)
+    with weights w_k (row-major 4 x 4)."""
     h, h_ = 0.5 * (hip_common + hip_opposed), 0.5 * (hip_common - hip_opposed)
     k, k_ = 0.5 * (knee_common + knee_opposed), 0.5 * (knee_common - knee_opposed)
-    return np.array([[h, 0.0, h_, 0.0], [0.0, k, 0.0, k_], [h_, 0.0, h, 0.0], [0.0, k_, 0.0, k]])
+    for i in range(16):
+        out[at + i] = 0.0
+    out[at], out[at + 2], out[at + 8], out[at + 10] = h, h_, h_, h
+    out[at + 5], out[at + 7], out[at + 13], out[at + 15] = k, k_, k_, k
+
+
+@njit(cache=True)
+def _joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out):
+    """JointModel (out[_M_H:_M_G + 4]) from the mass matrix M and the leg
+    kinematics ``legs`` at the same state; Tb, J, kkt: scratch (J with its
+    constant entries, see TaskSpaceController.__init__)."""
+    n = M.shape[0]
+    v_idx = ints[_I_V_IDX:_I_V_IDX + 4]
+    if stance:
+        # The joint block A of P = M^-1 - M^-1 J^T (J M^-1 J^T)^-1 J M^-1,
+        # J the axle velocities in the torso frame T less the right axle's
+        # y_T row (the legs move in T's x-z plane, so at symmetric poses both
+        # axles' y_T rates are equal and that row is redundant). With the base
+        # velocities expressed in T (v = Tb v', Tb = blockdiag(R_WB, R_WB, I):
+        # M' = Tb^T M Tb, J' = J Tb) an axle at p moves with v_T + w_T x p +
+        # J_p qdot_c, so J' = (-[p]x, I, J_p); A is the same (Tb leaves the
+        # joints alone). A = the joint rows of X in
+        # [[M', J'^T], [J', 0]] [X; .] = [S^T; 0].
+        w, b = ints[_I_W_COL], ints[_I_VB_COL]
+        for i in range(3):
+            for j in range(3):
+                Tb[w + i, w + j] = legs[3 * i + j]
+                Tb[b + i, b + j] = legs[3 * i + j]
+        lx, ly, lz = legs[AXLE], legs[AXLE + 1], legs[AXLE + 2]
+        rx, ry, rz = legs[AXLE + 3], legs[AXLE + 4], legs[AXLE + 5]
+        # -[p]x rows: (0, z, -y), (-z, 0, x), (y, -x, 0); the right axle's x, z.
+        J[0, w + 1], J[0, w + 2] = lz, -ly
+        J[1, w], J[1, w + 2] = -lz, lx
+        J[2, w], J[2, w + 1] = ly, -lx
+        J[3, w + 1], J[3, w + 2] = rz, -ry
+        J[4, w], J[4, w + 1] = ry, -rx
+        c0, c1, c2, c3 = v_idx[0], v_idx[1], v_idx[2], v_idx[3]
+        J[0, c0], J[0, c1] = legs[AXLE_J], legs[AXLE_J + 1]  # left axle, x row
+        J[2, c0], J[2, c1] = legs[AXLE_J + 8], legs[AXLE_J + 9]  # z row
+        J[3, c2], J[3, c3] = legs[AXLE_J + 14], legs[AXLE_J + 15]  # right axle, x
+        J[4, c2], J[4, c3] = legs[AXLE_J + 22], legs[AXLE_J + 23]  # z
+        kkt[:n, :n] = np.dot(np.dot(Tb.T, M), Tb)
+        kkt[n:, :n] = J
+        kkt[:n, n:] = J.T
+        X = np.linalg.solve(kkt, kkt_rhs)  # (LAPACK's LU solve)
+    else:
+        X = np.linalg.solve(M, rhs_flight)
+    # Mobility (inverse inertia) of each mirror mode (_MODES: the pairs
+    # (left, right) = joints (0, 2) and (1, 3), together or opposed),
+    # v_k^T A v_k = (A_ii + A_jj +- (A_ij + A_ji)) / 2.
+    A = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            A[i, j] = X[v_idx[i], j]
+    m_hc = max(0.5 * (A[0, 0] + A[2, 2] + A[0, 2] + A[2, 0]), 1e-9)
+    m_kc = max(0.5 * (A[1, 1] + A[3, 3] + A[1, 3] + A[3, 1]), 1e-9)
+    m_hd = max(0.5 * (A[0, 0] + A[2, 2] - A[0, 2] - A[2, 0]), 1e-9)
+    m_kd = max(0.5 * (A[1, 1] + A[3, 3] - A[1, 3] - A[3, 1]), 1e-9)
+    if ints[_I_MIRROR]:
+        # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T, which
+        # couples each joint with its mirror only.
+        _mirror_into(out, _M_H, 1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hd, 1.0 / m_kd)
+        _mirror_into(out, _M_HINV, m_hc, m_kc, m_hd, m_kd)
+    else:
+        # Diagonal in the joints, each joint at its common-mode inertia.
+        for i in range(16):
+            out[_M_H + i] = out[_M_HINV + i] = 0.0
+        out[_M_H], out[_M_H + 5], out[_M_H + 10], out[_M_H + 15] = (
+            1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hc, 1.0 / m_kc)
+        out[_M_HINV], out[_M_HINV + 5], out[_M_HINV + 10], out[_M_HINV + 15] = (
+            m_hc, m_kc, m_hc, m_kc)
+    out[_M_MODE], out[_M_MODE + 1] = 1.0 / m_hc, 1.0 / m_kc
+    out[_M_MODE + 2], out[_M_MODE + 3] = 1.0 / m_hd, 1.0 / m_kd
+    g = _M_G
+    if stance:
+        # The statics of each leg below its joints, loaded by the ground
+        # (F = (0, 0, m g / 2) at each axle: J_a^T F, with the axles' world
+        # z rows R_WB[2] J_p).
+        r20, r22 = legs[6], legs[8]
+        f = params[_P_HALF_WEIGHT]
+        for j in range(4):
+            a = AXLE_J + (0 if j < 2 else 12) + j  # the axle's x-row entry
+            out[g + j] = -(legs[GRAVITY + j] + f * (r20 * legs[a] + r22 * legs[a + 8]))
+        # The hips' common part from the statics of the torso above them:
+        # both hips share its gravity moment about their common axis. (The
+        # leg-side value differs from it by the whole robot's moment
+        # imbalance while the wheels balance it dynamically.)
+        tc = _P_TORSO_COM
+        r_x = legs[0] * params[tc] + legs[1] * params[tc + 1] + legs[2] * params[tc + 2]
+        common = 0.5 * params[_P_TORSO_MASS] * params[_P_G] * r_x
+        hl, hr = g + ints[_I_HIPS], g + ints[_I_HIPS + 1]
+        half_difference = 0.5 * (out[hl] - out[hr])
+        out[hl], out[hr] = common + half_difference, common - half_difference
+    else:
+        for j in range(4):
+            out[g + j] = 0.0
+
+
+@njit(cache=True)
+def _qp_cost_kernel(A, c, weights, regularization, H, f):
+    """H = A^T Q A + eps I and f = -(Q A)^T c (Q = diag(weights)); returns
+    whether every entry is finite."""
+    finite = True
+    for i in range(4):
+        s = 0.0
+        for k in range(4):
+            s -= weights[k] * A[k, i] * c[k]
+        f[i] = s
+        finite = finite and math.isfinite(s)
+        for j in range(4):
+            s = 0.0
+            for k in range(4):
+                s += A[k, i] * weights[k] * A[k, j]
+            H[i, j] = s + (regularization if i == j else 0.0)
+            finite = finite and math.isfinite(H[i, j])
+    return finite
+
+
+@njit(cache=True)
+def _task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, leg_geometry,
+                       ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, legs, out):
+    """One tick's task kinematics, joint model and QP into ``out`` (layout
+    above); returns whether the QP's cost is finite. x: plant state; wslip:
+    the W-SLIP state (its L, theta and rates replace the kinematic ones);
+    M: the mass matrix at x; reference: (L*, L*', L*'', theta*, theta*')
+    (the tilt only with ``tilt_task``); D: the compensated D_c; legs:
+    scratch for the leg kinematics."""
+    leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
+    _task_kinematics_kernel(x, legs, ints, out)
+    # The flight wheel joint-rate command: a wheel meets the ground at its
+    # speed when its spin about its axle in world is omega* = c_xdot / r; the
+    # joint rate is that minus the shank's spin about the same axis.
+    psi = math.atan2(legs[3], legs[0])
+    omega = (legs[COM_V] * math.cos(psi) + legs[COM_V + 1] * math.sin(psi)) / params[_P_RADIUS]
+    out[_W_COMMAND], out[_W_COMMAND + 1] = omega - legs[SPIN], omega - legs[SPIN + 1]
+    _joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out)
+    p, pdot = np.empty(4), np.empty(4)
+    p_ref, pdot_ref, pdd_ref = np.zeros(4), np.zeros(4), np.zeros(4)
+    for i in range(4):
+        p[i], pdot[i] = out[_K_VALUE + i], out[_K_RATE + i]
+    p[0], pdot[0] = wslip[2], wslip[6]  # measured L, Ldot (W-SLIP state)
+    p_ref[0], pdot_ref[0], pdd_ref[0] = reference[0], reference[1], reference[2]
+    if tilt_task:
+        # In flight no wheel torque can tilt the robot: the hips swing the
+        # legs instead. The second task becomes the leg tilt theta = phi +
+        # gamma(q_c) with the torso pitch phi exogenous (free), tracking the
+        # reference's tilt (the landing angle), so its row is +dgamma/dq_c.
+        for j in range(4):
+            out[_K_JAC + 4 + j] = -out[_K_JAC + 4 + j]
+        out[_K_BIAS + 1] = -out[_K_BIAS + 1]
+        p[1], pdot[1] = wslip[3], wslip[7]
+        p_ref[1], pdot_ref[1] = reference[3], reference[4]
+    jac = out[_K_JAC:_K_JAC + 16].reshape(4, 4)
+    Hinv = out[_M_HINV:_M_HINV + 16].reshape(4, 4)
+    # Eq. (stancecontrolPD); then qdd = H^-1 (tau - G) + D gives
+    # J qdd + b - rdd = A tau - c.
+    e = np.empty(4)
+    for i in range(4):
+        out[_Q_RDD + i] = (pdd_ref[i] + params[_P_KP + i] * (p_ref[i] - p[i])
+                           + params[_P_KD + i] * (pdot_ref[i] - pdot[i]))
+        s = 0.0
+        for k in range(4):
+            s += Hinv[i, k] * out[_M_G + k]
+        e[i] = D[i] - s
+    A = out[_Q_A:_Q_A + 16].reshape(4, 4)
+    for i in range(4):
+        s = 0.0
+        for k in range(4):
+            s += jac[i, k] * e[k]
+            A[i, k] = 0.0
+            for m in range(4):
+                A[i, k] += jac[i, m] * Hinv[m, k]
+        out[_Q_C + i] = out[_Q_RDD + i] - out[_K_BIAS + i] - s
+    return _qp_cost_kernel(A, out[_Q_C:_Q_C + 4], params[_P_W:_P_W + 4], params[_P_EPS],
+                           out[_Q_H:_Q_H + 16].reshape(4, 4), out[_Q_F:_Q_F + 4])
 
 
 #: The controller's discrete state vector: tau_c, the observer's model rate
@@ -410,6 +685,20 @@ def flight_tilt_model(plant, leg_lengths=(0.45, 0.55, 0.65, 0.75, 0.85)) -> Flig
                            wheel_inertia=float(axis @ inertia @ axis), samples=samples)
 
 
+def _task_kinematics_of(out) -> TaskKinematics:
+    """The TaskKinematics in _task_space_kernel's output."""
+    return TaskKinematics(value=out[_K_VALUE:_K_VALUE + 4], rate=out[_K_RATE:_K_RATE + 4],
+                          jacobian=out[_K_JAC:_K_JAC + 16].reshape(4, 4),
+                          bias=out[_K_BIAS:_K_BIAS + 4])
+
+
+def _joint_model_of(out) -> JointModel:
+    """The JointModel in _task_space_kernel's output."""
+    return JointModel(inertia=out[_M_H:_M_H + 16].reshape(4, 4),
+                      inertia_inverse=out[_M_HINV:_M_HINV + 16].reshape(4, 4),
+                      mode_inertia=out[_M_MODE:_M_MODE + 4], gravity=out[_M_G:_M_G + 4])
+
+
 class TaskSpaceController(LeafSystem):
     """Hip/knee torques from the task-space QP of eq. (stancetrackwb), 500 Hz.
 
@@ -512,7 +801,6 @@ class TaskSpaceController(LeafSystem):
         self._J_axles[[0, 1, 2, 3, 4], [b, b + 1, b + 2, b, b + 2]] = 1.0
         self._base_to_T = np.eye(nv)  # blockdiag(R_WB, R_WB, I), written each tick
         self._kkt = np.zeros((nv + 5, nv + 5), order="F")  # written each tick
-        self._leg_cols = (tuple(self._v_idx[:2]), tuple(self._v_idx[2:]))  # (left, right)
         # F_z of each wheel in the stance gravity model: m g / 2.
         self._half_weight = 0.5 * self._total_mass * self._gravity
 
@@ -524,12 +812,19 @@ class TaskSpaceController(LeafSystem):
         self._kd = np.asarray(config.kd, dtype=float)
         self._w = np.asarray(config.q_weights, dtype=float)
         self._w.flags.writeable = False  # (shared by every TaskSpaceQp)
-        self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
         self._no_disturbance = np.zeros(4)
         self._no_disturbance.flags.writeable = False
         self._limit = config.torque_limit
         # D_c -> the part that is compensated (mirror-mode projection).
         self._D_share = (_MODES * np.asarray(config.disturbance_modes, dtype=float)) @ _MODES.T
+        # The kernel's parameters (layouts _I_* and _P_*).
+        self._ints = np.array([config.inertia_model == "mirror_modes", self._nq,
+                               self._w_cols.start, self._vb_cols.start, *self._v_idx,
+                               *self._hip_rows], dtype=np.int64)
+        self._params = np.array([*self._kp, *self._kd, *self._w, config.torque_regularization,
+                                 *self._torso_com, self._torso_mass, self._gravity,
+                                 self._half_weight, WHEEL_RADIUS])
+        assert len(self._ints) == _N_INTS and len(self._params) == _N_PARAMS
 
         # The QP, set up once; its cost is updated each tick.
         self._qp_H = np.eye(4)
@@ -648,179 +943,56 @@ class TaskSpaceController(LeafSystem):
         Here L and Ldot are computed from the kinematics (the controller's PD
         uses the ``wslip_state`` input's values of the same quantities).
         """
+        return self._kinematics_and_model(plant_state, ControlMode.STANCE)[0]
+
+    def _run_kernel(self, x, wslip, mode: ControlMode, tilt_task: bool, reference, D):
+        """_task_space_kernel at the plant state x (the scratch context is set
+        to x); returns its output and whether the QP's cost is finite."""
+        self._set_scratch(x)
+        out = np.empty(_N_KERNEL)
+        finite = _task_space_kernel(
+            x, wslip, self._plant.CalcMassMatrix(self._ctx), mode == ControlMode.STANCE,
+            tilt_task, reference, D, self._legs.rows, self._legs.geometry, self._ints,
+            self._params, self._base_to_T, self._J_axles, self._kkt, self._kkt_rhs,
+            self._rhs_flight, np.empty(N_OUT), out)
+        return out, finite
+
+    def _kinematics_and_model(self, plant_state, mode: ControlMode):
         plant_state = np.asarray(plant_state, dtype=float)
-        return self._task_kinematics(plant_state, self._legs.evaluate(plant_state))
-
-    def _task_kinematics(self, plant_state, legs: LegState) -> TaskKinematics:
-        # legs: the closed-form leg kinematics at plant_state (points in T,
-        # so base motion drops out). Scalar arithmetic on 3- and 4-vectors
-        # (cheaper than numpy's per-call overhead at this size).
-        v_c = plant_state[self._v_rows].tolist()
-        (pl, pr), (Jla, Jra), (bl, br) = legs.axle, legs.axle_jacobian, legs.axle_bias
-        C, J_C, b_C = legs.m_b_com, legs.m_b_jacobian, legs.m_b_bias
-        # Leg vector l in T (m_b CoM C minus the axle midpoint), its Jacobian
-        # rows, rate and acceleration bias.
-        lx, ly, lz = (C[i] - 0.5 * (pl[i] + pr[i]) for i in range(3))
-        Jx, Jy, Jz = ([J_C[i][j] - 0.5 * (Jla[i][j] + Jra[i][j]) for j in range(4)]
-                      for i in range(3))
-        alx, aly, alz = (b_C[i] - 0.5 * (bl[i] + br[i]) for i in range(3))
-        v0, v1, v2, v3 = v_c
-        ldx = Jx[0] * v0 + Jx[1] * v1 + Jx[2] * v2 + Jx[3] * v3
-        ldy = Jy[0] * v0 + Jy[1] * v1 + Jy[2] * v2 + Jy[3] * v3
-        ldz = Jz[0] * v0 + Jz[1] * v1 + Jz[2] * v2 + Jz[3] * v3
-        L = math.sqrt(lx * lx + ly * ly + lz * lz)
-        ux, uy, uz = lx / L, ly / L, lz / L
-        Ldot = ux * ldx + uy * ldy + uz * ldz
-        # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
-        row_L = [ux * Jx[j] + uy * Jy[j] + uz * Jz[j] for j in range(4)]
-        b_L = (ux * alx + uy * aly + uz * alz
-               + (ldx * ldx + ldy * ldy + ldz * ldz - Ldot * Ldot) / L)
-        # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
-        rho2 = lx * lx + lz * lz
-        gdot = (lz * ldx - lx * ldz) / rho2
-        row_phi = [(lx * Jz[j] - lz * Jx[j]) / rho2 for j in range(4)]
-        b_g = (lz * alx - lx * alz) / rho2 - 2.0 * gdot * (lx * ldx + lz * ldz) / rho2
-        phi, phidot = self._torso_pitch(plant_state, legs.R_WB)
-        # Left minus right axle, x and z in T.
-        row_dx = [Jla[0][j] - Jra[0][j] for j in range(4)]
-        row_dz = [Jla[2][j] - Jra[2][j] for j in range(4)]
-        rates = [sum(r[j] * v_c[j] for j in range(4)) for r in (row_L, row_dx, row_dz)]
-        return TaskKinematics(
-            value=np.array([L, phi, pl[0] - pr[0], pl[2] - pr[2]]),
-            rate=np.array([rates[0], phidot, rates[1], rates[2]]),
-            jacobian=np.array([row_L, row_phi, row_dx, row_dz]),
-            bias=np.array([b_L, -b_g, bl[0] - br[0], bl[2] - br[2]]))
-
-    def _torso_pitch(self, plant_state, R_WB):
-        """Torso pitch phi about the heading frame's y axis and its rate (R_WB
-        the torso's rotation at plant_state)."""
-        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
-        c, s = math.cos(psi), math.sin(psi)
-        # R_HB = R_HW R_WB with R_HW = [[c, s, 0], [-s, c, 0], [0, 0, 1]]: its
-        # (0, 2) and (2, 2) entries; and the y row of R_HW w_WB.
-        phi = math.atan2(c * R_WB[0, 2] + s * R_WB[1, 2], R_WB[2, 2])
-        nq = self._nq
-        return phi, -s * plant_state[nq] + c * plant_state[nq + 1]
+        out, _ = self._run_kernel(plant_state, np.zeros(8), mode, False, np.zeros(5),
+                                  self._no_disturbance)
+        return _task_kinematics_of(out), _joint_model_of(out)
 
     def CalcJointModel(self, plant_state, mode: ControlMode = ControlMode.STANCE) -> JointModel:
         """H_c and G_c of eq. (wbcmodel) at ``plant_state`` (see the module doc)."""
-        plant_state = np.asarray(plant_state, dtype=float)
-        self._set_scratch(plant_state)
-        return self._joint_model(mode, self._legs.evaluate(plant_state))
-
-    @staticmethod
-    def _solve_mass(M, rhs):
-        """M^-1 rhs (M the mass matrix: symmetric positive definite)."""
-        _, X, info = _dposv(M, rhs)
-        if info != 0:  # (not seen) the general solve
-            X = np.linalg.inv(M) @ rhs
-        return X
-
-    def _joint_model(self, mode: ControlMode, legs: LegState) -> JointModel:
-        # The scratch context holds the plant state (for M); legs: the
-        # closed-form leg kinematics there.
-        M = self._plant.CalcMassMatrix(self._ctx)
-        stance = mode == ControlMode.STANCE
-        v = self._v_idx
-        R_WB = legs.R_WB
-        if stance:
-            # The joint block A of P = M^-1 - M^-1 J^T (J M^-1 J^T)^-1 J M^-1,
-            # J the axle velocities in the torso frame T less the right
-            # axle's y_T row (the legs move in T's x-z plane, so at symmetric
-            # poses both axles' y_T rates are equal and that row is
-            # redundant). With the base velocities expressed in T (v = Tb v',
-            # Tb = blockdiag(R_WB, R_WB, I): M' = Tb^T M Tb, J' = J Tb) an
-            # axle at p moves with v_T + w_T x p + J_p qdot_c, so J' =
-            # (-[p]x, I, J_p); A is the same (Tb leaves the joints alone).
-            # A = the joint rows of X in [[M', J'^T], [J', 0]] [X; .] = [S^T; 0].
-            Tb = self._base_to_T
-            w, b = self._w_cols.start, self._vb_cols.start
-            Tb[w:w + 3, w:w + 3] = R_WB
-            Tb[b:b + 3, b:b + 3] = R_WB
-            (lx, ly, lz), (rx, ry, rz) = legs.axle
-            (Jl, _, Jl_z), (Jr, _, Jr_z) = legs.axle_jacobian  # (the y rows are 0)
-            J = self._J_axles  # its v_T columns (the identity) are constant
-            J[0, w + 1], J[0, w + 2] = lz, -ly  # -[p]x: (0, z, -y), (-z, 0, x),
-            J[1, w], J[1, w + 2] = -lz, lx      # (y, -x, 0)
-            J[2, w], J[2, w + 1] = ly, -lx
-            J[3, w + 1], J[3, w + 2] = rz, -ry  # (the right axle's x, z rows)
-            J[4, w], J[4, w + 1] = ry, -rx
-            (c0, c1), (c2, c3) = self._leg_cols
-            J[0, c0], J[0, c1], J[2, c0], J[2, c1] = Jl[0], Jl[1], Jl_z[0], Jl_z[1]
-            J[3, c2], J[3, c3], J[4, c2], J[4, c3] = Jr[2], Jr[3], Jr_z[2], Jr_z[3]
-            kkt, n = self._kkt, len(M)
-            kkt[:n, :n] = Tb.T @ M @ Tb
-            kkt[n:, :n] = J
-            kkt[:n, n:] = J.T
-            _, _, X, info = _dgesv(kkt, self._kkt_rhs)  # (LAPACK's LU solve, as numpy's)
-            if info != 0:
-                X = np.linalg.solve(kkt, self._kkt_rhs)  # (raises as before)
-            A = X[v]
-        else:
-            A = self._solve_mass(M, self._rhs_flight)[v]
-        # Mobility (inverse inertia) of each mirror mode (_MODES: the pairs
-        # (left, right) = joints (0, 2) and (1, 3), together or opposed),
-        # v_k^T A v_k = (A_ii + A_jj +- (A_ij + A_ji)) / 2.
-        (a00, _, a02, _), (_, a11, _, a13), (a20, _, a22, _), (_, a31, _, a33) = A.tolist()
-        mobility = [max(0.5 * m, 1e-9) for m in (
-            a00 + a22 + a02 + a20, a11 + a33 + a13 + a31,
-            a00 + a22 - a02 - a20, a11 + a33 - a13 - a31)]
-        m_hc, m_kc, m_hd, m_kd = mobility
-        if self._config.inertia_model == "joint_diagonal":
-            # Diagonal in the joints, each joint at its common-mode inertia.
-            H = np.diag([1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hc, 1.0 / m_kc])
-            Hinv = np.diag([m_hc, m_kc, m_hc, m_kc])
-        else:
-            # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T,
-            # which couples each joint with its mirror only.
-            H = _mirror_matrix(1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hd, 1.0 / m_kd)
-            Hinv = _mirror_matrix(m_hc, m_kc, m_hd, m_kd)
-        if stance:
-            # The statics of each leg below its joints, loaded by the ground
-            # (F = (0, 0, m g / 2) at each axle: J_a^T F, with the axles'
-            # world z rows R_WB[2] J_p).
-            r20, r21, r22 = R_WB[2].tolist()
-            f = self._half_weight
-            g0, g1, g2, g3 = legs.gravity
-            gravity = np.array([
-                -(g0 + f * (r20 * Jl[0] + r22 * Jl_z[0])),
-                -(g1 + f * (r20 * Jl[1] + r22 * Jl_z[1])),
-                -(g2 + f * (r20 * Jr[2] + r22 * Jr_z[2])),
-                -(g3 + f * (r20 * Jr[3] + r22 * Jr_z[3]))])
-            # The hips' common part from the statics of the torso above them:
-            # both hips share its gravity moment about their common axis.
-            # (The leg-side value differs from it by the whole robot's moment
-            # imbalance while the wheels balance it dynamically.)
-            r_x = R_WB[0] @ self._torso_com
-            common = 0.5 * self._torso_mass * self._gravity * r_x
-            hl, hr = self._hip_rows
-            half_difference = 0.5 * (gravity[hl] - gravity[hr])
-            gravity[hl], gravity[hr] = common + half_difference, common - half_difference
-        else:
-            gravity = np.zeros(4)
-        return JointModel(inertia=H, inertia_inverse=Hinv, gravity=gravity,
-                          mode_inertia=1.0 / np.array(mobility))
+        return self._kinematics_and_model(plant_state, mode)[1]
 
     def CalcQp(self, context) -> TaskSpaceQp:
         """The reduced QP for the inputs in ``context`` (this system's context)."""
-        return self._calc_qp(context, self._plant_state.Eval(context),
-                             self._wslip_state.Eval(context), self._reference.Eval(context))
+        out, _, D = self._calc_qp(context, self._plant_state.Eval(context),
+                                  self._wslip_state.Eval(context), self._reference.Eval(context))
+        return TaskSpaceQp(A=out[_Q_A:_Q_A + 16].reshape(4, 4), c=out[_Q_C:_Q_C + 4],
+                           weights=self._w, regularization=self._config.torque_regularization,
+                           limit=self._limit, task_accel=out[_Q_RDD:_Q_RDD + 4],
+                           kinematics=_task_kinematics_of(out), model=_joint_model_of(out),
+                           disturbance=D)
 
-    def _calc_qp(self, context, x, wslip, reference: TrackingReference,
-                 legs: LegState | None = None) -> TaskSpaceQp:
-        # x, wslip, reference: this system's inputs in context (legs: the leg
-        # kinematics at x, if already at hand). Sets the scratch context to x.
+    def _calc_qp(self, context, x, wslip, reference: TrackingReference):
+        # x, wslip, reference: this system's inputs in context. Returns the
+        # kernel's output, whether the QP's cost is finite, and the D_c share
+        # used. Sets the scratch context to x.
         mode = reference.mode
         stance = mode == ControlMode.STANCE
         tilt_task = not stance and self._config.flight_tilt_task
         t = context.get_time()
         if tilt_task:
             sample = reference.sample(t)
-            L_ref = (sample.leg_length, sample.leg_length_rate, sample.leg_length_accel)
+            values = (sample.leg_length, sample.leg_length_rate, sample.leg_length_accel,
+                      sample.tilt, sample.tilt_rate)
         else:
-            L_ref = reference.leg_length_sample(t)
-        if not math.isfinite(sum(L_ref)):  # (a guard)
-            L_ref = (self._standing_L, 0.0, 0.0)
+            values = (*reference.leg_length_sample(t), 0.0, 0.0)
+        if not math.isfinite(sum(values[:3])):  # (a guard)
+            values = (self._standing_L, 0.0, 0.0, *values[3:])
         # D_c (its compensated modes) in stance only: the observer holds its
         # stance estimate through a flight, where it does not apply. Not in
         # the safe mode, and a non-finite estimate counts as zero.
@@ -829,37 +1001,9 @@ class TaskSpaceController(LeafSystem):
             D_c = self._disturbance.Eval(context)
             if math.isfinite(D_c.sum()):
                 D = self._D_share @ D_c
-        self._set_scratch(x)
-        if legs is None:
-            legs = self._legs.evaluate(x)
-        model = self._joint_model(mode, legs)
-        kin = self._task_kinematics(x, legs)
-        p, pdot = kin.value.tolist(), kin.rate.tolist()
-        p[0], pdot[0] = float(wslip[2]), float(wslip[6])  # measured L, Ldot (W-SLIP state)
-        # References: (L*, 0, 0, 0) and its derivatives.
-        p_ref, pdot_ref, pdd_ref = [L_ref[0], 0.0, 0.0, 0.0], [L_ref[1], 0.0, 0.0, 0.0], \
-            [L_ref[2], 0.0, 0.0, 0.0]
-        if tilt_task:
-            # In flight no wheel torque can tilt the robot: the hips swing the
-            # legs instead. The second task becomes the leg tilt theta = phi +
-            # gamma(q_c) with the torso pitch phi exogenous (free), tracking the
-            # reference's tilt (the landing angle), so its row is +dgamma/dq_c.
-            kin.jacobian[1] *= -1.0
-            kin.bias[1] *= -1.0
-            p[1], pdot[1] = float(wslip[3]), float(wslip[7])
-            p_ref[1], pdot_ref[1] = sample.tilt, sample.tilt_rate
-        # Eq. (stancecontrolPD).
-        kp, kd = self._kp_list, self._kd_list
-        rdd = np.array([pdd_ref[i] + kp[i] * (p_ref[i] - p[i]) + kd[i] * (pdot_ref[i] - pdot[i])
-                        for i in range(4)])
-        # qdd = H^-1 (tau - G) + D  =>  J qdd + b - rdd = A tau - c.
-        Hinv = model.inertia_inverse
-        A = kin.jacobian @ Hinv
-        c = rdd - kin.bias - kin.jacobian @ (D - Hinv @ model.gravity)
-        return TaskSpaceQp(A=A, c=c, weights=self._w,
-                           regularization=self._config.torque_regularization,
-                           limit=self._limit, task_accel=rdd, kinematics=kin, model=model,
-                           disturbance=D)
+        out, finite = self._run_kernel(x, np.asarray(wslip, dtype=float), mode, tilt_task,
+                                       np.array(values, dtype=float), D)
+        return out, finite, D
 
     def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:
         """Solves ``qp`` with the controller's DAQP workspace.
@@ -867,27 +1011,27 @@ class TaskSpaceController(LeafSystem):
         Returns (tau_c, exit flag, ok); when not ok, tau_c is the clipped
         unconstrained solution (G_c, or zero, if the data is not finite).
         """
-        WA = qp.A * qp.weights[:, None]
-        np.matmul(qp.A.T, WA, out=self._qp_H)
-        self._qp_H.flat[::5] += qp.regularization  # the diagonal
-        np.matmul(-WA.T, qp.c, out=self._qp_f)
-        # (A finite sum has only finite terms; otherwise check each.)
-        finite = (math.isfinite(self._qp_H.sum() + self._qp_f.sum())
-                  or bool(np.isfinite(self._qp_H).all() and np.isfinite(self._qp_f).all()))
+        finite = _qp_cost_kernel(np.ascontiguousarray(qp.A, dtype=float),
+                                 np.ascontiguousarray(qp.c, dtype=float),
+                                 np.ascontiguousarray(qp.weights, dtype=float),
+                                 float(qp.regularization), self._qp_H, self._qp_f)
+        return self._solve(self._qp_H, self._qp_f, finite, qp.limit, qp.model.gravity)
+
+    def _solve(self, H, f, finite: bool, limit: float, gravity) -> tuple[np.ndarray, int, bool]:
+        """DAQP on the cost (H, f) with the bounds +-limit (see SolveQp)."""
         flag, tau = QP_NOT_FINITE, None
         if finite:
-            self._qp.update(H=self._qp_H, f=self._qp_f)
+            self._qp.update(H=H, f=f)
             tau, _, flag, _ = self._qp.solve()
             tau = np.asarray(tau, dtype=float)
             if not (math.isfinite(tau.sum()) or np.isfinite(tau).all()):
                 flag = QP_NOT_FINITE
         ok = flag >= QP_OK
         if not ok:
-            tau = (np.linalg.lstsq(self._qp_H, -self._qp_f, rcond=None)[0] if finite
-                   else qp.model.gravity.copy())
+            tau = (np.linalg.lstsq(H, -f, rcond=None)[0] if finite else gravity.copy())
             if not np.all(np.isfinite(tau)):
                 tau = np.zeros(4)
-            tau = np.clip(tau, -qp.limit, qp.limit)
+            tau = np.clip(tau, -limit, limit)
         return tau, int(flag), bool(ok)
 
     # ------------------------------------------------------------------
@@ -913,16 +1057,16 @@ class TaskSpaceController(LeafSystem):
         x, wslip, new[_XD_LAST] = self._finite_inputs(
             old[_XD_LAST], self._plant_state.Eval(context), self._wslip_state.Eval(context))
         reference = self._reference.Eval(context)
-        legs = self._legs.evaluate(x)
-        qp = self._calc_qp(context, x, wslip, reference, legs)
-        tau, flag, ok = self.SolveQp(qp)
-        model = qp.model
+        out, finite, _ = self._calc_qp(context, x, wslip, reference)
+        gravity = out[_M_G:_M_G + 4]
+        tau, flag, ok = self._solve(out[_Q_H:_Q_H + 16].reshape(4, 4), out[_Q_F:_Q_F + 4],
+                                    finite, self._limit, gravity)
         new[_XD_TORQUE] = tau
-        new[_XD_MODEL_RATE] = model.inertia_inverse @ (tau - model.gravity)
+        new[_XD_MODEL_RATE] = out[_M_HINV:_M_HINV + 16].reshape(4, 4) @ (tau - gravity)
         new[_XD_STATUS] = flag, old[_XD_STATUS.stop - 1] + (0.0 if ok else 1.0)
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
-        command, rate = self._wheel_speed(x, legs)
+        command, rate = out[_W_COMMAND:_W_COMMAND + 2], x[self._wheel_rows]
         if flight:
             c = self._config
             if self._tilt_model is not None and not self._safe(context):
@@ -1000,21 +1144,6 @@ class TaskSpaceController(LeafSystem):
         lo = float(np.max(-limit - rolling_command))
         hi = float(np.min(limit - rolling_command))
         return np.full(2, min(max(offset, lo), hi) if lo <= hi else 0.0)
-
-    def _wheel_speed(self, plant_state, legs: LegState):
-        """Flight wheel joint-rate command (left, right) and the joint rates.
-
-        A wheel meets the ground at its speed when its spin about its axle in
-        world is omega* = c_xdot / r; the joint rate is that minus the shank's
-        spin about the same axis. ``legs``: the leg kinematics at plant_state.
-        """
-        R_WB = legs.R_WB
-        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
-        c_dot = legs.com_velocity
-        omega = (c_dot[0] * math.cos(psi) + c_dot[1] * math.sin(psi)) / WHEEL_RADIUS
-        command = np.array([omega - spin for spin in legs.shank_spin])
-        rates = plant_state[self._wheel_rows]
-        return command, rates
 
     def _make_copy(self, s: slice):
         def calc(context, output):

@@ -82,6 +82,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.math import ContinuousAlgebraicRiccatiEquation
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
@@ -243,6 +244,105 @@ def plan_is_constant(reference: TrackingReference) -> bool:
     return True
 
 
+@njit(cache=True)
+def _packed_into(times, packed, t, out):
+    """GainSchedule.packed_at into out (40): the packed (K, A, B, B^+) rows
+    linear between the nodes ``times``, held past the ends; zero if none."""
+    n = times.shape[0]
+    if n == 0:  # before initialisation: no feedback
+        out[:] = 0.0
+    elif n == 1 or t <= times[0]:
+        out[:] = packed[0]
+    elif t >= times[n - 1]:
+        out[:] = packed[n - 1]
+    else:
+        i = np.searchsorted(times, t, side="right") - 1  # (bisect_right)
+        w = (t - times[i]) / (times[i + 1] - times[i])
+        for j in range(out.shape[0]):
+            out[j] = (1.0 - w) * packed[i, j] + w * packed[i + 1, j]
+
+
+#: _wheel_control_kernel's feedback: none (flight), the fixed gain without
+#: D_w (safe mode), or the gain with the observer's D_w.
+_NO_FEEDBACK, _FIXED_GAIN, _WITH_OBSERVER = 0, 1, 2
+
+
+@njit(cache=True)
+def _unmatched_compensation(g, e, D, max_lean):
+    """dtau = du - K (e - dx), with the steady offset (dx, du) that cancels D.
+
+    The paper's -B_c^+ D_w cancels only the part of D_w in range(B_c): a
+    torso heavier or off-centre than modelled (a gravity moment on the
+    pendulum alone, along A_c's tilt column) then leaves a steady speed
+    error -(A_c - B_c K)^-1 (I - B_c B_c^+) D_w. Here the tilt may take a
+    steady offset too: dx = (dtheta, 0, 0, 0) and du solve, in least
+    squares, A_c dx + B_c du = -D_w (the steady state of eq. twip with
+    e_c = dx), so the speed and yaw rate still go to their references and
+    the robot leans against the disturbance. For a matched D_w this is
+    dtheta = 0, du = -B_c^+ D_w: the paper's law. g: the packed gains
+    (K at 0, A at 8, B at 24, B^+ at 32; GainSchedule.packed_at).
+    """
+    # Least squares in (lean, du): project range(B_c) out, P = I - B B^+.
+    a0, a1, a2, a3 = g[8], g[12], g[16], g[20]  # A_c's tilt column
+    Bpa0 = g[32] * a0 + g[33] * a1 + g[34] * a2 + g[35] * a3
+    Bpa1 = g[36] * a0 + g[37] * a1 + g[38] * a2 + g[39] * a3
+    BpD0 = g[32] * D[0] + g[33] * D[1] + g[34] * D[2] + g[35] * D[3]
+    BpD1 = g[36] * D[0] + g[37] * D[1] + g[38] * D[2] + g[39] * D[3]
+    a, Pa, PD = np.array([a0, a1, a2, a3]), np.empty(4), np.empty(4)
+    for r in range(4):
+        Pa[r] = a[r] - g[24 + 2 * r] * Bpa0 - g[25 + 2 * r] * Bpa1
+        PD[r] = D[r] - g[24 + 2 * r] * BpD0 - g[25 + 2 * r] * BpD1
+    norm2 = Pa[0] * Pa[0] + Pa[1] * Pa[1] + Pa[2] * Pa[2] + Pa[3] * Pa[3]
+    lean = 0.0
+    if norm2 > 1e-12:
+        lean = -(Pa[0] * PD[0] + Pa[1] * PD[1] + Pa[2] * PD[2] + Pa[3] * PD[3]) / norm2
+    # A steady lean, not a transient one: bounded, so the observer's fast
+    # transients (a jump's push) do not tilt the reference.
+    lean = min(max(lean, -max_lean), max_lean)
+    # du = -B^+ (D + a lean); dtau = du - K (e - dx), dx = (lean, 0, 0, 0).
+    f0 = e[0] - lean
+    dtau0 = -(BpD0 + Bpa0 * lean) - (g[0] * f0 + g[1] * e[1] + g[2] * e[2] + g[3] * e[3])
+    dtau1 = -(BpD1 + Bpa1 * lean) - (g[4] * f0 + g[5] * e[1] + g[6] * e[2] + g[7] * e[3])
+    return dtau0, dtau1
+
+
+@njit(cache=True)
+def _wheel_control_kernel(times, packed, t, x, x_ref, tau_ff, D, feedback, compensate_unmatched,
+                          limit, max_lean, out):
+    """TvlqrWheelController's output vector (wheel torque (2), e_c (4),
+    A e_c + B dtau (4), x_c (4)) into ``out``, eq. (wheelcontrol), with the
+    gains of the schedule (times, packed) at t. Compiled (numba)."""
+    g = np.empty(40)
+    _packed_into(times, packed, t, g)
+    e = np.empty(4)
+    for i in range(4):
+        e[i] = x[i] - x_ref[i]
+    dtau0 = dtau1 = 0.0
+    if feedback == _FIXED_GAIN:
+        dtau0 = -(g[0] * e[0] + g[1] * e[1] + g[2] * e[2] + g[3] * e[3])
+        dtau1 = -(g[4] * e[0] + g[5] * e[1] + g[6] * e[2] + g[7] * e[3])
+    elif feedback == _WITH_OBSERVER:
+        if compensate_unmatched:
+            dtau0, dtau1 = _unmatched_compensation(g, e, D, max_lean)
+        else:
+            dtau0 = (-(g[0] * e[0] + g[1] * e[1] + g[2] * e[2] + g[3] * e[3])
+                     - (g[32] * D[0] + g[33] * D[1] + g[34] * D[2] + g[35] * D[3]))
+            dtau1 = (-(g[4] * e[0] + g[5] * e[1] + g[6] * e[2] + g[7] * e[3])
+                     - (g[36] * D[0] + g[37] * D[1] + g[38] * D[2] + g[39] * D[3]))
+    tau0, tau1 = tau_ff + dtau0, tau_ff + dtau1
+    if not math.isfinite(tau0 + tau1):  # (a last guard; finite inputs give finite torques)
+        tau0 = tau1 = tau_ff if math.isfinite(tau_ff) else 0.0
+    tau0, tau1 = min(max(tau0, -limit), limit), min(max(tau1, -limit), limit)
+    out[0], out[1] = tau0, tau1
+    # The model rate A e_c + B dtau (the T-WIP observer's f).
+    d0, d1 = tau0 - tau_ff, tau1 - tau_ff
+    for r in range(4):
+        out[2 + r] = e[r]
+        out[6 + r] = (g[8 + 4 * r] * e[0] + g[9 + 4 * r] * e[1] + g[10 + 4 * r] * e[2]
+                      + g[11 + 4 * r] * e[3] + g[24 + 2 * r] * d0 + g[25 + 2 * r] * d1)
+        out[10 + r] = x[r]
+
+
 class GainSchedule:
     """K(t), A_c(t), B_c(t), B_c^+(t) on a time grid, for one reference version.
 
@@ -279,7 +379,6 @@ class GainSchedule:
         self._packed = np.concatenate([
             np.reshape(X, (n, size)) for X, size in (
                 (self.K, 8), (self.A, 16), (self.B, 8), (self.B_pinv, 8))], axis=1)
-        self._times = tuple(self.times.tolist())
         for array in (self.times, self.K, self.A, self.B, self.B_pinv, self._packed):
             array.flags.writeable = False
 
@@ -298,17 +397,14 @@ class GainSchedule:
     def packed_at(self, t: float) -> list:
         """(K, A, B, B^+) at time t, linear between the nodes, flattened
         row-major into 40 floats (8, 16, 8, 8)."""
-        times = self._times
-        if not times:  # before initialisation: no feedback
-            return [0.0] * 40
-        P = self._packed
-        if len(times) == 1 or t <= times[0]:
-            return P[0].tolist()
-        if t >= times[-1]:
-            return P[-1].tolist()
-        i = bisect.bisect_right(times, t) - 1
-        w = (t - times[i]) / (times[i + 1] - times[i])
-        return ((1.0 - w) * P[i] + w * P[i + 1]).tolist()
+        out = np.empty(40)
+        _packed_into(self.times, self._packed, t, out)
+        return out.tolist()
+
+    @property
+    def packed(self) -> np.ndarray:
+        """Per node (K, A, B, B^+) flattened row-major, (N, 40) (read-only)."""
+        return self._packed
 
     def at(self, t: float):
         """(K, A, B, B^+) at time t, linear between the nodes."""
@@ -392,6 +488,8 @@ class TvlqrWheelController(LeafSystem):
         # The safe mode's fixed gain: balancing at rest at the safe leg length.
         L_safe = default_leg_length(plant) if safe_leg_length is None else safe_leg_length
         self._safe = self.compute_schedule(constant_reference(leg_length=L_safe), 0.0)
+        self._no_disturbance = np.zeros(4)
+        self._no_disturbance.flags.writeable = False
 
         self._twip_state = self.DeclareVectorInputPort("twip_state", 4)
         model_ref = constant_reference(leg_length=float(np.mean(self._model.leg_lengths)))
@@ -554,60 +652,21 @@ class TvlqrWheelController(LeafSystem):
             self._control(context, self.gain_schedule(context)))
         return EventStatus.Succeeded()
 
-    @staticmethod
-    def _unmatched_compensation(gains: list, e: list, D: list) -> list:
-        """dtau = du - K (e - dx), with the steady offset (dx, du) that cancels D.
-
-        The paper's -B_c^+ D_w cancels only the part of D_w in range(B_c): a
-        torso heavier or off-centre than modelled (a gravity moment on the
-        pendulum alone, along A_c's tilt column) then leaves a steady speed
-        error -(A_c - B_c K)^-1 (I - B_c B_c^+) D_w. Here the tilt may take a
-        steady offset too: dx = (dtheta, 0, 0, 0) and du solve, in least
-        squares, A_c dx + B_c du = -D_w (the steady state of eq. twip with
-        e_c = dx), so the speed and yaw rate still go to their references and
-        the robot leans against the disturbance. For a matched D_w this is
-        dtheta = 0, du = -B_c^+ D_w: the paper's law.
-        """
-        # gains: packed (K, A, B, B^+) (GainSchedule.packed_at); scalar
-        # arithmetic on these 2- and 4-vectors.
-        K, A, B, Bp = gains[:8], gains[8:24], gains[24:32], gains[32:]
-        # Least squares in (lean, du): project range(B_c) out, P = I - B B^+.
-        a = [A[0], A[4], A[8], A[12]]  # A_c's tilt column
-        Bpa = (Bp[0] * a[0] + Bp[1] * a[1] + Bp[2] * a[2] + Bp[3] * a[3],
-               Bp[4] * a[0] + Bp[5] * a[1] + Bp[6] * a[2] + Bp[7] * a[3])
-        BpD = (Bp[0] * D[0] + Bp[1] * D[1] + Bp[2] * D[2] + Bp[3] * D[3],
-               Bp[4] * D[0] + Bp[5] * D[1] + Bp[6] * D[2] + Bp[7] * D[3])
-        Pa = [a[r] - B[2 * r] * Bpa[0] - B[2 * r + 1] * Bpa[1] for r in range(4)]
-        PD = [D[r] - B[2 * r] * BpD[0] - B[2 * r + 1] * BpD[1] for r in range(4)]
-        norm2 = Pa[0] * Pa[0] + Pa[1] * Pa[1] + Pa[2] * Pa[2] + Pa[3] * Pa[3]
-        lean = (-(Pa[0] * PD[0] + Pa[1] * PD[1] + Pa[2] * PD[2] + Pa[3] * PD[3]) / norm2
-                if norm2 > 1e-12 else 0.0)
-        # A steady lean, not a transient one: bounded, so the observer's fast
-        # transients (a jump's push) do not tilt the reference.
-        lean = min(max(lean, -MAX_LEAN), MAX_LEAN)
-        # du = -B^+ (D + a lean); dtau = du - K (e - dx), dx = (lean, 0, 0, 0).
-        du = (-(BpD[0] + Bpa[0] * lean), -(BpD[1] + Bpa[1] * lean))
-        f = (e[0] - lean, e[1], e[2], e[3])
-        return [du[r] - (K[4 * r] * f[0] + K[4 * r + 1] * f[1] + K[4 * r + 2] * f[2]
-                         + K[4 * r + 3] * f[3]) for r in range(2)]
-
     def _control(self, context, schedule: GainSchedule) -> np.ndarray:
         """[wheel torque (2), e_c (4), A e_c + B dtau (4), last finite x_c (4)]
-        at the context's time. (Scalar arithmetic on these 2- and 4-vectors:
-        numpy's per-call overhead would dominate at this size.)"""
+        at the context's time (the arithmetic: _wheel_control_kernel)."""
         t = context.get_time()
         reference = self._reference.Eval(context)
         x_ref, tau_ff = self._reference_scalars(*reference.twip_sample(t))
         # Guards: hold the last finite measurement of each entry (zero before any).
-        x = self._twip_state.Eval(context).tolist()
-        if not math.isfinite(sum(x)):
+        x = self._twip_state.Eval(context)
+        if not math.isfinite(x.sum()):
             held = context.get_discrete_state(self._xd).get_value()[10:14].tolist()
-            x = [xi if math.isfinite(xi) else (h if math.isfinite(h) else 0.0)
-                 for xi, h in zip(x, held, strict=True)]
+            x = np.array([xi if math.isfinite(xi) else (h if math.isfinite(h) else 0.0)
+                          for xi, h in zip(x.tolist(), held, strict=True)])
         if not math.isfinite(sum(x_ref) + tau_ff):
             x_ref = np.nan_to_num(x_ref).tolist()
             tau_ff = float(np.nan_to_num(tau_ff))
-        e = [x[0] - x_ref[0], x[1] - x_ref[1], x[2] - x_ref[2], x[3] - x_ref[3]]
         safe = self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
         # From touchdown to the next gain tick (up to gain_period, 40 ms) the
         # schedule is still the flight's K = 0: the stance reference gets the
@@ -615,35 +674,20 @@ class TvlqrWheelController(LeafSystem):
         # (1.0 m at 0.5 m/s, torso mass x1.2): with K = 0 for the 32 ms after
         # touchdown the landing fell; with the balance gain at once it lands.
         stale = schedule.flight and reference.mode != ControlMode.FLIGHT
-        gains = (self._safe if safe or stale else schedule).packed_at(t)
-        K = gains[:8]
+        gains = self._safe if safe or stale else schedule
+        D = self._no_disturbance
         if reference.mode == ControlMode.FLIGHT:
-            dtau = [0.0, 0.0]
+            feedback = _NO_FEEDBACK
         elif safe:
-            # Fixed balance gain, the observer's D_w unused.
-            dtau = [-(K[4 * r] * e[0] + K[4 * r + 1] * e[1] + K[4 * r + 2] * e[2]
-                      + K[4 * r + 3] * e[3]) for r in range(2)]
+            feedback = _FIXED_GAIN  # the observer's D_w unused
         else:
-            D = (self._disturbance.Eval(context).tolist() if self._disturbance.HasValue(context)
-                 else [0.0] * 4)
-            if not math.isfinite(sum(D)):
-                D = [0.0] * 4
-            if self._config.compensate_unmatched:
-                dtau = self._unmatched_compensation(gains, e, D)
-            else:
-                Bp = gains[32:]
-                dtau = [-(K[4 * r] * e[0] + K[4 * r + 1] * e[1] + K[4 * r + 2] * e[2]
-                          + K[4 * r + 3] * e[3])
-                        - (Bp[4 * r] * D[0] + Bp[4 * r + 1] * D[1] + Bp[4 * r + 2] * D[2]
-                           + Bp[4 * r + 3] * D[3]) for r in range(2)]
-        limit = self._config.wheel_torque_limit
-        tau = [tau_ff + dtau[0], tau_ff + dtau[1]]
-        if not math.isfinite(tau[0] + tau[1]):  # (a last guard; finite inputs give finite torques)
-            tau = [tau_ff if math.isfinite(tau_ff) else 0.0] * 2
-        tau = [min(max(tau[0], -limit), limit), min(max(tau[1], -limit), limit)]
-        # The model rate A e_c + B dtau (the T-WIP observer's f).
-        A, B = gains[8:24], gains[24:32]
-        d0, d1 = tau[0] - tau_ff, tau[1] - tau_ff
-        rate = [A[4 * r] * e[0] + A[4 * r + 1] * e[1] + A[4 * r + 2] * e[2] + A[4 * r + 3] * e[3]
-                + B[2 * r] * d0 + B[2 * r + 1] * d1 for r in range(4)]
-        return np.array(tau + e + rate + x)
+            feedback = _WITH_OBSERVER
+            if self._disturbance.HasValue(context):
+                D = self._disturbance.Eval(context)
+                if not math.isfinite(D.sum()):
+                    D = self._no_disturbance
+        out = np.empty(14)
+        _wheel_control_kernel(gains.times, gains.packed, t, x, np.array(x_ref), tau_ff, D,
+                              feedback, self._config.compensate_unmatched,
+                              self._config.wheel_torque_limit, MAX_LEAN, out)
+        return out
