@@ -12,7 +12,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, SpatialInertia
 
-from wslip_drake.leg_kinematics import LegKinematics
+from wslip_drake.leg_kinematics import N_OUT, LegKinematics, leg_kinematics_kernel
 from wslip_drake.station import (
     BASE_BODY,
     M_B_BODIES,
@@ -125,3 +125,23 @@ def test_a_plant_with_other_degrees_of_freedom_is_refused():
     plant.Finalize()
     with pytest.raises(ValueError, match="only the robot's degrees of freedom"):
         LegKinematics(plant)
+
+
+def test_the_compiled_kernel_takes_read_only_and_strided_states(plant):
+    # The kernel has one signature (wslip_drake.compiled): a read-only or
+    # strided plant state is converted to it, with the same results, and an
+    # argument of another kind is refused rather than compiled anew.
+    kinematics = LegKinematics(plant)
+    x = random_state(plant, np.random.default_rng(5))
+    expected = kinematics.evaluate(x)
+    read_only = x.copy()
+    read_only.flags.writeable = False
+    strided = np.zeros((len(x), 2))
+    strided[:, 0] = x
+    for state in (read_only, strided[:, 0], list(x)):
+        s = kinematics.evaluate(state)
+        for name in ("R_WB", "axle", "axle_jacobian", "m_b_com", "gravity", "com_velocity"):
+            np.testing.assert_array_equal(getattr(s, name), getattr(expected, name))
+    with pytest.raises(TypeError):
+        leg_kinematics_kernel(x.astype(np.float32), kinematics.rows, kinematics.geometry,
+                              np.empty(N_OUT))

@@ -34,8 +34,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, void
 
+from wslip_drake.compiled import INDICES, OUT_VECTOR, VECTOR
 from wslip_drake.station import (
     BASE_BODY,
     LEG_JOINT_NAMES,
@@ -113,7 +114,7 @@ _TORSO_COM, _TORSO_MASS, _M_B, _TOTAL_MASS, _G = 36, 39, 40, 41, 42
 _N_GEOMETRY = 45
 
 
-@njit(cache=True)
+@njit(void(VECTOR, INDICES, VECTOR, OUT_VECTOR), cache=True)
 def leg_kinematics_kernel(x, rows, geometry, out):
     """LegState at the plant state ``x`` into ``out`` (layout ``_LAYOUT``).
 

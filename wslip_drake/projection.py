@@ -27,12 +27,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, void
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
+from wslip_drake.compiled import INDICES, MATRIX, OUT_VECTOR, VECTOR
 from wslip_drake.config_loader import bounded
 from wslip_drake.leg_kinematics import (
     AXLE,
@@ -138,7 +139,8 @@ def _world_point(legs, p, J, x, rows):
             vz + wx * ry - wy * rx + r20 * ux + r21 * uy + r22 * uz, ux, uz)
 
 
-@njit(cache=True)
+@njit(void(VECTOR, INDICES, VECTOR, INDICES, VECTOR, MATRIX, OUT_VECTOR, OUT_VECTOR),
+      cache=True)
 def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, out):
     """All outputs (layout ``_SLICES``) at the plant state ``x``; the module
     doc's formulas. ``legs``: scratch for the leg kinematics (N_OUT); rows:

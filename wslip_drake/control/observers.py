@@ -33,9 +33,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, void
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from wslip_drake.compiled import FLOAT, OUT_VECTOR, VECTOR
 from wslip_drake.config_loader import bounded
 
 
@@ -67,7 +68,7 @@ def super_twisting_step(xi, z, y, f, k1, k2, h):
     return np.split(out, 3)
 
 
-@njit(cache=True)
+@njit(void(VECTOR, VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)
 def _super_twisting_into(xi, z, y, f, k1, k2, h, out):
     """super_twisting_step into out[:3 n] = (xi+, z+, D). Compiled (numba)."""
     n = xi.shape[0]

@@ -149,6 +149,17 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from wslip_drake.compiled import (
+    BOOL,
+    FLOAT,
+    INDICES,
+    MATRIX,
+    MATRIX_F,
+    OUT_MATRIX,
+    OUT_MATRIX_F,
+    OUT_VECTOR,
+    VECTOR,
+)
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
 from wslip_drake.control.twip import leg_joint_angles
@@ -381,7 +392,7 @@ def _joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_
             out[g + j] = 0.0
 
 
-@njit(cache=True)
+@njit(BOOL(MATRIX, VECTOR, VECTOR, FLOAT, OUT_MATRIX, OUT_VECTOR), cache=True)
 def _qp_cost_kernel(A, c, weights, regularization, H, f):
     """H = A^T Q A + eps I and f = -(Q A)^T c (Q = diag(weights)); returns
     whether every entry is finite."""
@@ -401,7 +412,9 @@ def _qp_cost_kernel(A, c, weights, regularization, H, f):
     return finite
 
 
-@njit(cache=True)
+@njit(BOOL(VECTOR, VECTOR, MATRIX_F, BOOL, BOOL, VECTOR, VECTOR, INDICES, VECTOR, INDICES, VECTOR,
+           OUT_MATRIX, OUT_MATRIX, OUT_MATRIX_F, MATRIX_F, MATRIX_F, OUT_VECTOR, OUT_VECTOR),
+      cache=True)
 def _task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, leg_geometry,
                        ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, legs, out):
     """One tick's task kinematics, joint model and QP into ``out`` (layout

@@ -82,12 +82,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from numba import njit, void
 from pydrake.common.value import AbstractValue
 from pydrake.math import ContinuousAlgebraicRiccatiEquation
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from scipy.linalg import solve_continuous_are
 
+from wslip_drake.compiled import BOOL, FLOAT, INT, MATRIX, OUT_VECTOR, VECTOR
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.config_loader import validate as validate_config
 from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
@@ -244,7 +245,7 @@ def plan_is_constant(reference: TrackingReference) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(void(VECTOR, MATRIX, FLOAT, OUT_VECTOR), cache=True)
 def _packed_into(times, packed, t, out):
     """GainSchedule.packed_at into out (40): the packed (K, A, B, B^+) rows
     linear between the nodes ``times``, held past the ends; zero if none."""
@@ -306,7 +307,8 @@ def _unmatched_compensation(g, e, D, max_lean):
     return dtau0, dtau1
 
 
-@njit(cache=True)
+@njit(void(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, FLOAT, VECTOR, INT, BOOL, FLOAT, FLOAT,
+           OUT_VECTOR), cache=True)
 def _wheel_control_kernel(times, packed, t, x, x_ref, tau_ff, D, feedback, compensate_unmatched,
                           limit, max_lean, out):
     """TvlqrWheelController's output vector (wheel torque (2), e_c (4),
