@@ -26,11 +26,14 @@ VECTOR = types.Array(types.float64, 1, "A", readonly=True)
 MATRIX = types.Array(types.float64, 2, "A", readonly=True)
 #: A read-only Fortran-ordered input matrix (np.dot needs contiguous operands).
 MATRIX_F = types.Array(types.float64, 2, "F", readonly=True)
+#: A read-only stack of float64 matrices (N, rows, columns).
+TENSOR = types.Array(types.float64, 3, "A", readonly=True)
 #: A read-only vector of int64 indices.
 INDICES = types.Array(types.int64, 1, "A", readonly=True)
 #: Writable outputs and scratch: a vector, a C- and an F-ordered matrix.
 OUT_VECTOR = types.float64[::1]
 OUT_MATRIX = types.float64[:, ::1]
 OUT_MATRIX_F = types.float64[::1, :]
+OUT_TENSOR = types.float64[:, :, ::1]
 #: Scalars.
 FLOAT, INT, BOOL = types.float64, types.int64, types.boolean
