@@ -20,7 +20,10 @@ evaluates, from a plant state, in scalar arithmetic:
 
 These are what :class:`~wslip_drake.control.task_space.TaskSpaceController`
 asked the plant for in ~20 calls per tick (plus the small numpy algebra
-around them); one evaluation here does it in a few hundred float operations.
+around them); one evaluation here does it in a few hundred float operations,
+in :func:`leg_kinematics_kernel` (compiled with numba; see
+:mod:`wslip_drake.compiled`), which the projection's and the task-space
+controller's own kernels call directly on the flat layout ``_LAYOUT``.
 
 The model is exact for this robot (to rounding) and is checked at
 construction: the zero-pose extraction is compared with the plant at random

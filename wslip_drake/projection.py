@@ -254,7 +254,8 @@ class StateProjection(LeafSystem):
 
     All outputs are pure functions of ``plant_state``; they are computed
     together once per input value (a cache entry), from the closed-form leg
-    kinematics (:mod:`wslip_drake.leg_kinematics`, checked against the plant).
+    kinematics (:mod:`wslip_drake.leg_kinematics`, checked against the plant),
+    in one compiled kernel (``_projection_kernel``; :mod:`wslip_drake.compiled`).
     """
 
     def __init__(self, plant, terrain: TerrainConfig | StationConfig | None = None):

@@ -13,7 +13,8 @@ f = H_c^-1 (tau_c - G_c)). The observer state is (xi, z) per component:
     xi+ = xi + h (f + D)
     z+  = z + h sign(s)
 
-discretised with the observer period h (forward Euler, 500 Hz). Under a
+discretised with the observer period h (forward Euler, 500 Hz; the step
+is compiled with numba, :mod:`wslip_drake.compiled`). Under a
 constant disturbance D converges to it (D_w -> B_c d_w, D_c -> -H_c^-1 d_c).
 
 The observer freezes (state and estimate held) while its ``freeze`` input is

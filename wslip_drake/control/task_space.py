@@ -132,6 +132,13 @@ last finite measurement of it (discrete state), a non-finite D_c counts as
 zero, a non-finite reference leg length is the standing one, and the
 torques are finite (see :meth:`TaskSpaceController.SolveQp`).
 
+Per tick the arithmetic (task kinematics, joint model, the QP's cost and
+the flight wheel-rate command) is one compiled kernel,
+``_task_space_kernel`` (numba; :mod:`wslip_drake.compiled`), writing one
+flat vector (layout ``_K_*``, ``_M_*``, ``_Q_*``); the mass matrix comes
+from the scratch plant context, and DAQP solves the QP. The Calc* methods
+return the same numbers as dataclasses.
+
 The DAQP workspace, the scratch plant context and the joint model's
 scratch arrays (the KKT matrix and the constraint Jacobian) are scratch
 memory, not state: the QP is strictly convex, so its solution does not

@@ -75,6 +75,14 @@ gain, the infinite-horizon LQR balancing upright and at rest at
 discrete state), a non-finite D_w counts as zero, and a non-finite torque
 (which no finite input makes) becomes the feed-forward or zero, so the
 output is always finite and within the torque limit.
+
+Compiled arithmetic
+-------------------
+The 500 Hz control law (gain interpolation, eq. wheelcontrol with the
+unmatched compensation, saturation, model rate) is ``_wheel_control_kernel``
+and the Riccati sweep's RK4 steps are ``_riccati_kernel``, both compiled with
+numba (:mod:`wslip_drake.compiled`); the reference sampling, the guards and
+the port reads stay in Python.
 """
 
 import bisect
