@@ -31,6 +31,7 @@ from wslip_drake.diagrams import make_jump_diagram
 from wslip_drake.perturbations import (
     PerturbationConfig,
     SensorModel,
+    TorsoPush,
     add_actuation_delay,
     add_torso_push,
     apply_plant_perturbations,
@@ -363,3 +364,35 @@ def test_jump_succeeds_under_mild_perturbations():
           f"apex {summary['achieved_com_apex_m']:.3f} m, success {summary['success']}")
     assert summary["success"], summary["failure_reasons"]
     assert abs(summary["apex_error_m"]) < 0.1
+
+
+def test_no_push_is_a_constant_that_depends_on_nothing():
+    # Without a push TorsoPush's outputs are constants: the plant reads its
+    # spatial forces at every step, and they must not call back into Python
+    # then. A zero push is computed once (a new time or plant state does not
+    # invalidate it); a real push at every new time.
+    plant = make_nezha_station().GetSubsystemByName("plant")
+    x = plant.GetPositionsAndVelocities(plant.CreateDefaultContext())
+
+    class CountingPush(TorsoPush):
+        calls = 0
+
+        def _calc_forces(self, context, output):
+            CountingPush.calls += 1
+            super()._calc_forces(context, output)
+
+    for newtons in (0.0, 20.0):
+        CountingPush.calls = 0
+        push = CountingPush(plant, newtons=newtons, start=0.1, duration=0.2)
+        context = push.CreateDefaultContext()
+        push.get_plant_state_input_port().FixValue(context, x)
+        forces, force = push.get_spatial_forces_output_port(), push.get_force_output_port()
+        times = (0.0, 0.15, 0.35)
+        for t in times:
+            context.SetTime(t)
+            active = newtons != 0.0 and 0.1 <= t < 0.3
+            assert len(forces.Eval(context)) == (1 if active else 0)
+            assert force.Eval(context)[0] == (newtons if active else 0.0)
+        assert CountingPush.calls == (1 if newtons == 0.0 else len(times))
+        # plant_state -> spatial_forces only with a push.
+        assert push.HasDirectFeedthrough(0, 0) == (newtons != 0.0)

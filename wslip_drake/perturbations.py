@@ -331,12 +331,20 @@ class TorsoPush(LeafSystem):
         self._q_torso = torso.floating_positions_start()
         self._plant_state = self.DeclareVectorInputPort(
             "plant_state", plant.num_multibody_states(instance))
+        # Without a push both outputs are constants (no force, an empty
+        # list): they depend on nothing, so the plant's every step and the
+        # 500 Hz logger do not call back into Python for them.
+        if self._newtons == 0.0:
+            forces_depend_on = force_depends_on = {self.nothing_ticket()}
+        else:
+            forces_depend_on = {
+                self.time_ticket(), self.input_port_ticket(self._plant_state.get_index())}
+            force_depends_on = {self.time_ticket()}
         self._spatial_forces = self.DeclareAbstractOutputPort(
             "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
-            self._calc_forces, prerequisites_of_calc={
-                self.time_ticket(), self.input_port_ticket(self._plant_state.get_index())})
+            self._calc_forces, prerequisites_of_calc=forces_depend_on)
         self._force = self.DeclareVectorOutputPort("force", 1, self._calc_force,
-                                                   prerequisites_of_calc={self.time_ticket()})
+                                                   prerequisites_of_calc=force_depends_on)
 
     def get_plant_state_input_port(self):
         return self._plant_state
