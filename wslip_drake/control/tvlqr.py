@@ -93,7 +93,7 @@ import numpy as np
 from numba import njit, void
 from pydrake.common.value import AbstractValue
 from pydrake.math import ContinuousAlgebraicRiccatiEquation
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 from scipy.linalg import solve_continuous_are
 
 from wslip_drake.compiled import (
@@ -543,25 +543,22 @@ class TvlqrWheelController(LeafSystem):
         self._disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
 
-        # Discrete state: [wheel torque (2), e_c (4), model rate (4), last
-        # finite x_c (4)].
-        self._xd = self.DeclareDiscreteState(14)
+        # Discrete state, four groups: the wheel torque (2), e_c (4), the
+        # model rate (4) and the last finite x_c (4). The first three are the
+        # outputs, as state output ports (no Python call to read them).
+        self._xd_groups = tuple(
+            (self.DeclareDiscreteState(size), slice(start, start + size))
+            for start, size in ((0, 2), (2, 4), (6, 4), (10, 4)))
+        (torque, _), (error, _), (rate, _), (self._xd_held, _) = self._xd_groups
         self._schedule = self.DeclareAbstractState(AbstractValue.Make(GainSchedule.empty()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             config.gain_period, config.gain_offset, self._update_gains)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update_control)
 
-        ticket = {self.discrete_state_ticket(self._xd)}
-        self._wheel_torque = self.DeclareVectorOutputPort(
-            "wheel_torque", BasicVector(2), self._make_output(slice(0, 2)),
-            prerequisites_of_calc=ticket)
-        self._twip_error = self.DeclareVectorOutputPort(
-            "twip_error", BasicVector(4), self._make_output(slice(2, 6)),
-            prerequisites_of_calc=ticket)
-        self._model_rate = self.DeclareVectorOutputPort(
-            "observer_model_rate", BasicVector(4), self._make_output(slice(6, 10)),
-            prerequisites_of_calc=ticket)
+        self._wheel_torque = self.DeclareStateOutputPort("wheel_torque", torque)
+        self._twip_error = self.DeclareStateOutputPort("twip_error", error)
+        self._model_rate = self.DeclareStateOutputPort("observer_model_rate", rate)
 
     # Port getters.
     def get_twip_state_input_port(self):
@@ -599,10 +596,10 @@ class TvlqrWheelController(LeafSystem):
         """The safe mode's fixed gain K (2 x 4)."""
         return self._safe.K[0]
 
-    def _make_output(self, s: slice):
-        def calc(context, output):
-            output.SetFromVector(context.get_discrete_state(self._xd).get_value()[s])
-        return calc
+    def _write(self, discrete_values, out) -> None:
+        """_control's output vector into the four discrete state groups."""
+        for index, part in self._xd_groups:
+            discrete_values.get_mutable_vector(index).SetFromVector(out[part])
 
     # -- the reference along the plan ------------------------------------
 
@@ -680,8 +677,7 @@ class TvlqrWheelController(LeafSystem):
     def _initialize(self, context, state):
         schedule = self.compute_schedule(self._reference.Eval(context), context.get_time())
         state.get_mutable_abstract_state(self._schedule).set_value(schedule)
-        state.get_mutable_discrete_state(self._xd).SetFromVector(
-            self._control(context, schedule))
+        self._write(state.get_mutable_discrete_state(), self._control(context, schedule))
         return EventStatus.Succeeded()
 
     def _update_gains(self, context, state):
@@ -694,8 +690,7 @@ class TvlqrWheelController(LeafSystem):
         return EventStatus.Succeeded()
 
     def _update_control(self, context, discrete_state):
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            self._control(context, self.gain_schedule(context)))
+        self._write(discrete_state, self._control(context, self.gain_schedule(context)))
         return EventStatus.Succeeded()
 
     def _control(self, context, schedule: GainSchedule) -> np.ndarray:
@@ -707,7 +702,7 @@ class TvlqrWheelController(LeafSystem):
         # Guards: hold the last finite measurement of each entry (zero before any).
         x = self._twip_state.Eval(context)
         if not math.isfinite(x.sum()):
-            held = context.get_discrete_state(self._xd).get_value()[10:14].tolist()
+            held = context.get_discrete_state(self._xd_held).get_value().tolist()
             x = np.array([xi if math.isfinite(xi) else (h if math.isfinite(h) else 0.0)
                           for xi, h in zip(x.tolist(), held, strict=True)])
         if not math.isfinite(sum(x_ref) + tau_ff):
