@@ -242,10 +242,12 @@ def test_observer_reset_zeroes_the_estimate_and_nan_is_not_integrated():
         simulator.AdvanceTo(0.002 * k + 0.001)
     D = observer.get_disturbance_output_port().Eval(context).copy()
     assert np.all(np.abs(D - 1.0) < 0.2)
-    held = context.get_discrete_state(0).get_value().copy()
+    groups = range(context.num_discrete_state_groups())
+    held = [context.get_discrete_state(i).get_value().copy() for i in groups]
     observer.get_measured_input_port().FixValue(context, np.full(4, math.nan))
     simulator.AdvanceTo(0.45)
-    np.testing.assert_array_equal(context.get_discrete_state(0).get_value(), held)
+    for i in groups:
+        np.testing.assert_array_equal(context.get_discrete_state(i).get_value(), held[i])
     observer.get_reset_input_port().FixValue(context, [1.0])
     simulator.AdvanceTo(0.46)
     np.testing.assert_array_equal(observer.get_disturbance_output_port().Eval(context), 0.0)

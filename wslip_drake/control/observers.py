@@ -113,15 +113,16 @@ class SuperTwistingObserver(LeafSystem):
         self._model_rate = self.DeclareVectorInputPort("model_rate", size)
         self._freeze = self.DeclareVectorInputPort("freeze", 1)
         self._reset = self.DeclareVectorInputPort("reset", 1)
-        # Discrete state layout: [xi (n), z (n), D (n), initialised, frozen].
-        self._state = self.DeclareDiscreteState(3 * size + 2)
+        # Discrete state, two groups: [xi (n), z (n), initialised, frozen],
+        # and the estimate D (n), the ``disturbance`` output as a state
+        # output port (read every tick: no Python call).
+        self._state = self.DeclareDiscreteState(2 * size + 2)
+        self._D = self.DeclareDiscreteState(size)
         self.DeclarePeriodicDiscreteUpdateEvent(gains.period, 0.0, self._update)
-        ticket = {self.xd_ticket()}
-        self._disturbance = self.DeclareVectorOutputPort(
-            "disturbance", BasicVector(size), self._calc_disturbance, prerequisites_of_calc=ticket)
+        self._disturbance = self.DeclareStateOutputPort("disturbance", self._D)
         self._estimate = self.DeclareVectorOutputPort(
             "state_estimate", BasicVector(size), self._calc_estimate,
-            prerequisites_of_calc=ticket)
+            prerequisites_of_calc={self.discrete_state_ticket(self._state)})
 
     def get_measured_input_port(self):
         return self._measured
@@ -142,36 +143,41 @@ class SuperTwistingObserver(LeafSystem):
         return self._estimate
 
     def _update(self, context, discrete_state):
+        # (A discrete update starts from the current values: a group that is
+        # not written is held.)
         n = self._n
         x = context.get_discrete_state(self._state).get_value()
-        initialised, was_frozen = x[3 * n] > 0.5, x[3 * n + 1] > 0.5
-        new = x.copy()
+        initialised, was_frozen = x[2 * n] > 0.5, x[2 * n + 1] > 0.5
+        state, D = discrete_state.get_mutable_vector(self._state), \
+            discrete_state.get_mutable_vector(self._D)
         if self._reset.HasValue(context) and self._reset.Eval(context)[0] != 0.0:
-            new[:] = 0.0  # zero estimate, uninitialised: restarts when reset falls
-            discrete_state.get_mutable_vector(self._state).SetFromVector(new)
+            # Zero estimate, uninitialised: restarts when reset falls.
+            state.SetFromVector(np.zeros(2 * n + 2))
+            D.SetFromVector(np.zeros(n))
             return EventStatus.Succeeded()
         y = self._measured.Eval(context)
         if not _finite(y):
             return EventStatus.DidNothing()  # hold: a NaN never enters xi, z
+        new = x.copy()
         frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
         if frozen:
-            new[3 * n + 1] = 1.0
+            new[2 * n + 1] = 1.0  # state and estimate held
         elif not initialised or was_frozen:
             # First tick, or touchdown after a flight: restart from the measurement.
-            new[:n], new[n:3 * n] = y, 0.0
-            new[3 * n], new[3 * n + 1] = 1.0, 0.0
+            new[:n], new[n:2 * n] = y, 0.0
+            new[2 * n], new[2 * n + 1] = 1.0, 0.0
+            D.SetFromVector(np.zeros(n))
         else:
             f = self._model_rate.Eval(context)
             if not _finite(f):
                 return EventStatus.DidNothing()
             g = self._gains
-            _super_twisting_into(x[:n], x[n:2 * n], y, f, g.k1, g.k2, g.period, new)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(new)
+            step = np.empty(3 * n)
+            _super_twisting_into(x[:n], x[n:2 * n], y, f, g.k1, g.k2, g.period, step)
+            new[:2 * n] = step[:2 * n]
+            D.SetFromVector(step[2 * n:])
+        state.SetFromVector(new)
         return EventStatus.Succeeded()
-
-    def _calc_disturbance(self, context, output):
-        x = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(x[2 * self._n:3 * self._n])
 
     def _calc_estimate(self, context, output):
         x = context.get_discrete_state(self._state).get_value()

@@ -480,17 +480,26 @@ def _task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, l
                            out[_Q_H:_Q_H + 16].reshape(4, 4), out[_Q_F:_Q_F + 4])
 
 
-#: The controller's discrete state vector: tau_c, the observer's model rate
-#: H_c^-1 (tau_c - G_c), the QP status (exit flag, failures), the flight
-#: flag, the flight wheel torques and the wheel rate command; then the last
-#: finite plant_state and wslip_state.
+#: The controller's discrete state, as one vector: tau_c, the observer's
+#: model rate H_c^-1 (tau_c - G_c), the flight flag, the QP status (exit
+#: flag, failures), the flight wheel torques and the wheel rate command; then
+#: the last finite plant_state and wslip_state. Held in four groups: the
+#: first three (outputs read every tick, as state output ports: no Python
+#: call) and the rest (_XD_REST).
 _XD_TORQUE = slice(0, 4)
 _XD_MODEL_RATE = slice(4, 8)
-_XD_STATUS = slice(8, 10)
-_XD_FLIGHT = slice(10, 11)
+_XD_FLIGHT = slice(8, 9)
+_XD_REST = slice(9, None)
+_XD_STATUS = slice(9, 11)
 _XD_WHEEL_TORQUE = slice(11, 13)
 _XD_WHEEL_COMMAND = slice(13, 15)
 _XD_LAST = slice(15, None)
+_XD_GROUPS = (_XD_TORQUE, _XD_MODEL_RATE, _XD_FLIGHT, _XD_REST)
+
+
+def _in_rest(s: slice) -> slice:
+    """An _XD_* slice of the rest group, relative to that group."""
+    return slice(s.start - _XD_REST.start, None if s.stop is None else s.stop - _XD_REST.start)
 
 #: Choices of TaskSpaceConfig.inertia_model.
 INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
@@ -868,43 +877,42 @@ class TaskSpaceController(LeafSystem):
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
         self._standing_L = float(standing_L)
 
-        # One discrete state vector (written once per tick), in _XD_* slices:
-        # tau_c (4), the model rate (4), the QP status (exit flag, failures),
-        # the wheels (flight flag, torque (2), command (2)) and the last
-        # finite plant_state and wslip_state (the guards), from the default
-        # (standing) state: at rest, L the standing leg length.
+        # The discrete state (the _XD_* layout, in the four groups of
+        # _XD_GROUPS): tau_c (4), the model rate (4), the flight flag, the QP
+        # status (exit flag, failures), the flight wheel torque (2) and
+        # command (2), and the last finite plant_state and wslip_state (the
+        # guards), from the default (standing) state: at rest, L the standing
+        # leg length.
         self._n_plant_state = n_state
         standing_wslip = np.zeros(8)
         standing_wslip[[1, 2]] = WHEEL_RADIUS, standing_L
-        self._xd = self.DeclareDiscreteState(np.concatenate([
+        initial = np.concatenate([
             np.zeros(_XD_LAST.start),
-            plant.GetPositionsAndVelocities(ctx, self._instance), standing_wslip]))
+            plant.GetPositionsAndVelocities(ctx, self._instance), standing_wslip])
+        self._xd_groups = tuple((self.DeclareDiscreteState(initial[part]), part)
+                                for part in _XD_GROUPS)
+        (torque, _), (model_rate, _), (flight, _), (self._xd_rest, _) = self._xd_groups
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
-        xd = {self.xd_ticket()}
-        self._joint_torque = self.DeclareVectorOutputPort(
-            "joint_torque", BasicVector(4), self._make_copy(_XD_TORQUE),
-            prerequisites_of_calc=xd)
+        rest = {self.discrete_state_ticket(self._xd_rest)}
+        self._joint_torque = self.DeclareStateOutputPort("joint_torque", torque)
         self._observer_measured = self.DeclareVectorOutputPort(
             "observer_measured", BasicVector(4), self._calc_observer_measured,
             prerequisites_of_calc={self.input_port_ticket(self._plant_state.get_index())})
-        self._observer_model_rate = self.DeclareVectorOutputPort(
-            "observer_model_rate", BasicVector(4),
-            self._make_copy(_XD_MODEL_RATE), prerequisites_of_calc=xd)
+        self._observer_model_rate = self.DeclareStateOutputPort("observer_model_rate", model_rate)
         self._qp_status = self.DeclareVectorOutputPort(
             "qp_status", BasicVector(2), self._make_copy(_XD_STATUS),
-            prerequisites_of_calc=xd)
+            prerequisites_of_calc=rest)
         self._wheel_torque = self.DeclareVectorOutputPort(
             "wheel_torque", BasicVector(2), self._calc_wheel_torque,
             prerequisites_of_calc={
-                self.xd_ticket(), self.input_port_ticket(self._stance_wheel.get_index())})
+                self.discrete_state_ticket(flight), self.discrete_state_ticket(self._xd_rest),
+                self.input_port_ticket(self._stance_wheel.get_index())})
         self._wheel_speed_command = self.DeclareVectorOutputPort(
             "wheel_speed_command", BasicVector(2), self._make_copy(_XD_WHEEL_COMMAND),
-            prerequisites_of_calc=xd)
-        self._flight_mode = self.DeclareVectorOutputPort(
-            "flight_mode", BasicVector(1), self._make_copy(_XD_FLIGHT),
-            prerequisites_of_calc=xd)
+            prerequisites_of_calc=rest)
+        self._flight_mode = self.DeclareStateOutputPort("flight_mode", flight)
 
     # ------------------------------------------------------------------
     # Port getters.
@@ -1072,10 +1080,11 @@ class TaskSpaceController(LeafSystem):
 
     def _update(self, context, discrete_state):
         # Each input is evaluated once per tick.
-        old = context.get_discrete_state(self._xd).get_value()
-        new = np.empty(len(old))
+        old = context.get_discrete_state(self._xd_rest).get_value()  # (only the rest is read)
+        new = np.empty(_XD_REST.start + len(old))
         x, wslip, new[_XD_LAST] = self._finite_inputs(
-            old[_XD_LAST], self._plant_state.Eval(context), self._wslip_state.Eval(context))
+            old[_in_rest(_XD_LAST)], self._plant_state.Eval(context),
+            self._wslip_state.Eval(context))
         reference = self._reference.Eval(context)
         out, finite, _ = self._calc_qp(context, x, wslip, reference)
         gravity = out[_M_G:_M_G + 4]
@@ -1083,7 +1092,7 @@ class TaskSpaceController(LeafSystem):
                                     finite, self._limit, gravity)
         new[_XD_TORQUE] = tau
         new[_XD_MODEL_RATE] = out[_M_HINV:_M_HINV + 16].reshape(4, 4) @ (tau - gravity)
-        new[_XD_STATUS] = flag, old[_XD_STATUS.stop - 1] + (0.0 if ok else 1.0)
+        new[_XD_STATUS] = flag, old[_in_rest(_XD_STATUS)][1] + (0.0 if ok else 1.0)
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
         command, rate = out[_W_COMMAND:_W_COMMAND + 2], x[self._wheel_rows]
@@ -1101,7 +1110,8 @@ class TaskSpaceController(LeafSystem):
             new[_XD_WHEEL_TORQUE] = 0.0
         new[_XD_FLIGHT] = 1.0 if flight else 0.0
         new[_XD_WHEEL_COMMAND] = command
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
+        for index, part in self._xd_groups:
+            discrete_state.get_mutable_vector(index).SetFromVector(new[part])
         return EventStatus.Succeeded()
 
     def CalcFlightWheelTiltOffset(self, t: float, reference: TrackingReference, plant_state,
@@ -1166,17 +1176,21 @@ class TaskSpaceController(LeafSystem):
         return np.full(2, min(max(offset, lo), hi) if lo <= hi else 0.0)
 
     def _make_copy(self, s: slice):
+        """An output's calc: the _XD_* slice ``s`` of the rest group."""
+        part = _in_rest(s)
+
         def calc(context, output):
-            output.SetFromVector(context.get_discrete_state(self._xd).get_value()[s])
+            output.SetFromVector(context.get_discrete_state(self._xd_rest).get_value()[part])
         return calc
 
     def _calc_observer_measured(self, context, output):
         output.SetFromVector(self._plant_state.Eval(context)[self._nq + self._v_idx])
 
     def _calc_wheel_torque(self, context, output):
-        xd = context.get_discrete_state(self._xd).get_value()
-        if xd[_XD_FLIGHT.start] > 0.5:
-            output.SetFromVector(xd[_XD_WHEEL_TORQUE])
+        flight_group = self._xd_groups[2][0]
+        if context.get_discrete_state(flight_group).get_value()[0] > 0.5:
+            rest = context.get_discrete_state(self._xd_rest).get_value()
+            output.SetFromVector(rest[_in_rest(_XD_WHEEL_TORQUE)])
         elif self._stance_wheel.HasValue(context):
             output.SetFromVector(self._stance_wheel.Eval(context))
         else:
