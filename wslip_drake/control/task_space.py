@@ -810,7 +810,6 @@ class TaskSpaceController(LeafSystem):
         self._total_mass = plant.CalcTotalMass(ctx, [self._instance])
         self._gravity = float(np.linalg.norm(plant.gravity_field().gravity_vector()))
         # Precomputed indices and per-call scratch (overwritten every call).
-        self._v_rows = self._nq + self._v_idx
         self._wheel_rows = self._nq + self._wheel_v_idx
         w0 = torso.floating_velocities_start_in_v()
         self._w_cols = slice(w0, w0 + 3)  # w_WB's columns in v
