@@ -64,10 +64,9 @@ class _Leg:
     axle: tuple     # wheel joint origin at zero angles
     thigh_com: tuple
     shank_com: tuple
-    wheel_com: tuple  # on the axle (checked)
     thigh_mass: float
     shank_mass: float
-    wheel_mass: float
+    wheel_mass: float  # at the axle (its CoM is checked to be there)
 
 
 @dataclass(frozen=True)
@@ -278,7 +277,7 @@ class LegKinematics:
         for thigh, shank, wheel in _LEG_BODIES:
             legs.append(_Leg(
                 hip=in_T(thigh), knee=in_T(shank), axle=in_T(wheel),
-                thigh_com=com(thigh), shank_com=com(shank), wheel_com=com(wheel),
+                thigh_com=com(thigh), shank_com=com(shank),
                 thigh_mass=body(thigh).get_mass(context),
                 shank_mass=body(shank).get_mass(context),
                 wheel_mass=body(wheel).get_mass(context)))
