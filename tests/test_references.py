@@ -90,3 +90,33 @@ def test_gain_schedule_is_immutable_and_interpolates_linearly():
     # Before initialisation: no feedback.
     K0, *_ = GainSchedule.empty().at(0.3)
     np.testing.assert_array_equal(K0, np.zeros((2, 4)))
+
+
+def test_the_sampling_table_matches_other_kinds_of_trajectory():
+    """Zero-order holds, first-order holds and a quintic with uneven
+    segments (the planner's kind) against their own value / EvalDerivative,
+    at the breaks, between them and outside."""
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from wslip_drake.control.references import ControlMode, TrackingReference
+
+    breaks = np.array([0.5, 0.7, 1.3, 1.4, 2.0])
+    rng = np.random.default_rng(7)
+    quintic = PiecewisePolynomial.LagrangeInterpolatingPolynomial(
+        np.linspace(0.5, 2.0, 6), rng.normal(size=(1, 6)))
+    quintic.ConcatenateInTime(PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+        [2.0, 2.3, 2.9], np.array([[quintic.value(2.0)[0, 0], 0.3, -0.2]]),
+        np.zeros((1, 1)), np.zeros((1, 1))))
+    ref = TrackingReference(
+        mode=ControlMode.STANCE,
+        leg_length=quintic,
+        tilt=PiecewisePolynomial.FirstOrderHold(breaks, rng.normal(size=(1, 5))),
+        forward_speed=PiecewisePolynomial.ZeroOrderHold(breaks, rng.normal(size=(1, 5))),
+        yaw_rate=PiecewisePolynomial.FirstOrderHold([0.0, 4.0], [[0.1, -0.3]]),
+        wheel_torque=PiecewisePolynomial.ZeroOrderHold([1.0, 1.1], [[2.0, 2.0]]))
+    times = [0.0, 0.5, 0.6, 0.7, 1.3, 1.35, 2.0, 2.3, 2.5, 2.9, 3.5, *rng.uniform(0.4, 3.0, 20)]
+    for t in times:
+        expected = _expected(ref, t)
+        sample = ref.sample(t)
+        for name, value in expected.items():
+            assert getattr(sample, name) == pytest.approx(value, rel=1e-12, abs=1e-12), (name, t)

@@ -19,6 +19,14 @@ End of plan: a ``PiecewisePolynomial`` clamps its value past its end time
 but its derivative keeps the last slope, so :meth:`TrackingReference.sample`
 clamps t to [t_start, t_end] and, outside that interval, holds the values and
 returns zero rates and accelerations.
+
+Sampling at 500 Hz: at construction each channel's segment polynomials are
+copied into one table (break times, coefficients in increasing powers of
+t - t_segment, as Drake stores them), evaluated by a compiled (numba) kernel
+with Horner's rule: one call per tick gives all nine sample values, where
+the trajectories' own ``value`` / ``EvalDerivative`` took nine binding calls.
+Same values to rounding (tested against the trajectories); a channel
+evaluates, like Drake's, at t clamped to its own [start, end].
 """
 
 import enum
@@ -26,9 +34,12 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit, void
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
+
+from wslip_drake.compiled import FLOAT, INDICES, MATRIX, OUT_VECTOR, VECTOR
 
 
 class ControlMode(enum.Enum):
@@ -57,6 +68,83 @@ class ReferenceSample(NamedTuple):
         return np.array([self.tilt, self.tilt_rate, self.forward_speed, self.yaw_rate])
 
 
+#: The channels' order in the sampling table.
+CHANNELS = ("leg_length", "tilt", "forward_speed", "yaw_rate", "wheel_torque")
+#: Indices of the sample's fields (ReferenceSample order) in a sample vector.
+(S_LEG_LENGTH, S_LEG_LENGTH_RATE, S_LEG_LENGTH_ACCEL, S_TILT, S_TILT_RATE, S_FORWARD_SPEED,
+ S_FORWARD_ACCEL, S_YAW_RATE, S_WHEEL_TORQUE) = range(len(ReferenceSample._fields))
+
+
+def _sampling_table(trajectories) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(breaks, coefficients, rows) of scalar ``trajectories`` (see the module
+    doc): channel c has the segments rows[c]:rows[c + 1] of ``coefficients``
+    (one row each, increasing powers, zero-padded) and the break times
+    breaks[rows[c] + c : rows[c + 1] + c + 1]."""
+    breaks, polys, rows = [], [], [0]
+    for pp in trajectories:
+        if pp.rows() != 1 or pp.cols() != 1:
+            raise ValueError(f"a reference channel must be scalar, got {pp.rows()}x{pp.cols()}")
+        n = pp.get_number_of_segments()
+        breaks.extend(pp.get_segment_times() if n else [])
+        polys.extend(np.asarray(pp.getPolynomial(i, 0, 0).GetCoefficients(), dtype=float)
+                     for i in range(n))
+        rows.append(rows[-1] + n)
+    width = max((len(c) for c in polys), default=1)
+    coefficients = np.zeros((len(polys), width))
+    for i, c in enumerate(polys):
+        coefficients[i, :len(c)] = c
+    table = (np.array(breaks, dtype=float), coefficients, np.array(rows, dtype=np.int64))
+    for array in table:
+        array.flags.writeable = False
+    return table
+
+
+@njit(cache=True)
+def _channel(breaks, coefficients, rows, c, t, k):
+    """The k-th derivative (k <= 2) of channel c at t clamped to its own
+    [start, end] (0 for a channel without segments). Compiled (numba)."""
+    first, n = rows[c], rows[c + 1] - rows[c]
+    if n == 0:
+        return 0.0
+    b = rows[c] + c  # this channel's first break
+    t = min(max(t, breaks[b]), breaks[b + n])
+    # The segment holding t, as Drake's get_segment_index: [t_i, t_i+1), the last closed.
+    lo, hi = 0, n - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if breaks[b + mid] <= t:
+            lo = mid
+        else:
+            hi = mid - 1
+    s = t - breaks[b + lo]
+    row = coefficients[first + lo]
+    value = 0.0
+    for p in range(len(row) - 1, k - 1, -1):  # Horner on the k-th derivative
+        factor = 1.0
+        for j in range(k):
+            factor *= p - j
+        value = value * s + factor * row[p]
+    return value
+
+
+@njit(void(VECTOR, MATRIX, INDICES, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)
+def _sample_kernel(breaks, coefficients, rows, t_start, t_end, t, out):
+    """The sample at absolute time t, in ReferenceSample's order, into out (9):
+    t clamped to [t_start, t_end], zero rates outside it. Compiled (numba)."""
+    inside = t_start <= t <= t_end
+    tc = min(max(t, t_start), t_end)
+    out[S_LEG_LENGTH] = _channel(breaks, coefficients, rows, 0, tc, 0)
+    out[S_TILT] = _channel(breaks, coefficients, rows, 1, tc, 0)
+    out[S_FORWARD_SPEED] = _channel(breaks, coefficients, rows, 2, tc, 0)
+    out[S_YAW_RATE] = _channel(breaks, coefficients, rows, 3, tc, 0)
+    out[S_WHEEL_TORQUE] = _channel(breaks, coefficients, rows, 4, tc, 0)
+    rates = inside  # zero rates and accelerations outside the plan
+    out[S_LEG_LENGTH_RATE] = _channel(breaks, coefficients, rows, 0, tc, 1) if rates else 0.0
+    out[S_LEG_LENGTH_ACCEL] = _channel(breaks, coefficients, rows, 0, tc, 2) if rates else 0.0
+    out[S_TILT_RATE] = _channel(breaks, coefficients, rows, 1, tc, 1) if rates else 0.0
+    out[S_FORWARD_ACCEL] = _channel(breaks, coefficients, rows, 2, tc, 1) if rates else 0.0
+
+
 @dataclass(frozen=True)
 class TrackingReference:
     """Absolute-time reference for the TV-LQR and the task-space controller."""
@@ -78,13 +166,11 @@ class TrackingReference:
 
     def __post_init__(self):
         # Derived constants of the (immutable) trajectories, read at 500 Hz:
-        # [t_start, t_end] and whether each channel has segments (a plain
-        # Python read instead of a binding call each).
+        # [t_start, t_end] and the sampling table (see the module doc).
         object.__setattr__(self, "_interval",
                            (self.leg_length.start_time(), self.leg_length.end_time()))
-        object.__setattr__(self, "_has_segments", {
-            name: getattr(self, name).get_number_of_segments() > 0
-            for name in ("leg_length", "tilt", "forward_speed")})
+        object.__setattr__(self, "_table",
+                           _sampling_table(getattr(self, name) for name in CHANNELS))
 
     # Immutable: copies (Drake clones abstract values) share the trajectories.
     def __copy__(self):
@@ -101,53 +187,29 @@ class TrackingReference:
     def t_end(self) -> float:
         return self._interval[1]
 
-    def _clamped(self, t: float) -> tuple[float, bool]:
-        """(t clamped to [t_start, t_end], whether t was inside)."""
-        t_start, t_end = self._interval
-        return min(max(t, t_start), t_end), t_start <= t <= t_end
-
-    def _leg_length_rates(self, tc: float, inside: bool) -> tuple[float, float]:
-        if not inside or not self._has_segments["leg_length"]:
-            return 0.0, 0.0
-        pp = self.leg_length
-        return float(pp.EvalDerivative(tc, 1)[0, 0]), float(pp.EvalDerivative(tc, 2)[0, 0])
+    def sample_values(self, t: float) -> np.ndarray:
+        """:meth:`sample` at absolute time t as a vector (ReferenceSample's
+        order; indices ``S_*``): one compiled call, for the 500 Hz path."""
+        out = np.empty(len(ReferenceSample._fields))
+        _sample_kernel(*self._table, *self._interval, t, out)
+        return out
 
     def leg_length_sample(self, t: float) -> tuple[float, float, float]:
-        """(L*, Ldot*, Lddot*) at absolute time t, as in :meth:`sample` (the
-        task-space controller's stance needs only these)."""
-        tc, inside = self._clamped(t)
-        return (float(self.leg_length.value(tc)[0, 0]), *self._leg_length_rates(tc, inside))
+        """(L*, Ldot*, Lddot*) at absolute time t, as in :meth:`sample`."""
+        v = self.sample_values(t)
+        return float(v[S_LEG_LENGTH]), float(v[S_LEG_LENGTH_RATE]), float(v[S_LEG_LENGTH_ACCEL])
 
     def twip_sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         """(theta*, thetadot*, xdot*, psidot*, L*, tau_w*) at absolute time t,
-        as in :meth:`sample` (what the TV-LQR needs at 500 Hz)."""
-        tc, inside = self._clamped(t)
-        tilt = self.tilt
-        return (float(tilt.value(tc)[0, 0]),
-                float(tilt.EvalDerivative(tc, 1)[0, 0])
-                if inside and self._has_segments["tilt"] else 0.0,
-                float(self.forward_speed.value(tc)[0, 0]),
-                float(self.yaw_rate.value(tc)[0, 0]),
-                float(self.leg_length.value(tc)[0, 0]),
-                float(self.wheel_torque.value(tc)[0, 0]))
+        as in :meth:`sample`."""
+        v = self.sample_values(t).tolist()
+        return (v[S_TILT], v[S_TILT_RATE], v[S_FORWARD_SPEED], v[S_YAW_RATE], v[S_LEG_LENGTH],
+                v[S_WHEEL_TORQUE])
 
     def sample(self, t: float) -> ReferenceSample:
-        """Evaluate at absolute time t with explicit end-of-plan handling."""
-        tc, inside = self._clamped(t)
-        tilt, tilt_rate, speed, yaw_rate, L, torque = self.twip_sample(t)
-        Ld, Ldd = self._leg_length_rates(tc, inside)
-        return ReferenceSample(
-            leg_length=L,
-            leg_length_rate=Ld,
-            leg_length_accel=Ldd,
-            tilt=tilt,
-            tilt_rate=tilt_rate,
-            forward_speed=speed,
-            forward_accel=(float(self.forward_speed.EvalDerivative(tc, 1)[0, 0])
-                           if inside and self._has_segments["forward_speed"] else 0.0),
-            yaw_rate=yaw_rate,
-            wheel_torque=torque,
-        )
+        """Evaluate at absolute time t with explicit end-of-plan handling
+        (values held outside [t_start, t_end], rates and accelerations zero)."""
+        return ReferenceSample(*self.sample_values(t).tolist())
 
 
 def _constant(value: float, t0: float, t1: float) -> PiecewisePolynomial:

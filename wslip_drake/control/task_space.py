@@ -168,7 +168,16 @@ from wslip_drake.compiled import (
     VECTOR,
 )
 from wslip_drake.config_loader import ConfigError, bounded
-from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
+from wslip_drake.control.references import (
+    S_LEG_LENGTH,
+    S_LEG_LENGTH_ACCEL,
+    S_LEG_LENGTH_RATE,
+    S_TILT,
+    S_TILT_RATE,
+    ControlMode,
+    TrackingReference,
+    constant_reference,
+)
 from wslip_drake.control.twip import leg_joint_angles
 from wslip_drake.leg_kinematics import (
     AXLE,
@@ -495,6 +504,9 @@ _XD_WHEEL_TORQUE = slice(11, 13)
 _XD_WHEEL_COMMAND = slice(13, 15)
 _XD_LAST = slice(15, None)
 _XD_GROUPS = (_XD_TORQUE, _XD_MODEL_RATE, _XD_FLIGHT, _XD_REST)
+#: The reference sample's entries the kernel reads, in its order.
+_REFERENCE_FIELDS = np.array([S_LEG_LENGTH, S_LEG_LENGTH_RATE, S_LEG_LENGTH_ACCEL, S_TILT,
+                              S_TILT_RATE])
 
 
 def _in_rest(s: slice) -> slice:
@@ -1011,15 +1023,13 @@ class TaskSpaceController(LeafSystem):
         mode = reference.mode
         stance = mode == ControlMode.STANCE
         tilt_task = not stance and self._config.flight_tilt_task
-        t = context.get_time()
-        if tilt_task:
-            sample = reference.sample(t)
-            values = (sample.leg_length, sample.leg_length_rate, sample.leg_length_accel,
-                      sample.tilt, sample.tilt_rate)
-        else:
-            values = (*reference.leg_length_sample(t), 0.0, 0.0)
-        if not math.isfinite(sum(values[:3])):  # (a guard)
-            values = (self._standing_L, 0.0, 0.0, *values[3:])
+        # The kernel's reference: (L*, Ldot*, Lddot*, theta*, thetadot*), the
+        # tilt only for the flight tilt task.
+        values = reference.sample_values(context.get_time())[_REFERENCE_FIELDS]
+        if not tilt_task:
+            values[3:] = 0.0
+        if not math.isfinite(values[0] + values[1] + values[2]):  # (a guard)
+            values[:3] = self._standing_L, 0.0, 0.0
         # D_c (its compensated modes) in stance only: the observer holds its
         # stance estimate through a flight, where it does not apply. Not in
         # the safe mode, and a non-finite estimate counts as zero.
@@ -1029,7 +1039,7 @@ class TaskSpaceController(LeafSystem):
             if math.isfinite(D_c.sum()):
                 D = self._D_share @ D_c
         out, finite = self._run_kernel(x, np.asarray(wslip, dtype=float), mode, tilt_task,
-                                       np.array(values, dtype=float), D)
+                                       values, D)
         return out, finite, D
 
     def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:

@@ -85,7 +85,6 @@ numba (:mod:`wslip_drake.compiled`); the reference sampling, the guards and
 the port reads stay in Python.
 """
 
-import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -108,7 +107,17 @@ from wslip_drake.compiled import (
 )
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.config_loader import validate as validate_config
-from wslip_drake.control.references import ControlMode, TrackingReference, constant_reference
+from wslip_drake.control.references import (
+    S_FORWARD_SPEED,
+    S_LEG_LENGTH,
+    S_TILT,
+    S_TILT_RATE,
+    S_WHEEL_TORQUE,
+    S_YAW_RATE,
+    ControlMode,
+    TrackingReference,
+    constant_reference,
+)
 from wslip_drake.control.twip import TwipConfig, TwipModel
 from wslip_drake.station import M_B_BODIES, WHEEL_BODIES, nezha_instance
 
@@ -310,6 +319,7 @@ def _packed_into(times, packed, t, out):
 #: _wheel_control_kernel's feedback: none (flight), the fixed gain without
 #: D_w (safe mode), or the gain with the observer's D_w.
 _NO_FEEDBACK, _FIXED_GAIN, _WITH_OBSERVER = 0, 1, 2
+_FLOAT_MAX = float(np.finfo(float).max)
 
 
 @njit(cache=True)
@@ -351,13 +361,60 @@ def _unmatched_compensation(g, e, D, max_lean):
     return dtau0, dtau1
 
 
-@njit(void(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, FLOAT, VECTOR, INT, BOOL, FLOAT, FLOAT,
-           OUT_VECTOR), cache=True)
-def _wheel_control_kernel(times, packed, t, x, x_ref, tau_ff, D, feedback, compensate_unmatched,
-                          limit, max_lean, out):
+@njit(cache=True)
+def _reference_into(sample, track_com, table_L, table_offset, x_ref):
+    """x_c^ref (into x_ref) and the per-wheel tau* (returned) of one reference
+    sample vector (``references.S_*`` order): the tilt shifted by the
+    pendulum CoM's offset angle at L* when ``track_com`` (linear in the
+    table, held at its ends), non-finite entries replaced as by
+    ``np.nan_to_num`` (a guard). Compiled (numba)."""
+    tilt = sample[S_TILT]
+    if track_com:
+        tilt -= np.interp(sample[S_LEG_LENGTH], table_L, table_offset)
+    x_ref[0], x_ref[1] = tilt, sample[S_TILT_RATE]
+    x_ref[2], x_ref[3] = sample[S_FORWARD_SPEED], sample[S_YAW_RATE]
+    tau_ff = 0.5 * sample[S_WHEEL_TORQUE]
+    if not math.isfinite(x_ref[0] + x_ref[1] + x_ref[2] + x_ref[3] + tau_ff):
+        for i in range(4):
+            x_ref[i] = _nan_to_num(x_ref[i])
+        tau_ff = _nan_to_num(tau_ff)
+    return tau_ff
+
+
+@njit(cache=True)
+def _nan_to_num(v):
+    """np.nan_to_num of one float: NaN -> 0, +-inf -> the largest finite float."""
+    if math.isnan(v):
+        return 0.0
+    if math.isinf(v):
+        return _FLOAT_MAX if v > 0.0 else -_FLOAT_MAX
+    return v
+
+
+@njit(void(VECTOR, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, OUT_VECTOR), cache=True)
+def _reference_state_kernel(sample, x, held, track_com, table_L, table_offset, out):
+    """(x_c^ref (4), tau* (1), the guarded x_c (4)) into out (9): the reference
+    of :func:`_reference_into` and x with each non-finite entry replaced by
+    ``held``'s (or zero). Compiled (numba)."""
+    x_ref = np.empty(4)
+    out[4] = _reference_into(sample, track_com, table_L, table_offset, x_ref)
+    for i in range(4):
+        out[i] = x_ref[i]
+        xi = x[i]
+        out[5 + i] = xi if math.isfinite(xi) else (held[i] if math.isfinite(held[i]) else 0.0)
+
+
+@njit(void(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, VECTOR, INT, BOOL,
+           FLOAT, FLOAT, OUT_VECTOR), cache=True)
+def _wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_offset, D,
+                          feedback, compensate_unmatched, limit, max_lean, out):
     """TvlqrWheelController's output vector (wheel torque (2), e_c (4),
     A e_c + B dtau (4), x_c (4)) into ``out``, eq. (wheelcontrol), with the
-    gains of the schedule (times, packed) at t. Compiled (numba)."""
+    gains of the schedule (times, packed) at t and the reference of the
+    sample vector ``sample`` (:func:`_reference_into`). x must be finite.
+    Compiled (numba)."""
+    x_ref = np.empty(4)
+    tau_ff = _reference_into(sample, track_com, table_L, table_offset, x_ref)
     g = np.empty(40)
     _packed_into(times, packed, t, g)
     e = np.empty(4)
@@ -459,17 +516,6 @@ class GainSchedule:
                 p[32:].reshape(2, 4))
 
 
-def _interp(x: float, xs: list, ys: list) -> float:
-    """np.interp for one scalar (clamped at the ends), without numpy's overhead."""
-    if x <= xs[0]:
-        return ys[0]
-    if x >= xs[-1]:
-        return ys[-1]
-    i = bisect.bisect_right(xs, x) - 1
-    w = (x - xs[i]) / (xs[i + 1] - xs[i])
-    return (1.0 - w) * ys[i] + w * ys[i + 1]
-
-
 # ---------------------------------------------------------------------------
 # The controller.
 
@@ -529,8 +575,8 @@ class TvlqrWheelController(LeafSystem):
         self._Q = np.diag(np.asarray(config.q, dtype=float))
         self._R = np.diag(np.asarray(config.r, dtype=float))
         self._offset_table = self._model.params(self._model.leg_lengths).com_offset_angle
-        self._table_L = np.asarray(self._model.leg_lengths, dtype=float).tolist()
-        self._table_offset = np.asarray(self._offset_table, dtype=float).tolist()
+        self._table_L = np.array(self._model.leg_lengths, dtype=float)
+        self._table_offset = np.array(self._offset_table, dtype=float)
         # The safe mode's fixed gain: balancing at rest at the safe leg length.
         L_safe = default_leg_length(plant) if safe_leg_length is None else safe_leg_length
         self._safe = self.compute_schedule(constant_reference(leg_length=L_safe), 0.0)
@@ -606,18 +652,16 @@ class TvlqrWheelController(LeafSystem):
     def reference_state(self, sample):
         """(x_c^ref, L*, per-wheel tau*) that the controller tracks for one
         :class:`ReferenceSample` (tilt shifted when ``track_pendulum_com``)."""
-        x_ref, tau = self._reference_scalars(
-            sample.tilt, sample.tilt_rate, sample.forward_speed, sample.yaw_rate,
-            sample.leg_length, sample.wheel_torque)
-        return np.array(x_ref), sample.leg_length, np.array([tau, tau])
+        out = self._reference_state(np.array(sample, dtype=float), np.zeros(4))
+        return out[:4], sample.leg_length, np.full(2, out[4])
 
-    def _reference_scalars(self, tilt, tilt_rate, speed, yaw_rate, L, torque
-                           ) -> tuple[list, float]:
-        """(x_c^ref as a list, per-wheel tau*) of :meth:`reference_state` from
-        the reference's values (as ``TrackingReference.twip_sample`` gives them)."""
-        if self._config.track_pendulum_com:
-            tilt -= _interp(L, self._table_L, self._table_offset)
-        return [tilt, tilt_rate, speed, yaw_rate], 0.5 * torque
+    def _reference_state(self, sample_values, x, held=None) -> np.ndarray:
+        """_reference_state_kernel: (x_c^ref, tau*, x guarded by ``held``)."""
+        out = np.empty(9)
+        _reference_state_kernel(sample_values, x, x if held is None else held,
+                                self._config.track_pendulum_com, self._table_L,
+                                self._table_offset, out)
+        return out
 
     def _reference_states(self, reference: TrackingReference, times):
         """:meth:`reference_state` of ``reference.sample(t)`` at each of
@@ -698,16 +742,13 @@ class TvlqrWheelController(LeafSystem):
         at the context's time (the arithmetic: _wheel_control_kernel)."""
         t = context.get_time()
         reference = self._reference.Eval(context)
-        x_ref, tau_ff = self._reference_scalars(*reference.twip_sample(t))
-        # Guards: hold the last finite measurement of each entry (zero before any).
+        sample = reference.sample_values(t)
+        # Guards: hold the last finite measurement of each entry (zero before
+        # any); a non-finite reference entry counts as zero (_reference_into).
         x = self._twip_state.Eval(context)
         if not math.isfinite(x.sum()):
-            held = context.get_discrete_state(self._xd_held).get_value().tolist()
-            x = np.array([xi if math.isfinite(xi) else (h if math.isfinite(h) else 0.0)
-                          for xi, h in zip(x.tolist(), held, strict=True)])
-        if not math.isfinite(sum(x_ref) + tau_ff):
-            x_ref = np.nan_to_num(x_ref).tolist()
-            tau_ff = float(np.nan_to_num(tau_ff))
+            held = context.get_discrete_state(self._xd_held).get_value()
+            x = self._reference_state(sample, x, held)[5:]
         safe = self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
         # From touchdown to the next gain tick (up to gain_period, 40 ms) the
         # schedule is still the flight's K = 0: the stance reference gets the
@@ -728,7 +769,8 @@ class TvlqrWheelController(LeafSystem):
                 if not math.isfinite(D.sum()):
                     D = self._no_disturbance
         out = np.empty(14)
-        _wheel_control_kernel(gains.times, gains.packed, t, x, np.array(x_ref), tau_ff, D,
-                              feedback, self._config.compensate_unmatched,
-                              self._config.wheel_torque_limit, MAX_LEAN, out)
+        c = self._config
+        _wheel_control_kernel(gains.times, gains.packed, t, x, sample, c.track_pendulum_com,
+                              self._table_L, self._table_offset, D, feedback,
+                              c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, out)
         return out
