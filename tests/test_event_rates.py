@@ -126,8 +126,10 @@ def test_reference_sample_returns_the_trajectories_values():
         s = ref.sample(t)
         tc = min(max(t, 0.0), 1.0)
         inside = 0.0 <= t <= 1.0
-        assert s.leg_length == ref.leg_length.value(tc)[0, 0]
-        assert s.tilt == ref.tilt.value(tc)[0, 0]
-        assert s.forward_speed == ref.forward_speed.value(tc)[0, 0]
+        # (The sampling table evaluates the same polynomials by Horner's rule:
+        # equal to rounding.)
+        assert s.leg_length == pytest.approx(ref.leg_length.value(tc)[0, 0], abs=1e-14)
+        assert s.tilt == pytest.approx(ref.tilt.value(tc)[0, 0], abs=1e-14)
+        assert s.forward_speed == pytest.approx(ref.forward_speed.value(tc)[0, 0], abs=1e-14)
         rate = ref.leg_length.EvalDerivative(tc, 1)[0, 0] if inside else 0.0
-        assert s.leg_length_rate == rate
+        assert s.leg_length_rate == pytest.approx(rate, abs=1e-13)

@@ -356,6 +356,23 @@ def test_qp_with_active_torque_bounds_matches_scipy(plant):
     assert active >= 10
 
 
+def test_box_qp_closed_forms_and_failure():
+    """The active-set solve against closed forms: a diagonal H (each entry
+    clip(-f_i / h_i)), an optimum exactly on a bound (zero multiplier), and an
+    indefinite H, refused (QP_NO_SOLUTION: a KKT point need not be its minimum)."""
+    from wslip_drake.control.task_space import QP_NO_SOLUTION, QP_OK, _box_qp_kernel
+
+    tau = np.empty(4)
+    h, f = np.array([2.0, 0.5, 4.0, 1.0]), np.array([-300.0, 10.0, 1.0, 90.0])
+    assert _box_qp_kernel(np.diag(h), f, 60.0, tau) == QP_OK
+    np.testing.assert_array_equal(tau, np.clip(-f / h, -60.0, 60.0))
+    f_edge = np.array([-120.0, 0.0, 0.0, 0.0])  # unconstrained optimum tau_0 = 60 exactly
+    assert _box_qp_kernel(np.diag(h), f_edge, 60.0, tau) == QP_OK
+    np.testing.assert_allclose(tau, [60.0, 0.0, 0.0, 0.0], atol=1e-12)
+    H = np.diag([1.0, 1.0, 1.0, -1.0])
+    assert _box_qp_kernel(H, np.zeros(4), 60.0, tau) == QP_NO_SOLUTION
+
+
 def test_outputs_with_fixed_inputs_respect_bounds_and_report_failures(plant):
     tsc = TaskSpaceController(plant)
     x = _random_state(plant, np.random.default_rng(5), speed=3.0)

@@ -9,8 +9,11 @@ over the hip and knee torques tau_c = (left_hip, left_knee, right_hip,
 right_knee) and accelerations qdd_c, with the diagonal-inertia model of eq.
 (wbcmodel) H_c qdd_c + G_c + d_c = tau_c and the upper-body observer's
 estimate D_c = -H_c^-1 d_c (eq. dob). Eliminating qdd_c = H_c^-1 (tau_c -
-G_c) + D_c leaves a 4-variable box-bounded QP in tau_c, solved with DAQP
-(one workspace set up at construction, its cost updated each tick).
+G_c) + D_c leaves a 4-variable box-bounded QP in tau_c, solved exactly by
+its active set (``_box_qp_kernel``: the 3^4 choices of free / lower / upper
+per torque, tried in order of how many bounds they hold, none first, the
+first one that meets the KKT conditions is the optimum; its cost is the only
+thing that changes per tick).
 
 Task vector (4 tasks for 4 joints), all functions of the joint angles q_c
 only, with l = p_C - p_W the W-SLIP leg vector (m_b CoM C of torso + thighs
@@ -136,20 +139,19 @@ Per tick the arithmetic (task kinematics, joint model, the QP's cost and
 the flight wheel-rate command) is one compiled kernel,
 ``_task_space_kernel`` (numba; :mod:`wslip_drake.compiled`), writing one
 flat vector (layout ``_K_*``, ``_M_*``, ``_Q_*``); the mass matrix comes
-from the scratch plant context, and DAQP solves the QP. The Calc* methods
-return the same numbers as dataclasses.
+from the scratch plant context, and ``_box_qp_kernel`` solves the QP. The
+Calc* methods return the same numbers as dataclasses.
 
-The DAQP workspace, the scratch plant context and the joint model's
+The scratch plant context and the joint model's
 scratch arrays (the KKT matrix and the constraint Jacobian) are scratch
-memory, not state: the QP is strictly convex, so its solution does not
-depend on the warm start, and the scratch context and arrays are
+memory, not state: the QP is strictly convex (its solution is unique and
+the solve keeps no warm start), and the scratch context and arrays are
 overwritten every tick before they are read.
 """
 
 import math
 from dataclasses import dataclass, field
 
-import daqp
 import numpy as np
 from numba import njit
 from pydrake.common.value import AbstractValue
@@ -160,6 +162,7 @@ from wslip_drake.compiled import (
     BOOL,
     FLOAT,
     INDICES,
+    INT,
     MATRIX,
     MATRIX_F,
     OUT_MATRIX,
@@ -489,6 +492,113 @@ def _task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, l
                            out[_Q_H:_Q_H + 16].reshape(4, 4), out[_Q_F:_Q_F + 4])
 
 
+#: QP exit flags (qp_status): >= 1 is a solution, < 1 a failure.
+QP_OK = 1
+#: The cost's H is not positive definite (or no active set meets the KKT conditions).
+QP_NO_SOLUTION = -1
+#: Non-finite QP data or solution.
+QP_NOT_FINITE = -100
+
+
+@njit(cache=True)
+def _try_active_set(H, f, limit, code, tau, scale):
+    """tau for the active set ``code`` (base 3 per variable: 0 free, 1 at
+    -limit, 2 at +limit): the free entries minimise the cost with the others
+    fixed; returns whether that tau meets the KKT conditions (free entries
+    within the bounds, the fixed ones' multipliers >= 0). Compiled (numba)."""
+    n = H.shape[0]
+    state = np.empty(n, dtype=np.int64)
+    free = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        state[i] = code % 3
+        code //= 3
+        tau[i] = 0.0 if state[i] == 0 else (-limit if state[i] == 1 else limit)
+        if state[i] == 0:
+            free[m] = i
+            m += 1
+    # H_FF tau_F = -(f_F + H_FA tau_A), Gaussian elimination with partial pivoting.
+    a = np.empty((m, m + 1))
+    for r in range(m):
+        i = free[r]
+        rhs = -f[i]
+        for j in range(n):
+            if state[j] != 0:
+                rhs -= H[i, j] * tau[j]
+        for c in range(m):
+            a[r, c] = H[i, free[c]]
+        a[r, m] = rhs
+    for c in range(m):
+        p = c
+        for r in range(c + 1, m):
+            if abs(a[r, c]) > abs(a[p, c]):
+                p = r
+        if not abs(a[p, c]) > 1e-300:
+            return False  # singular: H is not positive definite
+        if p != c:
+            for k in range(c, m + 1):
+                a[c, k], a[p, k] = a[p, k], a[c, k]
+        for r in range(c + 1, m):
+            w = a[r, c] / a[c, c]
+            for k in range(c, m + 1):
+                a[r, k] -= w * a[c, k]
+    for r in range(m - 1, -1, -1):
+        v = a[r, m]
+        for k in range(r + 1, m):
+            v -= a[r, k] * tau[free[k]]
+        tau[free[r]] = v / a[r, r]
+    tol = 1e-9 * scale
+    for i in range(n):
+        if state[i] == 0:
+            if abs(tau[i]) > limit * (1.0 + 1e-12):
+                return False
+        else:
+            g = f[i]
+            for j in range(n):
+                g += H[i, j] * tau[j]
+            # At -limit the gradient must be >= 0, at +limit <= 0.
+            if (state[i] == 1 and g < -tol) or (state[i] == 2 and g > tol):
+                return False
+    return True
+
+
+@njit(INT(MATRIX, VECTOR, FLOAT, OUT_VECTOR), cache=True)
+def _box_qp_kernel(H, f, limit, tau):
+    """min 1/2 tau^T H tau + f^T tau s.t. |tau_i| <= limit (H positive
+    definite, 4 x 4): the exact solution into tau. The 3^4 active sets are
+    tried in order of how many bounds they hold (none first: the usual case,
+    one linear solve); the first that meets the KKT conditions is the unique
+    optimum. Returns QP_OK, or QP_NO_SOLUTION (tau unset) when H is not
+    positive definite (its Cholesky factorisation fails; a KKT point need
+    not be the minimum then) or no set passes. Compiled (numba)."""
+    n = H.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = H[j, j] - np.dot(L[j, :j], L[j, :j])
+        if not d > 0.0:
+            return QP_NO_SOLUTION
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            L[i, j] = (0.5 * (H[i, j] + H[j, i]) - np.dot(L[i, :j], L[j, :j])) / L[j, j]
+    scale = 1.0
+    for i in range(n):
+        scale = max(scale, abs(f[i]))
+        for j in range(n):
+            scale = max(scale, abs(H[i, j]) * limit)
+    total = 3 ** n
+    for held in range(n + 1):
+        for code in range(total):
+            count, c = 0, code
+            for _ in range(n):
+                count += c % 3 != 0
+                c //= 3
+            if count == held and _try_active_set(H, f, limit, code, tau, scale):
+                for i in range(n):  # exactly on the bounds
+                    tau[i] = min(max(tau[i], -limit), limit)
+                return QP_OK
+    return QP_NO_SOLUTION
+
+
 #: The controller's discrete state, as one vector: tau_c, the observer's
 #: model rate H_c^-1 (tau_c - G_c), the flight flag, the QP status (exit
 #: flag, failures), the flight wheel torques and the wheel rate command; then
@@ -515,10 +625,6 @@ def _in_rest(s: slice) -> slice:
 
 #: Choices of TaskSpaceConfig.inertia_model.
 INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
-#: DAQP exit flags >= 1 are solutions (1 optimal, 2 soft-optimal); < 1 failures.
-QP_OK = 1
-#: The qp_status flag for non-finite QP data or solution (DAQP not trusted).
-QP_NOT_FINITE = -100
 
 
 @dataclass
@@ -773,15 +879,15 @@ class TaskSpaceController(LeafSystem):
     Outputs: ``joint_torque`` (4) tau_c (left_hip, left_knee, right_hip,
     right_knee) [N m]; ``observer_measured`` (4) qdot_c and
     ``observer_model_rate`` (4) H_c^-1 (tau_c - G_c), the upper-body
-    observer's y and f (eq. dob); ``qp_status`` (2) (DAQP exit flag of the
-    latest solve, >= 1 is a solution, :data:`QP_NOT_FINITE` for non-finite
+    observer's y and f (eq. dob); ``qp_status`` (2) (exit flag of the
+    latest solve, :data:`QP_OK` is a solution, :data:`QP_NOT_FINITE` for non-finite
     data or solution; number of failed solves so far);
     ``wheel_torque`` (2) (left, right) [N m]: stance pass-through or the
     flight speed loop; ``wheel_speed_command`` (2) the flight wheel joint
     rates [rad/s] (computed in both modes); ``flight_mode`` (1) 1 in flight
     (e.g. the observers' freeze input).
 
-    On a failed solve (DAQP exit flag < 1, or a non-finite solution) the
+    On a failed solve (exit flag < 1, or a non-finite solution) the
     torques are the unconstrained least-squares solution clipped to the
     bounds (G_c or zero if the QP data is not finite), the flag is kept and
     the counter grows.
@@ -866,14 +972,9 @@ class TaskSpaceController(LeafSystem):
                                  self._half_weight, WHEEL_RADIUS])
         assert len(self._ints) == _N_INTS and len(self._params) == _N_PARAMS
 
-        # The QP, set up once; its cost is updated each tick.
+        # The QP's cost (SolveQp's scratch; the kernel writes it each tick).
         self._qp_H = np.eye(4)
         self._qp_f = np.zeros(4)
-        upper = np.full(4, self._limit)
-        self._qp = daqp.Model()
-        flag, _ = self._qp.setup(self._qp_H, self._qp_f, np.zeros((0, 4)), upper, -upper)
-        if flag < 0:
-            raise RuntimeError(f"TaskSpaceController: DAQP setup failed ({flag})")
 
         # Ports.
         n_state = plant.num_multibody_states(self._instance)
@@ -1043,7 +1144,7 @@ class TaskSpaceController(LeafSystem):
         return out, finite, D
 
     def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:
-        """Solves ``qp`` with the controller's DAQP workspace.
+        """Solves ``qp`` (``_box_qp_kernel``).
 
         Returns (tau_c, exit flag, ok); when not ok, tau_c is the clipped
         unconstrained solution (G_c, or zero, if the data is not finite).
@@ -1055,13 +1156,11 @@ class TaskSpaceController(LeafSystem):
         return self._solve(self._qp_H, self._qp_f, finite, qp.limit, qp.model.gravity)
 
     def _solve(self, H, f, finite: bool, limit: float, gravity) -> tuple[np.ndarray, int, bool]:
-        """DAQP on the cost (H, f) with the bounds +-limit (see SolveQp)."""
-        flag, tau = QP_NOT_FINITE, None
+        """The QP of the cost (H, f) with the bounds +-limit (see SolveQp)."""
+        flag, tau = QP_NOT_FINITE, np.empty(4)
         if finite:
-            self._qp.update(H=H, f=f)
-            tau, _, flag, _ = self._qp.solve()
-            tau = np.asarray(tau, dtype=float)
-            if not (math.isfinite(tau.sum()) or np.isfinite(tau).all()):
+            flag = _box_qp_kernel(H, f, limit, tau)
+            if not math.isfinite(tau.sum()):
                 flag = QP_NOT_FINITE
         ok = flag >= QP_OK
         if not ok:
