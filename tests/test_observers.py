@@ -37,12 +37,13 @@ def test_converges_to_constant_disturbance():
     assert np.max(np.abs(tail - d)) < 3 * gains.k2 * gains.period
 
 
-def test_leaf_system_matches_offline_steps_and_freezes():
+@pytest.mark.parametrize("n", [2, 4])  # (4: the size of the robot's two observers)
+def test_leaf_system_matches_offline_steps_and_freezes(n):
     gains = SuperTwistingGains(k1=10.0, k2=100.0, period=0.002)
-    obs = SuperTwistingObserver(2, gains)
+    obs = SuperTwistingObserver(n, gains)
     context = obs.CreateDefaultContext()
-    y = np.array([0.2, -0.1])
-    f = np.array([1.0, 0.0])
+    y = np.array([0.2, -0.1, 0.3, 0.05])[:n]
+    f = np.array([1.0, 0.0, -0.5, 2.0])[:n]
     obs.get_measured_input_port().FixValue(context, y)
     obs.get_model_rate_input_port().FixValue(context, f)
     obs.get_freeze_input_port().FixValue(context, [0.0])
@@ -50,7 +51,7 @@ def test_leaf_system_matches_offline_steps_and_freezes():
     sim.AdvanceTo(0.0)  # the t = 0 tick initialises xi = y, z = 0
     np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), y)
     sim.AdvanceTo(0.0021)  # one more tick: xi = y + h (f + 0), D = 0 (s = 0)
-    xi_ref, z_ref, D_ref = super_twisting_step(y, np.zeros(2), y, f, gains.k1, gains.k2,
+    xi_ref, z_ref, D_ref = super_twisting_step(y, np.zeros(n), y, f, gains.k1, gains.k2,
                                                gains.period)
     np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), xi_ref)
     sim.AdvanceTo(0.0041)  # s = h f now: a nonzero estimate
@@ -63,7 +64,7 @@ def test_leaf_system_matches_offline_steps_and_freezes():
     sim.AdvanceTo(0.05)
     np.testing.assert_allclose(obs.get_disturbance_output_port().Eval(context), D_now)
     # Unfreeze: restart from the measurement with a zero estimate.
-    y2 = np.array([1.0, 2.0])
+    y2 = np.array([1.0, 2.0, -1.0, 0.5])[:n]
     obs.get_measured_input_port().FixValue(context, y2)
     obs.get_freeze_input_port().FixValue(context, [0.0])
     sim.AdvanceTo(0.0509)  # the pending 0.05 tick runs unfrozen: a restart

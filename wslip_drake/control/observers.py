@@ -37,7 +37,7 @@ import numpy as np
 from numba import njit, void
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from wslip_drake.compiled import FLOAT, OUT_VECTOR, VECTOR
+from wslip_drake.compiled import BOOL, FLOAT, OUT_VECTOR, VECTOR
 from wslip_drake.config_loader import bounded
 
 
@@ -69,9 +69,9 @@ def super_twisting_step(xi, z, y, f, k1, k2, h):
     return np.split(out, 3)
 
 
-@njit(void(VECTOR, VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)
-def _super_twisting_into(xi, z, y, f, k1, k2, h, out):
-    """super_twisting_step into out[:3 n] = (xi+, z+, D). Compiled (numba)."""
+@njit(cache=True)
+def _step(xi, z, y, f, k1, k2, h, out):
+    """(xi+, z+, D) of eq. (dob) into out[:3 n]."""
     n = xi.shape[0]
     for i in range(n):
         s = xi[i] - y[i]
@@ -80,6 +80,32 @@ def _super_twisting_into(xi, z, y, f, k1, k2, h, out):
         out[i] = xi[i] + h * (f[i] + D_i)
         out[n + i] = z[i] + h * sgn
         out[2 * n + i] = D_i
+
+
+@njit(void(VECTOR, VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)
+def _super_twisting_into(xi, z, y, f, k1, k2, h, out):
+    """super_twisting_step into out[:3 n] = (xi+, z+, D). Compiled (numba)."""
+    _step(xi, z, y, f, k1, k2, h, out)
+
+
+@njit(BOOL(VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)
+def _observer_step_kernel(x, y, f, k1, k2, h, out):
+    """The observer's running tick: from its state group x = [xi, z,
+    initialised, frozen] and finite y, f, the new group (2 n + 2) and D (n)
+    into out; returns False (out unset) if y or f has a non-finite entry.
+    Compiled (numba)."""
+    n = y.shape[0]
+    for i in range(n):
+        if not (math.isfinite(y[i]) and math.isfinite(f[i])):
+            return False
+    step = np.empty(3 * n)  # (xi+, z+, D)
+    _step(x[:n], x[n:2 * n], y, f, k1, k2, h, step)
+    for i in range(2 * n):
+        out[i] = step[i]
+    out[2 * n], out[2 * n + 1] = x[2 * n], x[2 * n + 1]
+    for i in range(n):
+        out[2 * n + 2 + i] = step[2 * n + i]
+    return True
 
 
 class SuperTwistingObserver(LeafSystem):
@@ -158,24 +184,23 @@ class SuperTwistingObserver(LeafSystem):
         y = self._measured.Eval(context)
         if not _finite(y):
             return EventStatus.DidNothing()  # hold: a NaN never enters xi, z
-        new = x.copy()
         frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
         if frozen:
+            new = x.copy()
             new[2 * n + 1] = 1.0  # state and estimate held
         elif not initialised or was_frozen:
             # First tick, or touchdown after a flight: restart from the measurement.
-            new[:n], new[n:2 * n] = y, 0.0
-            new[2 * n], new[2 * n + 1] = 1.0, 0.0
+            new = np.zeros(2 * n + 2)
+            new[:n], new[2 * n] = y, 1.0
             D.SetFromVector(np.zeros(n))
         else:
-            f = self._model_rate.Eval(context)
-            if not _finite(f):
-                return EventStatus.DidNothing()
             g = self._gains
-            step = np.empty(3 * n)
-            _super_twisting_into(x[:n], x[n:2 * n], y, f, g.k1, g.k2, g.period, step)
-            new[:2 * n] = step[:2 * n]
-            D.SetFromVector(step[2 * n:])
+            out = np.empty(3 * n + 2)  # [xi+, z+, flags, D]
+            if not _observer_step_kernel(x, y, self._model_rate.Eval(context), g.k1, g.k2,
+                                         g.period, out):
+                return EventStatus.DidNothing()  # (a non-finite y or f)
+            new = out[:2 * n + 2]
+            D.SetFromVector(out[2 * n + 2:])
         state.SetFromVector(new)
         return EventStatus.Succeeded()
 
