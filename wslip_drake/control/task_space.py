@@ -320,6 +320,40 @@ def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
 
 
 @njit(cache=True)
+def _lu_solve_in_place(a, b):
+    """b <- a^-1 b by Gaussian elimination with partial pivoting (a is
+    overwritten; a singular a gives non-finite entries, which the callers'
+    finite checks catch). For the joint model's small systems (17 x 17 with
+    4 right-hand sides), where LAPACK's call overhead outweighs its work."""
+    n, k = a.shape[0], b.shape[1]
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > abs(a[p, c]):
+                p = r
+        if p != c:
+            for j in range(c, n):
+                a[c, j], a[p, j] = a[p, j], a[c, j]
+            for j in range(k):
+                b[c, j], b[p, j] = b[p, j], b[c, j]
+        pivot = a[c, c]
+        for r in range(c + 1, n):
+            w = a[r, c] / pivot
+            if w != 0.0:
+                for j in range(c + 1, n):
+                    a[r, j] -= w * a[c, j]
+                for j in range(k):
+                    b[r, j] -= w * b[c, j]
+    for c in range(n - 1, -1, -1):
+        pivot = a[c, c]
+        for j in range(k):
+            v = b[c, j]
+            for m in range(c + 1, n):
+                v -= a[c, m] * b[m, j]
+            b[c, j] = v / pivot
+
+
+@njit(cache=True)
 def _joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out):
     """JointModel (out[_M_H:_M_G + 4]) from the mass matrix M and the leg
     kinematics ``legs`` at the same state; Tb, J, kkt: scratch (J with its
@@ -354,12 +388,32 @@ def _joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_
         J[2, c0], J[2, c1] = legs[AXLE_J + 8], legs[AXLE_J + 9]  # z row
         J[3, c2], J[3, c3] = legs[AXLE_J + 14], legs[AXLE_J + 15]  # right axle, x
         J[4, c2], J[4, c3] = legs[AXLE_J + 22], legs[AXLE_J + 23]  # z
-        kkt[:n, :n] = np.dot(np.dot(Tb.T, M), Tb)
+        # M' = Tb^T M Tb (Tb^T (M Tb)).
+        MT = np.zeros((n, n))
+        for i in range(n):
+            for k in range(n):
+                m_ik = M[i, k]
+                if m_ik != 0.0:
+                    for j in range(n):
+                        MT[i, j] += m_ik * Tb[k, j]
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += Tb[k, i] * MT[k, j]
+                kkt[i, j] = acc
         kkt[n:, :n] = J
         kkt[:n, n:] = J.T
-        X = np.linalg.solve(kkt, kkt_rhs)  # (LAPACK's LU solve)
+        kkt[n:, n:] = 0.0  # (the solve below overwrites kkt)
+        X = np.empty(kkt_rhs.shape)
+        X[:, :] = kkt_rhs
+        _lu_solve_in_place(kkt, X)
     else:
-        X = np.linalg.solve(M, rhs_flight)
+        a = np.empty((n, n))
+        a[:, :] = M
+        X = np.empty(rhs_flight.shape)
+        X[:, :] = rhs_flight
+        _lu_solve_in_place(a, X)
     # Mobility (inverse inertia) of each mirror mode (_MODES: the pairs
     # (left, right) = joints (0, 2) and (1, 3), together or opposed),
     # v_k^T A v_k = (A_ii + A_jj +- (A_ij + A_ji)) / 2.
