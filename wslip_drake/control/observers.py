@@ -174,12 +174,10 @@ class SuperTwistingObserver(LeafSystem):
         n = self._n
         x = context.get_discrete_state(self._state).get_value()
         initialised, was_frozen = x[2 * n] > 0.5, x[2 * n + 1] > 0.5
-        state, D = discrete_state.get_mutable_vector(self._state), \
-            discrete_state.get_mutable_vector(self._D)
         if self._reset.HasValue(context) and self._reset.Eval(context)[0] != 0.0:
             # Zero estimate, uninitialised: restarts when reset falls.
-            state.SetFromVector(np.zeros(2 * n + 2))
-            D.SetFromVector(np.zeros(n))
+            discrete_state.set_value(self._state, np.zeros(2 * n + 2))
+            discrete_state.set_value(self._D, np.zeros(n))
             return EventStatus.Succeeded()
         y = self._measured.Eval(context)
         if not _finite(y):
@@ -192,7 +190,7 @@ class SuperTwistingObserver(LeafSystem):
             # First tick, or touchdown after a flight: restart from the measurement.
             new = np.zeros(2 * n + 2)
             new[:n], new[2 * n] = y, 1.0
-            D.SetFromVector(np.zeros(n))
+            discrete_state.set_value(self._D, np.zeros(n))
         else:
             g = self._gains
             out = np.empty(3 * n + 2)  # [xi+, z+, flags, D]
@@ -200,8 +198,8 @@ class SuperTwistingObserver(LeafSystem):
                                          g.period, out):
                 return EventStatus.DidNothing()  # (a non-finite y or f)
             new = out[:2 * n + 2]
-            D.SetFromVector(out[2 * n + 2:])
-        state.SetFromVector(new)
+            discrete_state.set_value(self._D, out[2 * n + 2:])
+        discrete_state.set_value(self._state, new)
         return EventStatus.Succeeded()
 
     def _calc_estimate(self, context, output):

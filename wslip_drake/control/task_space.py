@@ -1273,7 +1273,7 @@ class TaskSpaceController(LeafSystem):
         new[_XD_FLIGHT] = 1.0 if flight else 0.0
         new[_XD_WHEEL_COMMAND] = command
         for index, part in self._xd_groups:
-            discrete_state.get_mutable_vector(index).SetFromVector(new[part])
+            discrete_state.set_value(index, new[part])  # (one binding call per group)
         return EventStatus.Succeeded()
 
     def CalcFlightWheelTiltOffset(self, t: float, reference: TrackingReference, plant_state,

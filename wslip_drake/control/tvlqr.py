@@ -645,7 +645,7 @@ class TvlqrWheelController(LeafSystem):
     def _write(self, discrete_values, out) -> None:
         """_control's output vector into the four discrete state groups."""
         for index, part in self._xd_groups:
-            discrete_values.get_mutable_vector(index).SetFromVector(out[part])
+            discrete_values.set_value(index, out[part])  # (one binding call per group)
 
     # -- the reference along the plan ------------------------------------
 
