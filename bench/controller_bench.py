@@ -2,10 +2,12 @@
 
 1. A drive simulation (``wslip_drake.drive``, the default schedule: balance,
    1 m/s, 1 rad/s turn, 0.1 m squat; ``--duration`` s, default 10) gives its
-   real-time factor (simulated / wall time of ``AdvanceTo``) and the plant
+   real-time factor (simulated / wall time of ``AdvanceTo``, after
+   ``Initialize``, which holds the TV-LQR's first gain sweep) and the plant
    states it passed through.
 2. The passive plant: the station alone with zero actuation, same length
-   (the robot falls over and lies on the ground), for scale.
+   (the robot falls over and lies on the ground), for scale; also timed
+   over ``AdvanceTo`` after ``Initialize``.
 3. The tick: those recorded states (logged at 100 Hz; ``--ticks`` of them,
    evenly spread) are replayed through the controller stack on an
    initialised context of the closed-loop diagram, at their own times. One

@@ -373,6 +373,34 @@ def test_box_qp_closed_forms_and_failure():
     assert _box_qp_kernel(H, np.zeros(4), 60.0, tau) == QP_NO_SOLUTION
 
 
+def test_a_failed_solve_in_a_tick_falls_back_and_is_counted(plant, monkeypatch):
+    """The tick's failure path (the solve made to fail): the torques are the
+    unconstrained solution of the same cost clipped to the bounds, the flag
+    is kept and the failure counter grows."""
+    from wslip_drake.control import task_space
+
+    tsc = TaskSpaceController(plant)
+    x = plant.GetPositionsAndVelocities(plant.CreateDefaultContext())
+    ctx = _fixed_context(plant, tsc, x, L_offset=0.25, Ldot=3.0)  # a saturating command
+    qp = tsc.CalcQp(ctx)
+    Q = np.diag(qp.weights)
+    H = qp.A.T @ Q @ qp.A + qp.regularization * np.eye(4)
+    expected = np.clip(np.linalg.solve(H, qp.A.T @ Q @ qp.c), -qp.limit, qp.limit)
+    assert np.any(np.abs(expected) == qp.limit)  # (the clipping matters here)
+    monkeypatch.setattr(task_space, "_joint_torque_kernel",
+                        lambda *args: task_space.QP_NO_SOLUTION)
+    sim = Simulator(tsc, ctx)
+    sim.AdvanceTo(0.003)  # the initialization update and the ticks at 0 and 2 ms
+    np.testing.assert_allclose(tsc.get_joint_torque_output_port().Eval(ctx), expected,
+                               rtol=1e-9, atol=1e-9)
+    flag, failures = tsc.get_qp_status_output_port().Eval(ctx)
+    assert flag == task_space.QP_NO_SOLUTION and failures == 3
+    model = qp.model
+    np.testing.assert_allclose(tsc.get_observer_model_rate_output_port().Eval(ctx),
+                               np.linalg.solve(model.inertia, expected - model.gravity),
+                               rtol=1e-9, atol=1e-9)
+
+
 def test_outputs_with_fixed_inputs_respect_bounds_and_report_failures(plant):
     tsc = TaskSpaceController(plant)
     x = _random_state(plant, np.random.default_rng(5), speed=3.0)

@@ -274,7 +274,7 @@ class DriveLog:
     # Hip/knee and wheel torque limits [N m] the controllers were configured with.
     joint_torque_limit: float
     wheel_torque_limit: float
-    # Wall-clock time of the simulation (AdvanceTo only) [s].
+    # Wall-clock time of the simulation (AdvanceTo, after Initialize) [s].
     wall_time: float
 
 
@@ -363,6 +363,9 @@ def simulate_drive(
     visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
     if visualizer is not None:
         visualizer.StartRecording(set_transforms_while_recording=True)
+    # Initialize (the TV-LQR's first gain sweep, the t = 0 updates) before
+    # the clock starts, as for the benchmark's passive plant.
+    simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(config.duration)
     wall = time.perf_counter() - start

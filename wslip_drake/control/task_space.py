@@ -153,7 +153,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from numba import njit, void
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
@@ -653,6 +653,43 @@ def _box_qp_kernel(H, f, limit, tau):
     return QP_NO_SOLUTION
 
 
+
+@njit(INT(VECTOR, BOOL, FLOAT, OUT_VECTOR, OUT_VECTOR), cache=True)
+def _joint_torque_kernel(out, finite, limit, tau, model_rate):
+    """The QP of _task_space_kernel's output ``out`` (``finite``: its cost
+    is): tau_c into tau and the observer's f = H_c^-1 (tau_c - G_c) into
+    model_rate. Returns the exit flag: QP_OK, or a failure (QP_NOT_FINITE,
+    QP_NO_SOLUTION), with tau and model_rate unset. Compiled (numba)."""
+    if not finite:
+        return QP_NOT_FINITE
+    H = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            H[i, j] = out[_Q_H + 4 * i + j]
+    flag = _box_qp_kernel(H, out[_Q_F:_Q_F + 4], limit, tau)
+    if flag != QP_OK:
+        return flag
+    if not math.isfinite(tau[0] + tau[1] + tau[2] + tau[3]):
+        return QP_NOT_FINITE
+    for i in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += out[_M_HINV + 4 * i + j] * (tau[j] - out[_M_G + j])
+        model_rate[i] = acc
+    return QP_OK
+
+
+@njit(void(VECTOR, VECTOR, VECTOR, OUT_VECTOR), cache=True)
+def _guard_inputs_kernel(last, x, wslip, out):
+    """out = (x, wslip) with each non-finite entry replaced by ``last``'s
+    (the last finite inputs). Compiled (numba)."""
+    n = x.shape[0]
+    for i in range(n):
+        out[i] = x[i] if math.isfinite(x[i]) else last[i]
+    for i in range(wslip.shape[0]):
+        out[n + i] = wslip[i] if math.isfinite(wslip[i]) else last[n + i]
+
+
 #: The controller's discrete state, as one vector: tau_c, the observer's
 #: model rate H_c^-1 (tau_c - G_c), the flight flag, the QP status (exit
 #: flag, failures), the flight wheel torques and the wheel rate command; then
@@ -676,6 +713,9 @@ _REFERENCE_FIELDS = np.array([S_LEG_LENGTH, S_LEG_LENGTH_RATE, S_LEG_LENGTH_ACCE
 def _in_rest(s: slice) -> slice:
     """An _XD_* slice of the rest group, relative to that group."""
     return slice(s.start - _XD_REST.start, None if s.stop is None else s.stop - _XD_REST.start)
+
+
+_REST_LAST, _REST_STATUS = _in_rest(_XD_LAST), _in_rest(_XD_STATUS)
 
 #: Choices of TaskSpaceConfig.inertia_model.
 INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
@@ -1193,8 +1233,7 @@ class TaskSpaceController(LeafSystem):
             D_c = self._disturbance.Eval(context)
             if math.isfinite(D_c.sum()):
                 D = self._D_share @ D_c
-        out, finite = self._run_kernel(x, np.asarray(wslip, dtype=float), mode, tilt_task,
-                                       values, D)
+        out, finite = self._run_kernel(x, wslip, mode, tilt_task, values, D)
         return out, finite, D
 
     def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:
@@ -1218,11 +1257,17 @@ class TaskSpaceController(LeafSystem):
                 flag = QP_NOT_FINITE
         ok = flag >= QP_OK
         if not ok:
-            tau = (np.linalg.lstsq(H, -f, rcond=None)[0] if finite else gravity.copy())
-            if not np.all(np.isfinite(tau)):
-                tau = np.zeros(4)
-            tau = np.clip(tau, -limit, limit)
+            tau = self._fallback(H, f, finite, limit, gravity)
         return tau, int(flag), bool(ok)
+
+    @staticmethod
+    def _fallback(H, f, finite: bool, limit: float, gravity) -> np.ndarray:
+        """A failed solve's torques: the unconstrained solution clipped to the
+        bounds (G_c if the cost is not finite, zero if neither is)."""
+        tau = (np.linalg.lstsq(H, -f, rcond=None)[0] if finite else np.array(gravity, dtype=float))
+        if not np.all(np.isfinite(tau)):
+            tau = np.zeros(4)
+        return np.clip(tau, -limit, limit)
 
     # ------------------------------------------------------------------
     # Events and outputs.
@@ -1230,31 +1275,25 @@ class TaskSpaceController(LeafSystem):
     def _safe(self, context) -> bool:
         return self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
 
-    def _finite_inputs(self, last, x, wslip):
-        """(plant_state, wslip_state) with each non-finite entry replaced by the
-        ``last`` finite one (the guards); also the new last-finite vector."""
-        both = np.concatenate([x, wslip])
-        if not math.isfinite(both.sum()):
-            bad = ~np.isfinite(both)
-            both[bad] = last[bad]
-        n = self._n_plant_state
-        return both[:n], both[n:], both
-
     def _update(self, context, discrete_state):
         # Each input is evaluated once per tick.
         old = context.get_discrete_state(self._xd_rest).get_value()  # (only the rest is read)
         new = np.empty(_XD_REST.start + len(old))
-        x, wslip, new[_XD_LAST] = self._finite_inputs(
-            old[_in_rest(_XD_LAST)], self._plant_state.Eval(context),
-            self._wslip_state.Eval(context))
+        # Guards: each non-finite input entry is replaced by the last finite one.
+        last = new[_XD_LAST]
+        _guard_inputs_kernel(old[_REST_LAST], self._plant_state.Eval(context),
+                             self._wslip_state.Eval(context), last)
+        x, wslip = last[:self._n_plant_state], last[self._n_plant_state:]
         reference = self._reference.Eval(context)
         out, finite, _ = self._calc_qp(context, x, wslip, reference)
-        gravity = out[_M_G:_M_G + 4]
-        tau, flag, ok = self._solve(out[_Q_H:_Q_H + 16].reshape(4, 4), out[_Q_F:_Q_F + 4],
-                                    finite, self._limit, gravity)
-        new[_XD_TORQUE] = tau
-        new[_XD_MODEL_RATE] = out[_M_HINV:_M_HINV + 16].reshape(4, 4) @ (tau - gravity)
-        new[_XD_STATUS] = flag, old[_in_rest(_XD_STATUS)][1] + (0.0 if ok else 1.0)
+        flag = _joint_torque_kernel(out, finite, self._limit, new[_XD_TORQUE],
+                                    new[_XD_MODEL_RATE])
+        if flag < QP_OK:
+            H, gravity = out[_Q_H:_Q_H + 16].reshape(4, 4), out[_M_G:_M_G + 4]
+            tau = self._fallback(H, out[_Q_F:_Q_F + 4], finite, self._limit, gravity)
+            new[_XD_TORQUE] = tau
+            new[_XD_MODEL_RATE] = out[_M_HINV:_M_HINV + 16].reshape(4, 4) @ (tau - gravity)
+        new[_XD_STATUS] = flag, old[_REST_STATUS][1] + (0.0 if flag >= QP_OK else 1.0)
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
         command, rate = out[_W_COMMAND:_W_COMMAND + 2], x[self._wheel_rows]

@@ -404,15 +404,23 @@ def _reference_state_kernel(sample, x, held, track_com, table_L, table_offset, o
         out[5 + i] = xi if math.isfinite(xi) else (held[i] if math.isfinite(held[i]) else 0.0)
 
 
-@njit(void(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, VECTOR, INT, BOOL,
+@njit(BOOL(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, VECTOR, INT, BOOL,
            FLOAT, FLOAT, OUT_VECTOR), cache=True)
 def _wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_offset, D,
                           feedback, compensate_unmatched, limit, max_lean, out):
     """TvlqrWheelController's output vector (wheel torque (2), e_c (4),
     A e_c + B dtau (4), x_c (4)) into ``out``, eq. (wheelcontrol), with the
     gains of the schedule (times, packed) at t and the reference of the
-    sample vector ``sample`` (:func:`_reference_into`). x must be finite.
+    sample vector ``sample`` (:func:`_reference_into`). Returns False (out
+    unset) if x has a non-finite entry; a D with one counts as zero (guards).
     Compiled (numba)."""
+    for i in range(4):
+        if not math.isfinite(x[i]):
+            return False
+    for i in range(4):
+        if not math.isfinite(D[i]):
+            D = np.zeros(4)
+            break
     x_ref = np.empty(4)
     tau_ff = _reference_into(sample, track_com, table_L, table_offset, x_ref)
     g = np.empty(40)
@@ -444,6 +452,7 @@ def _wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table
         out[6 + r] = (g[8 + 4 * r] * e[0] + g[9 + 4 * r] * e[1] + g[10 + 4 * r] * e[2]
                       + g[11 + 4 * r] * e[3] + g[24 + 2 * r] * d0 + g[25 + 2 * r] * d1)
         out[10 + r] = x[r]
+    return True
 
 
 class GainSchedule:
@@ -743,12 +752,7 @@ class TvlqrWheelController(LeafSystem):
         t = context.get_time()
         reference = self._reference.Eval(context)
         sample = reference.sample_values(t)
-        # Guards: hold the last finite measurement of each entry (zero before
-        # any); a non-finite reference entry counts as zero (_reference_into).
         x = self._twip_state.Eval(context)
-        if not math.isfinite(x.sum()):
-            held = context.get_discrete_state(self._xd_held).get_value()
-            x = self._reference_state(sample, x, held)[5:]
         safe = self._safe_mode.HasValue(context) and self._safe_mode.Eval(context)[0] != 0.0
         # From touchdown to the next gain tick (up to gain_period, 40 ms) the
         # schedule is still the flight's K = 0: the stance reference gets the
@@ -765,12 +769,16 @@ class TvlqrWheelController(LeafSystem):
         else:
             feedback = _WITH_OBSERVER
             if self._disturbance.HasValue(context):
-                D = self._disturbance.Eval(context)
-                if not math.isfinite(D.sum()):
-                    D = self._no_disturbance
+                D = self._disturbance.Eval(context)  # (non-finite: zero, in the kernel)
         out = np.empty(14)
         c = self._config
-        _wheel_control_kernel(gains.times, gains.packed, t, x, sample, c.track_pendulum_com,
-                              self._table_L, self._table_offset, D, feedback,
-                              c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, out)
+        args = (c.track_pendulum_com, self._table_L, self._table_offset, D, feedback,
+                c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, out)
+        if not _wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args):
+            # Guards: hold the last finite measurement of each entry (zero
+            # before any); a non-finite reference entry counts as zero
+            # (_reference_into).
+            held = context.get_discrete_state(self._xd_held).get_value()
+            x = self._reference_state(sample, x, held)[5:]
+            _wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args)
         return out
