@@ -180,9 +180,10 @@ class SuperTwistingObserver(LeafSystem):
             discrete_state.set_value(self._D, np.zeros(n))
             return EventStatus.Succeeded()
         y = self._measured.Eval(context)
-        if not _finite(y):
-            return EventStatus.DidNothing()  # hold: a NaN never enters xi, z
         frozen = self._freeze.HasValue(context) and self._freeze.Eval(context)[0] != 0.0
+        running = initialised and not was_frozen and not frozen
+        if not running and not _finite(y):  # (the running tick's kernel checks y itself)
+            return EventStatus.DidNothing()  # hold: a NaN never enters xi, z
         if frozen:
             new = x.copy()
             new[2 * n + 1] = 1.0  # state and estimate held

@@ -679,6 +679,22 @@ def _joint_torque_kernel(out, finite, limit, tau, model_rate):
     return QP_OK
 
 
+@njit(void(MATRIX, VECTOR, OUT_VECTOR), cache=True)
+def _disturbance_share_kernel(share, D_c, out):
+    """out = share D_c, the compensated part of the observer's estimate; zero
+    if D_c has a non-finite entry (a guard). Compiled (numba)."""
+    n = D_c.shape[0]
+    for j in range(n):
+        if not math.isfinite(D_c[j]):
+            out[:] = 0.0
+            return
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += share[i, j] * D_c[j]
+        out[i] = acc
+
+
 @njit(void(VECTOR, VECTOR, VECTOR, OUT_VECTOR), cache=True)
 def _guard_inputs_kernel(last, x, wslip, out):
     """out = (x, wslip) with each non-finite entry replaced by ``last``'s
@@ -1230,9 +1246,8 @@ class TaskSpaceController(LeafSystem):
         # the safe mode, and a non-finite estimate counts as zero.
         D = self._no_disturbance
         if stance and self._disturbance.HasValue(context) and not self._safe(context):
-            D_c = self._disturbance.Eval(context)
-            if math.isfinite(D_c.sum()):
-                D = self._D_share @ D_c
+            D = np.empty(4)
+            _disturbance_share_kernel(self._D_share, self._disturbance.Eval(context), D)
         out, finite = self._run_kernel(x, wslip, mode, tilt_task, values, D)
         return out, finite, D
 
@@ -1398,6 +1413,16 @@ class TaskSpaceController(LeafSystem):
             output.SetFromVector(np.zeros(2))
 
 
+@njit(void(VECTOR, VECTOR, INDICES, INDICES, OUT_VECTOR), cache=True)
+def _mux_kernel(joint, wheel, joint_rows, wheel_rows, u):
+    """u[joint_rows] = joint, u[wheel_rows] = wheel, each non-finite entry
+    zero (ActuationMux's guard). Compiled (numba)."""
+    for i in range(joint.shape[0]):
+        u[joint_rows[i]] = joint[i] if math.isfinite(joint[i]) else 0.0
+    for i in range(wheel.shape[0]):
+        u[wheel_rows[i]] = wheel[i] if math.isfinite(wheel[i]) else 0.0
+
+
 class ActuationMux(LeafSystem):
     """Joint torques (4) + wheel torques (2) -> the station's ``actuation`` (6).
 
@@ -1422,8 +1447,10 @@ class ActuationMux(LeafSystem):
         super().__init__()
         self._joint = self.DeclareVectorInputPort("joint_torque", 4)
         self._wheel = self.DeclareVectorInputPort("wheel_torque", 2)
-        self._joint_rows = np.array([ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES])
-        self._wheel_rows = np.array([ACTUATOR_NAMES.index(n) for n in WHEEL_JOINT_NAMES])
+        self._joint_rows = np.array([ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES],
+                                    dtype=np.int64)
+        self._wheel_rows = np.array([ACTUATOR_NAMES.index(n) for n in WHEEL_JOINT_NAMES],
+                                    dtype=np.int64)
         self._u = np.zeros(len(ACTUATOR_NAMES))
         assert sorted([*self._joint_rows, *self._wheel_rows]) == list(range(len(ACTUATOR_NAMES)))
         self._actuation = self.DeclareVectorOutputPort(
@@ -1441,8 +1468,6 @@ class ActuationMux(LeafSystem):
 
     def _calc(self, context, output):
         u = self._u  # scratch, every entry overwritten (SetFromVector copies)
-        u[self._joint_rows] = self._joint.Eval(context)
-        u[self._wheel_rows] = self._wheel.Eval(context)
-        if not math.isfinite(u.sum()):
-            u[~np.isfinite(u)] = 0.0
+        _mux_kernel(self._joint.Eval(context), self._wheel.Eval(context), self._joint_rows,
+                    self._wheel_rows, u)
         output.SetFromVector(u)
