@@ -49,8 +49,6 @@ from wslip_drake.station import (
 
 #: Hip/knee and wheel torque limits (paper: 60 and 10 N m).
 JOINT_LIMIT, WHEEL_LIMIT = 60.0, 10.0
-#: DAQP meets an active box bound to its feasibility tolerance (seen: 60 + 4e-13).
-BOUND_TOLERANCE = 1e-9
 WHEELS = [ACTUATOR_NAMES.index(n) for n in ("left_wheel", "right_wheel")]
 JOINTS = [i for i in range(len(ACTUATOR_NAMES)) if i not in WHEELS]
 
@@ -372,5 +370,5 @@ def test_commanded_torques_within_limits(run, request):
               f"{max(joint - JOINT_LIMIT, 0.0):.1e}), max |wheel| {wheel:.2f} N m "
               f"({log.actuation.shape[1]} commands)")
         assert log.actuation.shape[1] >= 500 * log.t_command[-1]  # every 2 ms command
-        assert joint <= JOINT_LIMIT + BOUND_TOLERANCE
+        assert joint <= JOINT_LIMIT  # (the active-set solve puts a torque on its bound exactly)
         assert wheel <= WHEEL_LIMIT
