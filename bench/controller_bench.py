@@ -30,6 +30,11 @@
 If the tick's median is above the 0.3 ms target, the replay is run again
 under cProfile and the functions with the most own time are printed.
 
+Steps 1 and 2 run ``--repeats`` times alternately (default 3); the walls
+reported are medians, the ratio the median of the pairs' ratios (this VM's
+speed drifts within minutes; a drive and the passive run beside it see
+about the same machine). The tick replays the last drive's states.
+
 Targets: tick <= 0.3 ms; closed-loop wall time <= 3x the passive plant's.
 Not a test. Last line: one JSON object.
 """
@@ -141,21 +146,39 @@ def main() -> int:
                         help="simulated seconds of the drive and the passive run (default 10)")
     parser.add_argument("--ticks", type=int, default=1000,
                         help="ticks to replay, at most the drive's 100 Hz states (default 1000)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="drive / passive pairs, run alternately (default 3)")
     args = parser.parse_args()
     duration = check_flag(args.duration, "--duration", 0.0, 60.0, lo_open=True)
     ticks = int(check_flag(args.ticks, "--ticks", 10, 100000))
+    repeats = int(check_flag(args.repeats, "--repeats", 1, 20))
 
+    # The drive and the passive plant alternately, each pair back to back:
+    # this VM's speed drifts by tens of percent within minutes, so the ratio
+    # is the median of the pairs' ratios (the walls are medians too).
     config = DriveConfig(duration=duration)
-    print(f"drive simulation ({duration:g} s: balance, drive, turn, squat) ...", flush=True)
-    cpu = time.process_time()
-    log = simulate_drive(config)
-    drive_cpu = time.process_time() - cpu  # (includes building the diagram)
-    drive_wall = log.wall_time
-    print(f"  wall {drive_wall:.2f} s, real-time factor {duration / drive_wall:.3f} "
-          f"(CPU {drive_cpu:.2f} s with the build)")
-    passive_wall, passive_cpu = passive_wall_time(duration)
-    print(f"passive plant ({duration:g} s, zero actuation): wall {passive_wall:.2f} s, "
-          f"real-time factor {duration / passive_wall:.3f} (CPU {passive_cpu:.2f} s)")
+    drive_walls, passive_walls, drive_cpus, passive_cpus = [], [], [], []
+    for r in range(repeats):
+        print(f"drive simulation {r + 1}/{repeats} ({duration:g} s: balance, drive, turn, "
+              f"squat) ...", flush=True)
+        cpu = time.process_time()
+        log = simulate_drive(config)
+        drive_cpus.append(time.process_time() - cpu)  # (includes building the diagram)
+        drive_walls.append(log.wall_time)
+        passive_wall, passive_cpu = passive_wall_time(duration)
+        passive_walls.append(passive_wall)
+        passive_cpus.append(passive_cpu)
+        print(f"  wall {log.wall_time:.2f} s, real-time factor {duration / log.wall_time:.3f} "
+              f"(CPU {drive_cpus[-1]:.2f} s with the build); passive plant (zero actuation): "
+              f"wall {passive_wall:.2f} s, real-time factor {duration / passive_wall:.3f}; "
+              f"ratio {log.wall_time / passive_wall:.2f}")
+    ratios = [d / p for d, p in zip(drive_walls, passive_walls, strict=True)]
+    ratio = float(np.median(ratios))
+    drive_wall, passive_wall = float(np.median(drive_walls)), float(np.median(passive_walls))
+    drive_cpu, passive_cpu = float(np.median(drive_cpus)), float(np.median(passive_cpus))
+    print(f"medians of {repeats}: drive wall {drive_wall:.2f} s, passive wall "
+          f"{passive_wall:.2f} s, closed loop over passive {ratio:.2f} "
+          f"(pairs: {', '.join(f'{x:.2f}' for x in ratios)})")
 
     replay = TickReplay(config)
     index = np.linspace(0, len(log.t) - 1, min(ticks, len(log.t))).astype(int)
@@ -197,7 +220,8 @@ def main() -> int:
         tick_in_simulation_ms=round(in_sim["tick"], 4),
         drive_rtf=round(duration / drive_wall, 4),
         passive_rtf=round(duration / passive_wall, 4),
-        closed_loop_over_passive=round(drive_wall / passive_wall, 3),
+        closed_loop_over_passive=round(ratio, 3),
+        closed_loop_over_passive_pairs=[round(x, 3) for x in ratios],
         drive_wall_s=round(drive_wall, 3),
         passive_wall_s=round(passive_wall, 3),
         drive_cpu_s=round(drive_cpu, 3),
@@ -206,7 +230,7 @@ def main() -> int:
         tick_target_ms=TICK_TARGET_MS,
         ratio_target=RATIO_TARGET,
         tick_ok=tick_median <= TICK_TARGET_MS,
-        ratio_ok=drive_wall / passive_wall <= RATIO_TARGET,
+        ratio_ok=ratio <= RATIO_TARGET,
     )
     print(json.dumps(result))
     return 0

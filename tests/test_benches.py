@@ -20,10 +20,11 @@ def _run(script, *args):
 
 
 def test_controller_bench_reports_its_figures():
-    figures = _run("controller_bench.py", "--duration", "0.3", "--ticks", "10")
+    figures = _run("controller_bench.py", "--duration", "0.3", "--ticks", "10", "--repeats", "2")
     for key in ("tick_median_ms", "tick_p95_ms", "drive_rtf", "passive_rtf",
                 "closed_loop_over_passive", "tick_in_simulation_ms"):
         assert figures[key] > 0.0, key
+    assert len(figures["closed_loop_over_passive_pairs"]) == 2
     assert set(figures["tick_parts_median_ms"]) >= {
         "projection", "tvlqr", "task_space", "twip_observer", "upper_body_observer"}
 
