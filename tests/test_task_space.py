@@ -373,6 +373,26 @@ def test_box_qp_closed_forms_and_failure():
     assert _box_qp_kernel(H, np.zeros(4), 60.0, tau) == QP_NO_SOLUTION
 
 
+def test_joint_model_linear_solve_against_numpy_and_on_a_singular_matrix():
+    """The kernel's LU solve against numpy's (a KKT-shaped matrix, zero
+    lower-right block); a singular matrix gives NaN (the callers' finite
+    checks then fall back) rather than raising in the 500 Hz loop."""
+    from wslip_drake.control.task_space import _lu_solve_in_place
+
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(12, 12))
+    J = rng.normal(size=(5, 12))
+    kkt = np.block([[M @ M.T + np.eye(12), J.T], [J, np.zeros((5, 5))]])
+    rhs = rng.normal(size=(17, 4))
+    X = rhs.copy(order="F")
+    _lu_solve_in_place(kkt.copy(order="F"), X)
+    np.testing.assert_allclose(X, np.linalg.solve(kkt, rhs), rtol=1e-10, atol=1e-12)
+    singular = np.diag([1.0, 0.0, 2.0])
+    X = np.ones((3, 2))
+    _lu_solve_in_place(singular, X)
+    assert np.all(np.isnan(X))
+
+
 def test_a_failed_solve_in_a_tick_falls_back_and_is_counted(plant, monkeypatch):
     """The tick's failure path (the solve made to fail): the torques are the
     unconstrained solution of the same cost clipped to the bounds, the flag

@@ -322,15 +322,20 @@ def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
 @njit(cache=True)
 def _lu_solve_in_place(a, b):
     """b <- a^-1 b by Gaussian elimination with partial pivoting (a is
-    overwritten; a singular a gives non-finite entries, which the callers'
-    finite checks catch). For the joint model's small systems (17 x 17 with
-    4 right-hand sides), where LAPACK's call overhead outweighs its work."""
+    overwritten). A singular a (a zero pivot) gives b = NaN, which the
+    callers' finite checks catch: the QP's cost is then not finite and the
+    tick falls back (TaskSpaceController._fallback) instead of raising in
+    the loop. For the joint model's small systems (17 x 17 with 4
+    right-hand sides), where LAPACK's call overhead outweighs its work."""
     n, k = a.shape[0], b.shape[1]
     for c in range(n):
         p = c
         for r in range(c + 1, n):
             if abs(a[r, c]) > abs(a[p, c]):
                 p = r
+        if a[p, c] == 0.0:
+            b[:, :] = np.nan
+            return
         if p != c:
             for j in range(c, n):
                 a[c, j], a[p, j] = a[p, j], a[c, j]
@@ -651,7 +656,6 @@ def _box_qp_kernel(H, f, limit, tau):
                     tau[i] = min(max(tau[i], -limit), limit)
                 return QP_OK
     return QP_NO_SOLUTION
-
 
 
 @njit(INT(VECTOR, BOOL, FLOAT, OUT_VECTOR, OUT_VECTOR), cache=True)
