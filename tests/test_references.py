@@ -51,12 +51,10 @@ def test_samples_match_the_trajectories_and_each_other(t):
     sample = ref.sample(t)
     for name, value in expected.items():
         assert getattr(sample, name) == pytest.approx(value, abs=1e-12), name
-    assert ref.leg_length_sample(t) == pytest.approx(
-        (expected["leg_length"], expected["leg_length_rate"], expected["leg_length_accel"]),
-        abs=1e-12)
-    assert ref.twip_sample(t) == pytest.approx(
-        tuple(expected[n] for n in ("tilt", "tilt_rate", "forward_speed", "yaw_rate",
-                                    "leg_length", "wheel_torque")), abs=1e-12)
+    # The 500 Hz path's vector, in ReferenceSample's order.
+    values = ref.sample_values(t)
+    for i, name in enumerate(type(sample)._fields):
+        assert values[i] == pytest.approx(expected[name], abs=1e-12), name
     assert (ref.t_start, ref.t_end) == (1.0, 3.0)
 
 

@@ -194,18 +194,6 @@ class TrackingReference:
         _sample_kernel(*self._table, *self._interval, t, out)
         return out
 
-    def leg_length_sample(self, t: float) -> tuple[float, float, float]:
-        """(L*, Ldot*, Lddot*) at absolute time t, as in :meth:`sample`."""
-        v = self.sample_values(t)
-        return float(v[S_LEG_LENGTH]), float(v[S_LEG_LENGTH_RATE]), float(v[S_LEG_LENGTH_ACCEL])
-
-    def twip_sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        """(theta*, thetadot*, xdot*, psidot*, L*, tau_w*) at absolute time t,
-        as in :meth:`sample`."""
-        v = self.sample_values(t).tolist()
-        return (v[S_TILT], v[S_TILT_RATE], v[S_FORWARD_SPEED], v[S_YAW_RATE], v[S_LEG_LENGTH],
-                v[S_WHEEL_TORQUE])
-
     def sample(self, t: float) -> ReferenceSample:
         """Evaluate at absolute time t with explicit end-of-plan handling
         (values held outside [t_start, t_end], rates and accelerations zero)."""

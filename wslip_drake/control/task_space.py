@@ -576,8 +576,9 @@ def _try_active_set(H, f, limit, code, tau, scale):
         if state[i] == 0:
             free[m] = i
             m += 1
-    # H_FF tau_F = -(f_F + H_FA tau_A), Gaussian elimination with partial pivoting.
-    a = np.empty((m, m + 1))
+    # H_FF tau_F = -(f_F + H_FA tau_A).
+    a = np.empty((m, m))
+    b = np.empty((m, 1))
     for r in range(m):
         i = free[r]
         rhs = -f[i]
@@ -586,26 +587,12 @@ def _try_active_set(H, f, limit, code, tau, scale):
                 rhs -= H[i, j] * tau[j]
         for c in range(m):
             a[r, c] = H[i, free[c]]
-        a[r, m] = rhs
-    for c in range(m):
-        p = c
-        for r in range(c + 1, m):
-            if abs(a[r, c]) > abs(a[p, c]):
-                p = r
-        if not abs(a[p, c]) > 1e-300:
+        b[r, 0] = rhs
+    _lu_solve_in_place(a, b)
+    for r in range(m):
+        if not math.isfinite(b[r, 0]):
             return False  # singular: H is not positive definite
-        if p != c:
-            for k in range(c, m + 1):
-                a[c, k], a[p, k] = a[p, k], a[c, k]
-        for r in range(c + 1, m):
-            w = a[r, c] / a[c, c]
-            for k in range(c, m + 1):
-                a[r, k] -= w * a[c, k]
-    for r in range(m - 1, -1, -1):
-        v = a[r, m]
-        for k in range(r + 1, m):
-            v -= a[r, k] * tau[free[k]]
-        tau[free[r]] = v / a[r, r]
+        tau[free[r]] = b[r, 0]
     tol = 1e-9 * scale
     for i in range(n):
         if state[i] == 0:
