@@ -31,7 +31,7 @@ from wslip_drake.cli import ArgumentParser, check_flag, prepare_out_dir, run_app
 from wslip_drake.config import load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.config_loader import validate as validate_config  # noqa: E402
-from wslip_drake.drive import DriveConfig, simulate_drive  # noqa: E402
+from wslip_drake.scenarios.drive import DriveConfig, simulate_drive  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
 from wslip_drake.visualization import save_recording, set_default_camera  # noqa: E402
 

@@ -33,7 +33,8 @@ FIT_JUMPS = ((0.85, 1.5), (0.9, 0.0), (0.9, 0.5), (1.0, 0.0), (1.0, 0.5), (1.0, 
 def run_template_jump(job):
     """The robot's CoM apex for a template apex target (correction off)."""
     template_apex, speed, base = job
-    from wslip_drake.jump import simulate_jump, summarize_jump
+    from wslip_drake.scenarios.jump import simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
     from wslip_drake.station import ACTUATOR_NAMES
 
     config = dataclasses.replace(base, apex=template_apex, speed=speed,

@@ -33,10 +33,14 @@ from wslip_drake.cli import (  # noqa: E402
 )
 from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
-from wslip_drake.diagrams import make_jump_diagram  # noqa: E402
-from wslip_drake.jump import place_slope, simulate_jump, summarize_jump  # noqa: E402
-from wslip_drake.phase_switcher import Phase  # noqa: E402
+from wslip_drake.scenarios.jump import (  # noqa: E402
+    make_jump_diagram,  # noqa: E402
+    place_slope,
+    simulate_jump,
+)
+from wslip_drake.scenarios.jump_summary import summarize_jump  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
+from wslip_drake.switching import Phase  # noqa: E402
 from wslip_drake.visualization import save_recording, set_default_camera, write_atomic  # noqa: E402
 
 PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",

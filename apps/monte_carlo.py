@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 from wslip_drake.cli import ArgumentParser, UsageError, check_flag, prepare_out_dir, run_app  # noqa: E402
 from wslip_drake.config import load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
-from wslip_drake.monte_carlo import (  # noqa: E402
+from wslip_drake.scenarios.monte_carlo import (  # noqa: E402
     RESULT_FIELDS,
     MonteCarloConfig,
     condition_stats,

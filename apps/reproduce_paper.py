@@ -43,7 +43,8 @@ def _run_case(job):
     """One jump in a worker process: (name, corrected, summary, CoM path)."""
     name, apex, speed, slope, corrected, base = job
     from wslip_drake.config_loader import ConfigError
-    from wslip_drake.jump import place_slope, simulate_jump, summarize_jump
+    from wslip_drake.scenarios.jump import place_slope, simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
     from wslip_drake.station import ACTUATOR_NAMES
     from wslip_drake.wslip.targets import InfeasibleTargetError
 

@@ -53,11 +53,11 @@ from wslip_drake.cli import ArgumentParser, check_flag, run_app
 from wslip_drake.control.observers import SuperTwistingObserver
 from wslip_drake.control.task_space import TaskSpaceController
 from wslip_drake.control.tvlqr import TvlqrWheelController
-from wslip_drake.drive import (
+from wslip_drake.projection import standing_leg_length
+from wslip_drake.scenarios.drive import (
     DriveConfig,
     drive_reference,
     make_drive_diagram,
-    nominal_leg_length,
     simulate_drive,
 )
 from wslip_drake.station import make_nezha_station
@@ -97,7 +97,7 @@ class TickReplay:
     """The closed-loop diagram's controllers on one context, stepped by hand."""
 
     def __init__(self, config: DriveConfig):
-        reference = drive_reference(config, nominal_leg_length(config.station))
+        reference = drive_reference(config, standing_leg_length(config.station))
         self.diagram, _ = make_drive_diagram(config, reference)
         self.simulator = Simulator(self.diagram)
         self.simulator.Initialize()  # the TV-LQR's gain sweep, the first control update

@@ -31,10 +31,9 @@ from wslip_drake.config import JumpConfig
 from wslip_drake.control.observers import SuperTwistingObserver
 from wslip_drake.control.task_space import TaskSpaceController
 from wslip_drake.control.tvlqr import TvlqrWheelController
-from wslip_drake.diagrams import make_jump_diagram
-from wslip_drake.jump import simulate_jump
-from wslip_drake.phase_switcher import PhaseSwitcher
+from wslip_drake.scenarios.jump import make_jump_diagram, simulate_jump
 from wslip_drake.station import make_nezha_station
+from wslip_drake.switching import PhaseSwitcher
 from wslip_drake.wslip.stance_planner import StancePlanner
 
 TIMES = defaultdict(list)

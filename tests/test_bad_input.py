@@ -1,9 +1,10 @@
-"""Every bad input in the README's table: exit status 2, one line naming the
-field or flag and its allowed range, no traceback, nothing written in --out.
+"""Every bad input in the table of docs/cli-errors.md: exit status 2, one line
+naming the field or flag and its allowed range, no traceback, nothing written
+in --out.
 
-The table (between the ``bad-input-table`` markers in README.md) is the
-single list: each row's command runs here and its message must appear in the
-one line on stderr, so the README cannot drift from what the apps print.
+The table (between the ``bad-input-table`` markers in docs/cli-errors.md) is
+the single list: each row's command runs here and its message must appear in
+the one line on stderr, so the document cannot drift from what the apps print.
 """
 
 import math
@@ -18,7 +19,7 @@ from wslip_drake.config_loader import ConfigError
 
 
 def _table_rows():
-    text = (REPO / "README.md").read_text()
+    text = (REPO / "docs" / "cli-errors.md").read_text()
     start = text.index("<!-- bad-input-table -->")
     end = text.index("<!-- /bad-input-table -->")
     rows = []
@@ -36,7 +37,7 @@ ROWS = _table_rows()
 
 
 def test_table_covers_the_issue_list():
-    """The issue's list: apex (non-positive, infeasible), wheel speed, NaN/inf,
+    """The required list: apex (non-positive, infeasible), wheel speed, NaN/inf,
     unknown / mistyped fields, malformed YAML, missing model file, slope vs
     friction, zero workers."""
     kinds = " ".join(case for case, _, _ in ROWS)
@@ -62,7 +63,7 @@ def test_readme_bad_input(tmp_path, case, command, message):
 ])
 def test_library_constructor_rejects_bad_config(fields, needle):
     """The jump diagram's builder checks its config like the apps do."""
-    from wslip_drake.diagrams import make_jump_diagram
+    from wslip_drake.scenarios.jump import make_jump_diagram
 
     with pytest.raises(ConfigError) as info:
         make_jump_diagram(JumpConfig(**fields))

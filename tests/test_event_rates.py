@@ -18,7 +18,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from wslip_drake.control.references import reference_from_samples
 from wslip_drake.safety import EstimateFault, FaultConfig, SafetyMonitor
 from wslip_drake.wslip.model import WslipParams
-from wslip_drake.wslip.stance_planner import StancePlannerSystem
+from wslip_drake.wslip.stance_planner_system import StancePlannerSystem
 from wslip_drake.wslip.targets import takeoff_target
 
 P = WslipParams()

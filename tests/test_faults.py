@@ -20,22 +20,19 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import LinearQuadraticRegulator
 
 from wslip_drake.config_loader import load_config
+from wslip_drake.control.actuation import ActuationMux
 from wslip_drake.control.observers import SuperTwistingGains, SuperTwistingObserver
 from wslip_drake.control.references import constant_reference
-from wslip_drake.control.task_space import ActuationMux, TaskSpaceController
+from wslip_drake.control.task_space import TaskSpaceController
 from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController
 from wslip_drake.control.twip import twip_params_from_plant
-from wslip_drake.phase_switcher import Phase, PhaseSwitcherConfig, ReferenceSelector
 from wslip_drake.projection import StateProjection
 from wslip_drake.safety import EstimateFault, FaultConfig, SafetyMonitor
+from wslip_drake.switching import Phase, PhaseSwitcherConfig, ReferenceSelector
 from wslip_drake.wslip.model import WslipParams
 from wslip_drake.wslip.plans import PlanKind, StanceTarget
-from wslip_drake.wslip.stance_planner import (
-    INJECTED,
-    STATUS_NAMES,
-    StancePlanner,
-    StancePlannerSystem,
-)
+from wslip_drake.wslip.stance_planner import StancePlanner
+from wslip_drake.wslip.stance_planner_system import INJECTED, STATUS_NAMES, StancePlannerSystem
 from wslip_drake.wslip.targets import takeoff_target
 
 P = WslipParams()
@@ -367,7 +364,8 @@ def test_landing_without_a_valid_plan_balances_at_the_standing_leg_length():
 
 def _run(text, max_time):
     from wslip_drake.config import JumpConfig
-    from wslip_drake.jump import simulate_jump, summarize_jump
+    from wslip_drake.scenarios.jump import simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
     from wslip_drake.station import ACTUATOR_NAMES
 
     config = load_config(JumpConfig, text=text)

@@ -13,11 +13,12 @@ from pydrake.systems.analysis import Simulator
 from wslip_drake.config import ControllerConfig, JumpConfig
 from wslip_drake.control.references import ControlMode, constant_reference, reference_from_samples
 from wslip_drake.control.task_space import flight_tilt_model
-from wslip_drake.diagrams import make_jump_diagram, make_stance_control_diagram
-from wslip_drake.jump import simulate_jump, summarize_jump
-from wslip_drake.phase_switcher import Phase, ReferenceSelector
+from wslip_drake.diagrams import make_stance_control_diagram
 from wslip_drake.robot_wslip import nezha_plant, robot_wslip_params
+from wslip_drake.scenarios.jump import make_jump_diagram, simulate_jump
+from wslip_drake.scenarios.jump_summary import summarize_jump
 from wslip_drake.station import ACTUATOR_NAMES, WHEEL_JOINT_NAMES
+from wslip_drake.switching import Phase, ReferenceSelector
 from wslip_drake.wslip.plans import PlanKind, StanceTarget
 from wslip_drake.wslip.stance_planner import StancePlanner
 from wslip_drake.wslip.targets import takeoff_apex_height

@@ -9,7 +9,8 @@ from conftest import run_app
 from scipy.stats import binomtest
 
 from wslip_drake.config_loader import ConfigError, load_config
-from wslip_drake.monte_carlo import (
+from wslip_drake.perturbations import PerturbationConfig
+from wslip_drake.scenarios.monte_carlo import (
     RESULT_FIELDS,
     SAMPLED_FIELDS,
     ConditionConfig,
@@ -19,7 +20,6 @@ from wslip_drake.monte_carlo import (
     sample_perturbations,
     wilson_interval,
 )
-from wslip_drake.perturbations import PerturbationConfig
 
 
 def test_sampling_is_seeded_within_intervals_and_paired():

@@ -27,7 +27,6 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.config_loader import ConfigError, load_config
-from wslip_drake.diagrams import make_jump_diagram
 from wslip_drake.perturbations import (
     PerturbationConfig,
     SensorModel,
@@ -36,6 +35,7 @@ from wslip_drake.perturbations import (
     add_torso_push,
     apply_plant_perturbations,
 )
+from wslip_drake.scenarios.jump import make_jump_diagram
 from wslip_drake.station import (
     WHEEL_BODIES,
     StationConfig,
@@ -349,7 +349,8 @@ def test_push_impulse_shows_up_in_the_robot_momentum():
 
 
 def test_jump_succeeds_under_mild_perturbations():
-    from wslip_drake.jump import simulate_jump, summarize_jump
+    from wslip_drake.scenarios.jump import simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
     from wslip_drake.station import ACTUATOR_NAMES
 
     # The default jump (1.0 m at 0.5 m/s). Measured with this set over noise

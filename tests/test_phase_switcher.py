@@ -10,13 +10,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from wslip_drake.config_loader import ConfigError, load_config
-from wslip_drake.phase_switcher import (
-    FAULT_ORDER,
-    Fault,
-    Phase,
-    PhaseSwitcher,
-    PhaseSwitcherConfig,
-)
+from wslip_drake.switching import FAULT_ORDER, Fault, Phase, PhaseSwitcher, PhaseSwitcherConfig
 
 H = 0.002
 

@@ -10,8 +10,8 @@ import copy
 import numpy as np
 import pytest
 
+from wslip_drake.control.gain_schedule import GainSchedule
 from wslip_drake.control.references import constant_reference, reference_from_samples
-from wslip_drake.control.tvlqr import GainSchedule
 
 TIMES = np.linspace(1.0, 3.0, 41)
 

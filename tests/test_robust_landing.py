@@ -15,8 +15,9 @@ from pydrake.systems.controllers import LinearQuadraticRegulator
 from wslip_drake.config import JumpConfig
 from wslip_drake.control.references import ControlMode, constant_reference
 from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, default_leg_length
-from wslip_drake.jump import simulate_jump, summarize_jump
-from wslip_drake.monte_carlo import MonteCarloConfig, jump_config_for, make_cases
+from wslip_drake.scenarios.jump import simulate_jump
+from wslip_drake.scenarios.jump_summary import summarize_jump
+from wslip_drake.scenarios.monte_carlo import MonteCarloConfig, jump_config_for, make_cases
 from wslip_drake.station import ACTUATOR_NAMES
 
 

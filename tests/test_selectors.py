@@ -9,7 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
 from wslip_drake.control.references import ControlMode, constant_reference
-from wslip_drake.phase_switcher import (
+from wslip_drake.switching import (
     IDLE_TARGET,
     Phase,
     PhaseSwitcher,

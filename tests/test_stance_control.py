@@ -32,14 +32,10 @@ from wslip_drake.control.references import (
     constant_reference,
     reference_from_samples,
 )
-from wslip_drake.control.tvlqr import TvlqrWheelController, lqr_gain
-from wslip_drake.drive import (
-    DriveConfig,
-    nominal_leg_length,
-    perturb_torso,
-    simulate_drive,
-    smooth_step,
-)
+from wslip_drake.control.riccati import lqr_gain
+from wslip_drake.control.tvlqr import TvlqrWheelController
+from wslip_drake.projection import standing_leg_length
+from wslip_drake.scenarios.drive import DriveConfig, perturb_torso, simulate_drive, smooth_step
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     WHEEL_BODIES,
@@ -61,7 +57,7 @@ def plant():
 
 @pytest.fixture(scope="module")
 def L0():
-    return nominal_leg_length()
+    return standing_leg_length()
 
 
 def _run(duration, reference, **kwargs):

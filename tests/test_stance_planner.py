@@ -22,11 +22,8 @@ from scipy.optimize import minimize, nnls
 
 from wslip_drake.wslip.model import WslipParams, reduced_accelerations, stance_accelerations
 from wslip_drake.wslip.plans import PlanKind, StancePlan, StanceTarget
-from wslip_drake.wslip.stance_planner import (
-    StancePlanner,
-    StancePlannerConfig,
-    StancePlannerSystem,
-)
+from wslip_drake.wslip.stance_planner import StancePlanner, StancePlannerConfig
+from wslip_drake.wslip.stance_planner_system import StancePlannerSystem
 from wslip_drake.wslip.targets import crouch_needed, takeoff_target
 
 P = WslipParams()

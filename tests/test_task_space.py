@@ -29,6 +29,7 @@ from pydrake.systems.primitives import (
 from scipy.optimize import brentq, lsq_linear
 
 from wslip_drake.config_loader import ConfigError, load_config
+from wslip_drake.control.actuation import ActuationMux
 from wslip_drake.control.demo_balance import DemoBalanceController
 from wslip_drake.control.observers import SuperTwistingGains, SuperTwistingObserver
 from wslip_drake.control.references import (
@@ -39,7 +40,6 @@ from wslip_drake.control.references import (
 from wslip_drake.control.task_space import (
     MODE_NAMES,
     QP_NOT_FINITE,
-    ActuationMux,
     TaskSpaceConfig,
     TaskSpaceController,
     TaskSpaceQp,
@@ -360,24 +360,25 @@ def test_box_qp_closed_forms_and_failure():
     """The active-set solve against closed forms: a diagonal H (each entry
     clip(-f_i / h_i)), an optimum exactly on a bound (zero multiplier), and an
     indefinite H, refused (QP_NO_SOLUTION: a KKT point need not be its minimum)."""
-    from wslip_drake.control.task_space import QP_NO_SOLUTION, QP_OK, _box_qp_kernel
+    from wslip_drake.control.task_space import QP_NO_SOLUTION, QP_OK
+    from wslip_drake.control.task_space.box_qp import box_qp_kernel
 
     tau = np.empty(4)
     h, f = np.array([2.0, 0.5, 4.0, 1.0]), np.array([-300.0, 10.0, 1.0, 90.0])
-    assert _box_qp_kernel(np.diag(h), f, 60.0, tau) == QP_OK
+    assert box_qp_kernel(np.diag(h), f, 60.0, tau) == QP_OK
     np.testing.assert_array_equal(tau, np.clip(-f / h, -60.0, 60.0))
     f_edge = np.array([-120.0, 0.0, 0.0, 0.0])  # unconstrained optimum tau_0 = 60 exactly
-    assert _box_qp_kernel(np.diag(h), f_edge, 60.0, tau) == QP_OK
+    assert box_qp_kernel(np.diag(h), f_edge, 60.0, tau) == QP_OK
     np.testing.assert_allclose(tau, [60.0, 0.0, 0.0, 0.0], atol=1e-12)
     H = np.diag([1.0, 1.0, 1.0, -1.0])
-    assert _box_qp_kernel(H, np.zeros(4), 60.0, tau) == QP_NO_SOLUTION
+    assert box_qp_kernel(H, np.zeros(4), 60.0, tau) == QP_NO_SOLUTION
 
 
 def test_joint_model_linear_solve_against_numpy_and_on_a_singular_matrix():
     """The kernel's LU solve against numpy's (a KKT-shaped matrix, zero
     lower-right block); a singular matrix gives NaN (the callers' finite
     checks then fall back) rather than raising in the 500 Hz loop."""
-    from wslip_drake.control.task_space import _lu_solve_in_place
+    from wslip_drake.linalg import lu_solve_in_place
 
     rng = np.random.default_rng(3)
     M = rng.normal(size=(12, 12))
@@ -385,11 +386,11 @@ def test_joint_model_linear_solve_against_numpy_and_on_a_singular_matrix():
     kkt = np.block([[M @ M.T + np.eye(12), J.T], [J, np.zeros((5, 5))]])
     rhs = rng.normal(size=(17, 4))
     X = rhs.copy(order="F")
-    _lu_solve_in_place(kkt.copy(order="F"), X)
+    lu_solve_in_place(kkt.copy(order="F"), X)
     np.testing.assert_allclose(X, np.linalg.solve(kkt, rhs), rtol=1e-10, atol=1e-12)
     singular = np.diag([1.0, 0.0, 2.0])
     X = np.ones((3, 2))
-    _lu_solve_in_place(singular, X)
+    lu_solve_in_place(singular, X)
     assert np.all(np.isnan(X))
 
 

@@ -11,8 +11,8 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.config_loader import ConfigError, load_config
-from wslip_drake.diagrams import make_jump_diagram
 from wslip_drake.projection import TiltFilter, TiltFilterConfig
+from wslip_drake.scenarios.jump import make_jump_diagram
 
 H = 0.002
 # A tilt swinging 5 deg at 2 Hz, and its exact rate.

@@ -18,12 +18,13 @@ from pydrake.systems.primitives import ConstantValueSource, LogVectorOutput
 from scipy.integrate import solve_ivp
 
 from wslip_drake.config_loader import ConfigError, load_config
+from wslip_drake.control.gain_schedule import plan_is_constant
 from wslip_drake.control.references import (
     ControlMode,
     constant_reference,
     reference_from_samples,
 )
-from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, plan_is_constant
+from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController
 from wslip_drake.control.twip import twip_params_from_plant
 from wslip_drake.projection import StateProjection
 from wslip_drake.station import (

@@ -66,7 +66,7 @@ def test_bad_input_is_one_line_exit_2_nothing_written(app_runner, tmp_path, args
 def test_demo_log_rolls_and_turns():
     """The demo drives forward and turns (commands reach the robot)."""
     from wslip_drake.config import ViewRobotConfig
-    from wslip_drake.diagrams import simulate_view_robot
+    from wslip_drake.scenarios.view_robot import simulate_view_robot
 
     log = simulate_view_robot(ViewRobotConfig(duration=4.0, speed=0.5, yaw_rate=0.5))
     assert np.max(np.abs(np.degrees(log.twip[0]))) < 10.0

@@ -20,11 +20,11 @@ from wslip_drake.control.observers import SuperTwistingGains
 from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
 from wslip_drake.perturbations import PerturbationConfig
-from wslip_drake.phase_switcher import PhaseSwitcherConfig
 from wslip_drake.projection import TiltFilterConfig
 from wslip_drake.robot_wslip import robot_wslip_params, wheel_speed_limit
 from wslip_drake.safety import FaultConfig
 from wslip_drake.station import StationConfig
+from wslip_drake.switching import PhaseSwitcherConfig
 from wslip_drake.wslip.flight_planner import FlightPlannerConfig
 from wslip_drake.wslip.stance_planner import StancePlannerConfig
 from wslip_drake.wslip.targets import (
@@ -84,28 +84,12 @@ class ViewRobotConfig:
 def _jump_controllers() -> ControllerConfig:
     config = ControllerConfig()
     config.tvlqr.compensate_unmatched = False
-    # In flight the wheels steer the leg tilt to upright at touchdown (reaction
-    # wheels, task_space "Flight tilt by the wheels"): the torso held level
-    # cannot (the hips move theta by ~0.05 rad per rad of torso pitch), and
-    # the take-off leaves up to 1 kg m^2/s of angular momentum that tips the
-    # legs by up to 40 deg over a 0.7 s flight. Measured: 1.2 m at 1.0 m/s
-    # touched down at +13.6 deg and fell without it, at -0.2 deg with it.
+    # In flight the wheels act as reaction wheels and bring the leg tilt upright
+    # by touchdown, which the hips cannot (see docs/design.md).
     config.task_space.flight_wheel_tilt = True
     # Traction: the TV-LQR's wheel torques are capped at 6 N m each (the motors
-    # give 10). Ground friction, not the motor, limits a wheel: mu N r with
-    # mu >= 0.5 (issue 6's range) and the ~150 N per-wheel load of a landing
-    # is 6 N m (standing, 62 N: 2.5 N m). Torque beyond it spins the wheel
-    # instead of pushing the robot, and the wheels' stored spin then throws
-    # the tilt the other way. Measured (friction 0.57, tilt noise 0.5 deg,
-    # 2 ms latency, seed 1; touchdown at -10.6 deg): with 10 N m the wheels sat
-    # at -10 N m for 0.4 s of the landing and spun up to 819 rad/s (the motors'
-    # limit is 60; the axle moved at 2 m/s), the tilt swung from -33 to +47 deg
-    # and the robot fell; with 6 N m (and 5) it lands (max tilt 18.8 deg, 14.7
-    # at 5; wheels <= 101 rad/s) and balances; with 7 it still falls. Monte
-    # Carlo, 10 runs per condition (observers on/off): torso mass 100/90%,
-    # friction/noise/latency 100/100% (with 10 N m: 100/90%, 90/100%); the
-    # paper's five jumps keep their apexes to 1 mm. The flight's
-    # reaction-wheel torques (task_space, no ground) keep the 10 N m.
+    # give 10), what friction lets a landing wheel push with; torque beyond it
+    # spins the wheel (see docs/design.md). The flight's wheel torques keep 10.
     config.tvlqr.wheel_torque_limit = 6.0
     return config
 
@@ -117,68 +101,38 @@ class JumpConfig:
     # Desired whole-body CoM apex above the take-off ground [m]. Its allowed
     # range follows from the robot's limits (check_request names it).
     apex: float = 1.0
-    # Forward speed at take-off (the CoM's horizontal speed) and after landing
-    # [m/s]. The range is the one the jump was tested over (the paper's
-    # fastest jump is 1.5 m/s); check_request also checks it against what the
-    # wheels can do (their speed limit and the approach ramp's torque).
+    # Forward CoM speed at take-off and after landing [m/s], in the tested range
+    # (paper: up to 1.5); check_request also checks the wheels' speed and torque.
     speed: float = bounded(0.5, -1.5, 1.5)
     # Duration of the speed ramp from rest to ``speed`` before the jump [s].
     approach_time: float = bounded(1.0, 0.1, 20.0)
     # Simulated time after the estimated touchdown [s]; success is judged 2 s after it.
     balance_after: float = bounded(2.0, 2.0, 30.0)
-    # Deepest crouch the planners may use [m] (W-SLIP leg length); it overrides
-    # stance_planner.min_leg_length and takeoff.min_leg_length. 0.40 m, 1.5 cm
-    # above the knee stop (L = 0.385 m): the longer push is what the 1.4 m
-    # jump needs. From rest the stance planner reaches a template apex of
-    # 1.04 m with 0.45 m and 10% force margins (robot: 1.21 m), 1.15 m with
-    # 0.40 m and the margins below (robot: 1.34 m).
+    # Deepest crouch the planners may use [m] (W-SLIP L; overrides the stance
+    # planner's and takeoff's): 1.5 cm above the knee stop, for the 1.4 m jump.
     min_leg_length: float = bounded(0.40, 0.38, 0.7)
-    # Whole-body/W-SLIP mismatch correction. The robot's CoM apex a_r comes out
-    # as apex_fit_offset + apex_fit_slope * a_t for a template (W-SLIP) apex
-    # target a_t, so the planners aim at a_t = (apex - offset) / slope. Fitted
-    # by least squares on jumps that are not the paper's cases, by
-    # apps/fit_apex_correction.py (template 0.85 m at 1.5 m/s, 0.9 m at 0 and
-    # 0.5 m/s, 1.0 m at 0, 0.5 and 1.0 m/s, 1.08 m at 0.5 m/s: robot 0.909,
-    # 0.985, 0.985, 1.148, 1.148, 1.148, 1.270 m; residuals < 3.0 mm; with
-    # this file's other defaults). Refitted when the station's plant step
-    # became a discrete update (one sample per tick, 1 ms more latency): the
-    # previous (-0.418, 1.553) then left residuals up to 13 mm. The robot
-    # over-jumps the template: its legs overshoot the planned take-off Ldot.
-    # A request beyond the stance planner's reach is capped there (the jump
-    # diagram), so it comes out lower. (0, 1) turns the correction off.
+    # Apex correction: the robot's apex is offset + slope * the template's, so
+    # the planners aim at (apex - offset) / slope; (0, 1) turns it off. Fitted by
+    # apps/fit_apex_correction.py on non-paper jumps (see docs/design.md).
     apex_fit_offset: float = bounded(-0.442, -2.0, 2.0)
     # See apex_fit_offset.
     apex_fit_slope: float = bounded(1.588, 0.1, 10.0)
-    # Fraction of the robot's leg force kept for the controllers' feedback.
-    # 5% (and the stance planner's own 3% on top): the 1.4 m jump from rest
-    # reaches 1.338 m (5% and 5%: 1.324 m; 10% and 10%: 1.27 m); the lower
-    # jumps stay below the limit anyway.
+    # Fraction of the robot's leg force kept for the controllers' feedback (the
+    # stance planner keeps 3% more); larger margins lower the highest jump.
     leg_force_margin: float = bounded(0.05, 0.0, 0.9)
     # Fraction of the wheel torque (2 x 10 N m) kept for the TV-LQR's feedback.
     wheel_torque_margin: float = bounded(0.2, 0.0, 0.9)
     # The simulated robot and terrain.
     station: StationConfig = field(default_factory=StationConfig)
-    # The tracking controllers. The TV-LQR's steady-lean compensation of
-    # unmatched disturbances is off here: in a jump D_w is dominated by the
-    # push's and the landing's transients, and leaning against them lost the
-    # landing (1.0 m at 0.5 m/s: success without it, a fall with it).
+    # The tracking controllers; the TV-LQR's lean against unmatched disturbances
+    # is off (in a jump it leans against transients and lost landings).
     controllers: ControllerConfig = field(default_factory=lambda: _jump_controllers())
     # The stance planner (take-off and landing); its force margin is 3% (see
     # leg_force_margin).
     stance_planner: StancePlannerConfig = field(
         default_factory=lambda: StancePlannerConfig(force_margin=0.03))
-    # The flight planner. L_max stays 5 cm short of Nezha's straight leg (W-SLIP
-    # L 0.891 m): the leg still extends at take-off, and a knee driven into its
-    # stop kicks the torso. L_des 0.78 m (the planner's default 0.5 m retracts
-    # the legs at the apex): long legs keep the flight tilt inertia I(L) high
-    # (1.5 kg m^2 at 0.78 m against 0.6 at 0.47 m), so a take-off angular
-    # momentum the wheels cannot absorb (they hold ~0.38 kg m^2/s at their
-    # 60 rad/s) tips the legs about half as far by touchdown. A torso heavier
-    # or lighter than modelled leaves one: 1.0 m at 0.5 m/s with the torso
-    # mass x1.2, H = -0.79 kg m^2/s at take-off (nominal -0.15), touched down
-    # at -13.5 deg with L_des 0.5; with 0.78 the jump lands (max tilt 14.7 deg,
-    # with the TV-LQR's balance gain from touchdown). The wheels stay >= 0.25 m
-    # up at the apex; the CoM path and so the apex do not depend on it.
+    # The flight planner: L_max 5 cm short of the straight leg (a knee in its
+    # stop kicks the torso); L_des 0.78 m keeps the tilt inertia high (docs/design.md).
     flight_planner: FlightPlannerConfig = field(
         default_factory=lambda: FlightPlannerConfig(L_max=0.84, L_des=0.78))
     # Perturbations of the simulated plant, sensing and actuation only (the
@@ -187,24 +141,14 @@ class JumpConfig:
     # The robot's estimator: a complementary filter on the sensed tilt that
     # every planner and controller reads (projection.TiltFilter).
     tilt_filter: TiltFilterConfig = field(default_factory=TiltFilterConfig)
-    # Runtime faults: the ranges of plausible estimates (beyond them the
-    # controllers go to the safe balance mode) and, for tests, injected
-    # stance-planner failures (off by default).
+    # Runtime faults: the plausible estimates' ranges (beyond them: safe balance
+    # mode) and, for tests, injected stance-planner failures (off by default).
     faults: FaultConfig = field(default_factory=FaultConfig)
     # The phase switcher; its jump_start_time and takeoff_horizon set the jump's timing.
     switcher: PhaseSwitcherConfig = field(
         default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))
-    # How the take-off state follows from apex and speed (paper: 0.79 m, 5 deg,
-    # -9.91 deg/s). For the robot 2 deg and -20 deg/s, chosen for its angular
-    # momentum H about the CoM at take-off, which tips the legs in flight
-    # (torso held level) by about H T_f / 0.9 kg m^2 and which the wheels can
-    # absorb only up to ~0.4 kg m^2/s (flight tilt by the wheels). The push's
-    # last ~30 ms (leg force ~500 N) act behind the CoM by m_b/M L sin(theta_TO):
-    # measured from rest at a 1.27 m apex, H = +0.99 at 5 deg, -0.14 at 2 deg,
-    # -0.47 at 0 deg (-40 deg/s). The rate then centres H on non-paper jumps
-    # (0.9 m at 0 and 1.0 m/s, 1.1 and 1.3 m at 0.5 m/s, wheels off): at
-    # -40 deg/s H = -0.43 to -0.21 (touchdown -19 to -9 deg), at -20 deg/s
-    # -0.24 to +0.07 (-8.6 to +4.9 deg).
+    # How the take-off state follows from apex and speed: 2 deg, -20 deg/s (paper:
+    # 5 deg, -9.91 deg/s), for a small take-off angular momentum (docs/design.md).
     takeoff: TakeoffRule = field(
         default_factory=lambda: TakeoffRule(theta_deg=2.0, thetad_deg_s=-20.0))
 

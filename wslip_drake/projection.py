@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit, void
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
@@ -53,7 +54,9 @@ from wslip_drake.station import (
     WHEEL_JOINT_NAMES,
     StationConfig,
     TerrainConfig,
+    add_nezha,
     nezha_instance,
+    standing_positions,
     terrain_height,
     terrain_segments,
     terrain_slope,
@@ -354,6 +357,20 @@ class StateProjection(LeafSystem):
 #: WheelLoadEstimator's lstsq cutoff, and (2x it) where its 2x2 closed form is used.
 _LOAD_RCOND = 1e-2
 _LOAD_RCOND_SAFE = 2e-2
+
+
+def standing_leg_length(station: StationConfig | None = None) -> float:
+    """The W-SLIP leg length L of the robot standing as in ``station``
+    (:func:`~wslip_drake.station.standing_positions`)."""
+    station = station or StationConfig()
+    plant = MultibodyPlant(0.0)
+    add_nezha(plant, model=station.model)
+    plant.Finalize()
+    projection = StateProjection(plant, station)
+    context = projection.CreateDefaultContext()
+    x0 = np.concatenate([standing_positions(plant, station), np.zeros(plant.num_velocities())])
+    projection.GetInputPort("plant_state").FixValue(context, x0)
+    return float(projection.GetOutputPort("wslip_state").Eval(context)[2])
 
 
 class WheelLoadEstimator(LeafSystem):

@@ -64,8 +64,8 @@ tau_w*/2 per wheel and K = 0. After touchdown, until the next gain tick
 rebuilds the schedule for the landing reference, the fixed balance gain of
 the safe mode (below) stands in for the flight's K = 0.
 
-Safe balance mode and guards (issue 6, runtime faults)
-------------------------------------------------------
+Safe balance mode and guards
+----------------------------
 While the optional ``safe_mode`` input is nonzero (the phase switcher latches
 it on an invalid estimate) the controller ignores D_w and uses one fixed
 gain, the infinite-horizon LQR balancing upright and at rest at
@@ -79,10 +79,10 @@ output is always finite and within the torque limit.
 Compiled arithmetic
 -------------------
 The 500 Hz control law (gain interpolation, eq. wheelcontrol with the
-unmatched compensation, saturation, model rate) is ``_wheel_control_kernel``
-and the Riccati sweep's RK4 steps are ``_riccati_kernel``, both compiled with
-numba (:mod:`wslip_drake.compiled`); the reference sampling, the guards and
-the port reads stay in Python.
+unmatched compensation, saturation, model rate) is ``wheel_control_kernel``,
+compiled with numba (:mod:`wslip_drake.compiled`), as are the Riccati sweep
+(:mod:`.riccati`) and the gain interpolation (:mod:`.gain_schedule`); the
+reference sampling and the port reads stay in Python.
 """
 
 import math
@@ -91,22 +91,30 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit, void
 from pydrake.common.value import AbstractValue
-from pydrake.math import ContinuousAlgebraicRiccatiEquation
 from pydrake.systems.framework import EventStatus, LeafSystem
-from scipy.linalg import solve_continuous_are
 
 from wslip_drake.compiled import (
     BOOL,
     FLOAT,
     INT,
     MATRIX,
-    OUT_TENSOR,
+    OUT_MATRIX,
     OUT_VECTOR,
-    TENSOR,
     VECTOR,
+    FlatLayout,
 )
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.config_loader import validate as validate_config
+from wslip_drake.control.gain_schedule import (
+    G_A,
+    G_B,
+    G_B_PINV,
+    G_K,
+    N_GAINS,
+    GainSchedule,
+    packed_gains_into,
+    plan_is_constant,
+)
 from wslip_drake.control.references import (
     S_FORWARD_SPEED,
     S_LEG_LENGTH,
@@ -118,12 +126,10 @@ from wslip_drake.control.references import (
     TrackingReference,
     constant_reference,
 )
+from wslip_drake.control.riccati import lqr_gain, riccati_backward
 from wslip_drake.control.twip import TwipConfig, TwipModel
+from wslip_drake.linalg import dot, matvec
 from wslip_drake.station import M_B_BODIES, WHEEL_BODIES, nezha_instance
-
-#: Relative tolerance under which a plan's polynomial coefficients count as zero.
-_CONSTANT_TOL = 1e-12
-
 
 #: Largest steady lean the unmatched compensation may add [rad]. A torso 20%
 #: heavier with its CoM 2 cm forward needs about 3 deg at 1 m/s; 2 deg left a
@@ -178,152 +184,30 @@ class TvlqrConfig:
             raise ConfigError(f"{prefix}r: weights must be > 0, got {self.r}")
 
 
-# ---------------------------------------------------------------------------
-# Riccati.
 
-
-def lqr_gain(A, B, Q, R):
-    """Infinite-horizon gain K = R^-1 B^T S and S of the CARE."""
-    # Drake's CARE (the same S to round-off) is ~1000x faster here than
-    # scipy's, whose small triangular solves stall in OpenBLAS threading
-    # on this machine; scipy stays as the fallback.
-    try:
-        S = ContinuousAlgebraicRiccatiEquation(A, B, Q, R)
-    except (RuntimeError, ValueError):
-        S = None
-    if S is None or not np.all(np.isfinite(S)):
-        S = solve_continuous_are(A, B, Q, R)
-    return np.linalg.solve(R, B.T @ S), S
-
-
-def riccati_backward(times, A_nodes, B_nodes, A_mids, B_mids, Q, R, S_final):
-    """S at ``times`` from -S' = A^T S + S A - S B R^-1 B^T S + Q, S(times[-1]) = S_final.
-
-    Classic RK4 backwards in time; A, B at the nodes (N, 4, 4), (N, 4, 2) and
-    at the interval midpoints (N-1, ...), quadratic in between. Each interval
-    is split into enough substeps to keep RK4 well inside its stability
-    region for the fastest closed-loop mode. (The steps: _riccati_kernel.)
-    """
-    R_inv = np.linalg.inv(R)
-    S = np.empty((len(times), *S_final.shape))
-    K_f = R_inv @ B_nodes[-1].T @ S_final
-    fastest = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A_nodes[-1] - B_nodes[-1] @ K_f)))))
-    _riccati_kernel(np.asarray(times, dtype=float), A_nodes, B_nodes, A_mids, B_mids,
-                    np.asarray(Q, dtype=float), R_inv, np.asarray(S_final, dtype=float),
-                    fastest, S)
-    return S
-
-
-@njit(cache=True)
-def _matmul(X, Y):
-    """X Y for the small matrices here (loops: no BLAS call per product)."""
-    Z = np.zeros((X.shape[0], Y.shape[1]))
-    for i in range(X.shape[0]):
-        for k in range(X.shape[1]):
-            x = X[i, k]
-            for j in range(Y.shape[1]):
-                Z[i, j] += x * Y[k, j]
-    return Z
-
-
-@njit(cache=True)
-def _quadratic(start, middle, end, frac):
-    """The value at ``frac`` in [0, 1] of an interval, quadratic through its
-    start, midpoint and end values."""
-    w0 = 2.0 * (frac - 0.5) * (frac - 1.0)
-    wm = -4.0 * frac * (frac - 1.0)
-    w1 = 2.0 * frac * (frac - 0.5)
-    # At the three nodes themselves (every point with one substep per
-    # interval) the weights are exactly one 1 and two 0s: the node's value.
-    if w0 == 0.0 and w1 == 0.0 and wm == 1.0:
-        return middle.copy()
-    if wm == 0.0 and w0 == 1.0 and w1 == 0.0:
-        return start.copy()
-    if wm == 0.0 and w1 == 1.0 and w0 == 0.0:
-        return end.copy()
-    return w0 * start + wm * middle + w1 * end
-
-
-@njit(cache=True)
-def _riccati_rate(S, A, B, R_inv, Q):
-    """dS/d(-t) = A^T S + S A - S B R^-1 B^T S + Q."""
-    return (_matmul(A.T, S) + _matmul(S, A)
-            - _matmul(_matmul(_matmul(_matmul(S, B), R_inv), B.T), S) + Q)
-
-
-@njit(void(VECTOR, TENSOR, TENSOR, TENSOR, TENSOR, MATRIX, MATRIX, MATRIX, FLOAT, OUT_TENSOR),
-      cache=True)
-def _riccati_kernel(times, A_nodes, B_nodes, A_mids, B_mids, Q, R_inv, S_final, fastest, S):
-    """riccati_backward's RK4 steps into S (N, 4, 4). Compiled (numba)."""
-    n = times.shape[0]
-    S[n - 1] = S_final
-    for k in range(n - 2, -1, -1):
-        h = times[k + 1] - times[k]
-        # The Riccati error dynamics run at up to twice the fastest closed-loop rate.
-        m = max(1, math.ceil(2.0 * fastest * h))
-        Sk = S[k + 1].copy()
-        hs = h / m
-        for j in range(m):
-            # Sub-interval from a0 down to a1, as fractions of [t_k, t_k+1].
-            a0, a1 = 1.0 - j / m, 1.0 - (j + 1) / m
-            Aa = _quadratic(A_nodes[k], A_mids[k], A_nodes[k + 1], a0)
-            Ba = _quadratic(B_nodes[k], B_mids[k], B_nodes[k + 1], a0)
-            Am = _quadratic(A_nodes[k], A_mids[k], A_nodes[k + 1], 0.5 * (a0 + a1))
-            Bm = _quadratic(B_nodes[k], B_mids[k], B_nodes[k + 1], 0.5 * (a0 + a1))
-            Ab = _quadratic(A_nodes[k], A_mids[k], A_nodes[k + 1], a1)
-            Bb = _quadratic(B_nodes[k], B_mids[k], B_nodes[k + 1], a1)
-            k1 = _riccati_rate(Sk, Aa, Ba, R_inv, Q)
-            k2 = _riccati_rate(Sk + 0.5 * hs * k1, Am, Bm, R_inv, Q)
-            k3 = _riccati_rate(Sk + 0.5 * hs * k2, Am, Bm, R_inv, Q)
-            k4 = _riccati_rate(Sk + hs * k3, Ab, Bb, R_inv, Q)
-            Sk = Sk + hs / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            Sk = 0.5 * (Sk + Sk.T)
-        S[k] = Sk
-
-
-def plan_is_constant(reference: TrackingReference) -> bool:
-    """Whether every channel of the plan is one constant over its whole span
-    (then its gains are the infinite-horizon LQR's)."""
-    for pp in (reference.leg_length, reference.tilt, reference.forward_speed,
-               reference.yaw_rate, reference.wheel_torque):
-        values = []
-        for i in range(pp.get_number_of_segments()):
-            coefficients = np.asarray(pp.getPolynomial(i, 0, 0).GetCoefficients(), dtype=float)
-            scale = max(1.0, abs(coefficients[0]))
-            if np.any(np.abs(coefficients[1:]) > _CONSTANT_TOL * scale):
-                return False
-            values.append(coefficients[0])
-        if values and max(values) - min(values) > _CONSTANT_TOL * max(1.0, abs(values[0])):
-            return False
-    return True
-
-
-@njit(void(VECTOR, MATRIX, FLOAT, OUT_VECTOR), cache=True)
-def _packed_into(times, packed, t, out):
-    """GainSchedule.packed_at into out (40): the packed (K, A, B, B^+) rows
-    linear between the nodes ``times``, held past the ends; zero if none."""
-    n = times.shape[0]
-    if n == 0:  # before initialisation: no feedback
-        out[:] = 0.0
-    elif n == 1 or t <= times[0]:
-        out[:] = packed[0]
-    elif t >= times[n - 1]:
-        out[:] = packed[n - 1]
-    else:
-        i = np.searchsorted(times, t, side="right") - 1  # (bisect_right)
-        w = (t - times[i]) / (times[i + 1] - times[i])
-        for j in range(out.shape[0]):
-            out[j] = (1.0 - w) * packed[i, j] + w * packed[i + 1, j]
-
-
-#: _wheel_control_kernel's feedback: none (flight), the fixed gain without
+#: wheel_control_kernel's feedback: none (flight), the fixed gain without
 #: D_w (safe mode), or the gain with the observer's D_w.
 _NO_FEEDBACK, _FIXED_GAIN, _WITH_OBSERVER = 0, 1, 2
 _FLOAT_MAX = float(np.finfo(float).max)
+#: wheel_control_kernel's output: the wheel torques, e_c, the observer's
+#: model rate A_c e_c + B_c dtau_w, and the (guarded) x_c.
+CONTROL = FlatLayout(("wheel_torque", 2), ("twip_error", 4), ("model_rate", 4),
+                     ("twip_state", 4))
+_C_TORQUE, _C_ERROR, _C_RATE, _C_STATE, _N_CONTROL = CONTROL.offsets()
+#: reference_state_kernel's output: x_c^ref, the per-wheel tau*, the guarded x_c.
+REFERENCE_STATE = FlatLayout(("twip_reference", 4), ("wheel_torque", 1), ("twip_state", 4))
+_R_REF, _R_TAU, _R_STATE, _ = REFERENCE_STATE.offsets()
 
 
 @njit(cache=True)
-def _unmatched_compensation(g, e, D, max_lean):
+def _gains(g):
+    """Views K_c, A_c, B_c, B_c^+ of one packed GAINS row."""
+    return (g[G_K:G_A].reshape(2, 4), g[G_A:G_B].reshape(4, 4), g[G_B:G_B_PINV].reshape(4, 2),
+            g[G_B_PINV:N_GAINS].reshape(2, 4))
+
+
+@njit(cache=True)
+def _unmatched_compensation(K, A, B, B_pinv, e, D, max_lean):
     """dtau = du - K (e - dx), with the steady offset (dx, du) that cancels D.
 
     The paper's -B_c^+ D_w cancels only the part of D_w in range(B_c): a
@@ -334,35 +218,25 @@ def _unmatched_compensation(g, e, D, max_lean):
     squares, A_c dx + B_c du = -D_w (the steady state of eq. twip with
     e_c = dx), so the speed and yaw rate still go to their references and
     the robot leans against the disturbance. For a matched D_w this is
-    dtheta = 0, du = -B_c^+ D_w: the paper's law. g: the packed gains
-    (K at 0, A at 8, B at 24, B^+ at 32; GainSchedule.packed_at).
+    dtheta = 0, du = -B_c^+ D_w: the paper's law.
     """
     # Least squares in (lean, du): project range(B_c) out, P = I - B B^+.
-    a0, a1, a2, a3 = g[8], g[12], g[16], g[20]  # A_c's tilt column
-    Bpa0 = g[32] * a0 + g[33] * a1 + g[34] * a2 + g[35] * a3
-    Bpa1 = g[36] * a0 + g[37] * a1 + g[38] * a2 + g[39] * a3
-    BpD0 = g[32] * D[0] + g[33] * D[1] + g[34] * D[2] + g[35] * D[3]
-    BpD1 = g[36] * D[0] + g[37] * D[1] + g[38] * D[2] + g[39] * D[3]
-    a, Pa, PD = np.array([a0, a1, a2, a3]), np.empty(4), np.empty(4)
-    for r in range(4):
-        Pa[r] = a[r] - g[24 + 2 * r] * Bpa0 - g[25 + 2 * r] * Bpa1
-        PD[r] = D[r] - g[24 + 2 * r] * BpD0 - g[25 + 2 * r] * BpD1
-    norm2 = Pa[0] * Pa[0] + Pa[1] * Pa[1] + Pa[2] * Pa[2] + Pa[3] * Pa[3]
-    lean = 0.0
-    if norm2 > 1e-12:
-        lean = -(Pa[0] * PD[0] + Pa[1] * PD[1] + Pa[2] * PD[2] + Pa[3] * PD[3]) / norm2
+    a = A[:, 0].copy()  # A_c's tilt column
+    Bp_a, Bp_D = matvec(B_pinv, a), matvec(B_pinv, D)
+    Pa, PD = a - matvec(B, Bp_a), D - matvec(B, Bp_D)
+    norm2 = dot(Pa, Pa)
+    lean = -dot(Pa, PD) / norm2 if norm2 > 1e-12 else 0.0
     # A steady lean, not a transient one: bounded, so the observer's fast
     # transients (a jump's push) do not tilt the reference.
     lean = min(max(lean, -max_lean), max_lean)
     # du = -B^+ (D + a lean); dtau = du - K (e - dx), dx = (lean, 0, 0, 0).
-    f0 = e[0] - lean
-    dtau0 = -(BpD0 + Bpa0 * lean) - (g[0] * f0 + g[1] * e[1] + g[2] * e[2] + g[3] * e[3])
-    dtau1 = -(BpD1 + Bpa1 * lean) - (g[4] * f0 + g[5] * e[1] + g[6] * e[2] + g[7] * e[3])
-    return dtau0, dtau1
+    f = e.copy()
+    f[0] -= lean
+    return -(Bp_D + Bp_a * lean) - matvec(K, f)
 
 
 @njit(cache=True)
-def _reference_into(sample, track_com, table_L, table_offset, x_ref):
+def reference_into(sample, track_com, table_L, table_offset, x_ref):
     """x_c^ref (into x_ref) and the per-wheel tau* (returned) of one reference
     sample vector (``references.S_*`` order): the tilt shifted by the
     pendulum CoM's offset angle at L* when ``track_com`` (linear in the
@@ -392,26 +266,36 @@ def _nan_to_num(v):
 
 
 @njit(void(VECTOR, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, OUT_VECTOR), cache=True)
-def _reference_state_kernel(sample, x, held, track_com, table_L, table_offset, out):
-    """(x_c^ref (4), tau* (1), the guarded x_c (4)) into out (9): the reference
-    of :func:`_reference_into` and x with each non-finite entry replaced by
-    ``held``'s (or zero). Compiled (numba)."""
+def reference_state_kernel(sample, x, held, track_com, table_L, table_offset, out):
+    """REFERENCE_STATE into out: the reference of :func:`reference_into` and x
+    with each non-finite entry replaced by ``held``'s (or zero). Compiled."""
     x_ref = np.empty(4)
-    out[4] = _reference_into(sample, track_com, table_L, table_offset, x_ref)
+    out[_R_TAU] = reference_into(sample, track_com, table_L, table_offset, x_ref)
     for i in range(4):
-        out[i] = x_ref[i]
+        out[_R_REF + i] = x_ref[i]
         xi = x[i]
-        out[5 + i] = xi if math.isfinite(xi) else (held[i] if math.isfinite(held[i]) else 0.0)
+        out[_R_STATE + i] = xi if math.isfinite(xi) else (
+            held[i] if math.isfinite(held[i]) else 0.0)
+
+
+@njit(void(MATRIX, BOOL, VECTOR, VECTOR, OUT_MATRIX, OUT_VECTOR), cache=True)
+def reference_rows_kernel(samples, track_com, table_L, table_offset, x_ref, tau):
+    """:func:`reference_into` of each row of ``samples`` (N, 9): x_c^ref into
+    the columns of x_ref (4, N), the per-wheel tau* into tau (N). Compiled."""
+    for k in range(samples.shape[0]):
+        column = np.empty(4)
+        tau[k] = reference_into(samples[k], track_com, table_L, table_offset, column)
+        for i in range(4):
+            x_ref[i, k] = column[i]
 
 
 @njit(BOOL(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, VECTOR, INT, BOOL,
            FLOAT, FLOAT, OUT_VECTOR), cache=True)
-def _wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_offset, D,
-                          feedback, compensate_unmatched, limit, max_lean, out):
-    """TvlqrWheelController's output vector (wheel torque (2), e_c (4),
-    A e_c + B dtau (4), x_c (4)) into ``out``, eq. (wheelcontrol), with the
-    gains of the schedule (times, packed) at t and the reference of the
-    sample vector ``sample`` (:func:`_reference_into`). Returns False (out
+def wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_offset, D,
+                         feedback, compensate_unmatched, limit, max_lean, out):
+    """TvlqrWheelController's output (CONTROL) into ``out``, eq. (wheelcontrol),
+    with the gains of the schedule (times, packed) at t and the reference of
+    the sample vector ``sample`` (:func:`reference_into`). Returns False (out
     unset) if x has a non-finite entry; a D with one counts as zero (guards).
     Compiled (numba)."""
     for i in range(4):
@@ -422,107 +306,31 @@ def _wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table
             D = np.zeros(4)
             break
     x_ref = np.empty(4)
-    tau_ff = _reference_into(sample, track_com, table_L, table_offset, x_ref)
-    g = np.empty(40)
-    _packed_into(times, packed, t, g)
-    e = np.empty(4)
-    for i in range(4):
-        e[i] = x[i] - x_ref[i]
-    dtau0 = dtau1 = 0.0
+    tau_ff = reference_into(sample, track_com, table_L, table_offset, x_ref)
+    g = np.empty(N_GAINS)
+    packed_gains_into(times, packed, t, g)
+    K, A, B, B_pinv = _gains(g)
+    e = x - x_ref
+    dtau = np.zeros(2)
     if feedback == _FIXED_GAIN:
-        dtau0 = -(g[0] * e[0] + g[1] * e[1] + g[2] * e[2] + g[3] * e[3])
-        dtau1 = -(g[4] * e[0] + g[5] * e[1] + g[6] * e[2] + g[7] * e[3])
+        dtau = -matvec(K, e)
     elif feedback == _WITH_OBSERVER:
         if compensate_unmatched:
-            dtau0, dtau1 = _unmatched_compensation(g, e, D, max_lean)
+            dtau = _unmatched_compensation(K, A, B, B_pinv, e, D, max_lean)
         else:
-            dtau0 = (-(g[0] * e[0] + g[1] * e[1] + g[2] * e[2] + g[3] * e[3])
-                     - (g[32] * D[0] + g[33] * D[1] + g[34] * D[2] + g[35] * D[3]))
-            dtau1 = (-(g[4] * e[0] + g[5] * e[1] + g[6] * e[2] + g[7] * e[3])
-                     - (g[36] * D[0] + g[37] * D[1] + g[38] * D[2] + g[39] * D[3]))
-    tau0, tau1 = tau_ff + dtau0, tau_ff + dtau1
+            dtau = -matvec(K, e) - matvec(B_pinv, D)  # dtau_w = -K e_c - B_c^+ D_w
+    tau0, tau1 = tau_ff + dtau[0], tau_ff + dtau[1]
     if not math.isfinite(tau0 + tau1):  # (a last guard; finite inputs give finite torques)
         tau0 = tau1 = tau_ff if math.isfinite(tau_ff) else 0.0
     tau0, tau1 = min(max(tau0, -limit), limit), min(max(tau1, -limit), limit)
-    out[0], out[1] = tau0, tau1
-    # The model rate A e_c + B dtau (the T-WIP observer's f).
-    d0, d1 = tau0 - tau_ff, tau1 - tau_ff
+    out[_C_TORQUE], out[_C_TORQUE + 1] = tau0, tau1
+    # The model rate A_c e_c + B_c dtau_w with the applied (saturated) dtau_w.
+    rate = matvec(A, e) + matvec(B, np.array([tau0 - tau_ff, tau1 - tau_ff]))
     for r in range(4):
-        out[2 + r] = e[r]
-        out[6 + r] = (g[8 + 4 * r] * e[0] + g[9 + 4 * r] * e[1] + g[10 + 4 * r] * e[2]
-                      + g[11 + 4 * r] * e[3] + g[24 + 2 * r] * d0 + g[25 + 2 * r] * d1)
-        out[10 + r] = x[r]
+        out[_C_ERROR + r] = e[r]
+        out[_C_RATE + r] = rate[r]
+        out[_C_STATE + r] = x[r]
     return True
-
-
-class GainSchedule:
-    """K(t), A_c(t), B_c(t), B_c^+(t) on a time grid, for one reference version.
-
-    Held in the controller's abstract state. Past the last node the last
-    values hold (the reference holds there too).
-
-    Immutable (its arrays are read-only): the controller replaces its
-    schedule, never edits it, so copies share one object. Drake copies the
-    abstract state at every unrestricted update, even one that does nothing
-    (the 25 Hz gain tick): measured, 0.7 ms per copy of a 60 s schedule
-    (its node times held as a Python list).
-    """
-
-    def __init__(self, *, version, times, K, A, B, truncated, constant, count,
-                 flight=False):
-        # Reference version these gains were computed for (None: none yet).
-        self.version = version
-        # Grid [s], ascending, absolute time.
-        self.times = np.asarray(times, dtype=float)
-        # Gains (N, 2, 4), model (N, 4, 4), (N, 4, 2) and B^+ (N, 2, 4).
-        self.K, self.A, self.B = K, A, B
-        self.B_pinv = np.linalg.pinv(B) if len(B) else B
-        # The plan outlasts the horizon: refresh at every gain tick.
-        self.truncated = truncated
-        # The plan is constant (one node; K is the CARE gain).
-        self.constant = constant
-        # How many schedules this controller has computed (diagnostics, tests).
-        self.count = count
-        # Computed for a flight reference (K = 0: no wheel feedback).
-        self.flight = flight
-        # Per node (K, A, B, B^+) flattened (row-major) into one row of 40,
-        # for the 500 Hz path's one interpolation (packed_at).
-        n = len(self.times)
-        self._packed = np.concatenate([
-            np.reshape(X, (n, size)) for X, size in (
-                (self.K, 8), (self.A, 16), (self.B, 8), (self.B_pinv, 8))], axis=1)
-        for array in (self.times, self.K, self.A, self.B, self.B_pinv, self._packed):
-            array.flags.writeable = False
-
-    def __copy__(self):
-        return self
-
-    def __deepcopy__(self, memo):
-        return self
-
-    @classmethod
-    def empty(cls):
-        return cls(version=None, times=np.zeros(0), K=np.zeros((0, 2, 4)),
-                   A=np.zeros((0, 4, 4)), B=np.zeros((0, 4, 2)),
-                   truncated=False, constant=False, count=0)
-
-    def packed_at(self, t: float) -> list:
-        """(K, A, B, B^+) at time t, linear between the nodes, flattened
-        row-major into 40 floats (8, 16, 8, 8)."""
-        out = np.empty(40)
-        _packed_into(self.times, self._packed, t, out)
-        return out.tolist()
-
-    @property
-    def packed(self) -> np.ndarray:
-        """Per node (K, A, B, B^+) flattened row-major, (N, 40) (read-only)."""
-        return self._packed
-
-    def at(self, t: float):
-        """(K, A, B, B^+) at time t, linear between the nodes."""
-        p = np.array(self.packed_at(t))
-        return (p[:8].reshape(2, 4), p[8:24].reshape(4, 4), p[24:32].reshape(4, 2),
-                p[32:].reshape(2, 4))
 
 
 # ---------------------------------------------------------------------------
@@ -598,12 +406,13 @@ class TvlqrWheelController(LeafSystem):
         self._disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
 
-        # Discrete state, four groups: the wheel torque (2), e_c (4), the
-        # model rate (4) and the last finite x_c (4). The first three are the
+        # Discrete state, the four groups of CONTROL: the wheel torque, e_c,
+        # the model rate and the last finite x_c. The first three are the
         # outputs, as state output ports (no Python call to read them).
         self._xd_groups = tuple(
-            (self.DeclareDiscreteState(size), slice(start, start + size))
-            for start, size in ((0, 2), (2, 4), (6, 4), (10, 4)))
+            (self.DeclareDiscreteState(CONTROL.shape(name)[0]),
+             slice(offset, offset + CONTROL.shape(name)[0]))
+            for name, offset in zip(CONTROL.names, CONTROL.offsets(), strict=False))
         (torque, _), (error, _), (rate, _), (self._xd_held, _) = self._xd_groups
         self._schedule = self.DeclareAbstractState(AbstractValue.Make(GainSchedule.empty()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
@@ -662,40 +471,26 @@ class TvlqrWheelController(LeafSystem):
         """(x_c^ref, L*, per-wheel tau*) that the controller tracks for one
         :class:`ReferenceSample` (tilt shifted when ``track_pendulum_com``)."""
         out = self._reference_state(np.array(sample, dtype=float), np.zeros(4))
-        return out[:4], sample.leg_length, np.full(2, out[4])
+        view = REFERENCE_STATE.view
+        return (view(out, "twip_reference"), sample.leg_length,
+                np.full(2, view(out, "wheel_torque")[0]))
 
     def _reference_state(self, sample_values, x, held=None) -> np.ndarray:
         """_reference_state_kernel: (x_c^ref, tau*, x guarded by ``held``)."""
-        out = np.empty(9)
-        _reference_state_kernel(sample_values, x, x if held is None else held,
+        out = np.empty(REFERENCE_STATE.size)
+        reference_state_kernel(sample_values, x, x if held is None else held,
                                 self._config.track_pendulum_com, self._table_L,
                                 self._table_offset, out)
         return out
 
     def _reference_states(self, reference: TrackingReference, times):
         """:meth:`reference_state` of ``reference.sample(t)`` at each of
-        ``times`` (x_ref (4, N), L (N), tau (2, N)), evaluated per channel
-        (the same values as sampling one time after another)."""
-        times = np.asarray(times, dtype=float)
-        t_start, t_end = reference.t_start, reference.t_end
-        inside = (t_start <= times) & (times <= t_end)
-        tc = np.minimum(np.maximum(times, t_start), t_end)
-
-        def val(pp):
-            return pp.vector_values(tc)[0]
-
-        def der(pp, k):
-            if pp.get_number_of_segments() == 0:
-                return np.zeros(len(tc))
-            return np.where(inside, pp.derivative(k).vector_values(tc)[0], 0.0)
-
-        L = val(reference.leg_length)
-        x_ref = np.array([val(reference.tilt), der(reference.tilt, 1),
-                          val(reference.forward_speed), val(reference.yaw_rate)])
-        if self._config.track_pendulum_com:
-            x_ref[0] -= np.interp(L, self._model.leg_lengths, self._offset_table)
-        tau = np.tile(0.5 * val(reference.wheel_torque), (2, 1))
-        return x_ref, L, tau
+        ``times`` (x_ref (4, N), L (N), tau (2, N))."""
+        samples = np.array([reference.sample_values(t) for t in times])
+        x_ref, tau = np.empty((4, len(samples))), np.empty(len(samples))
+        reference_rows_kernel(samples, self._config.track_pendulum_com, self._table_L,
+                              self._table_offset, x_ref, tau)
+        return x_ref, samples[:, S_LEG_LENGTH], np.tile(tau, (2, 1))
 
     def compute_schedule(self, reference: TrackingReference, t0: float,
                          count: int = 0) -> GainSchedule:
@@ -748,7 +543,7 @@ class TvlqrWheelController(LeafSystem):
 
     def _control(self, context, schedule: GainSchedule) -> np.ndarray:
         """[wheel torque (2), e_c (4), A e_c + B dtau (4), last finite x_c (4)]
-        at the context's time (the arithmetic: _wheel_control_kernel)."""
+        at the context's time (the arithmetic: wheel_control_kernel)."""
         t = context.get_time()
         reference = self._reference.Eval(context)
         sample = reference.sample_values(t)
@@ -770,15 +565,16 @@ class TvlqrWheelController(LeafSystem):
             feedback = _WITH_OBSERVER
             if self._disturbance.HasValue(context):
                 D = self._disturbance.Eval(context)  # (non-finite: zero, in the kernel)
-        out = np.empty(14)
+        out = np.empty(_N_CONTROL)
         c = self._config
         args = (c.track_pendulum_com, self._table_L, self._table_offset, D, feedback,
                 c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, out)
-        if not _wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args):
+        if not wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args):
             # Guards: hold the last finite measurement of each entry (zero
             # before any); a non-finite reference entry counts as zero
             # (_reference_into).
             held = context.get_discrete_state(self._xd_held).get_value()
-            x = self._reference_state(sample, x, held)[5:]
-            _wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args)
+            x = REFERENCE_STATE.view(self._reference_state(sample, x, held), "twip_state")
+            wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args)
         return out
+

@@ -37,7 +37,8 @@ from wslip_drake.wslip.flight_planner import FlightPlannerConfig, FlightPlannerS
 from wslip_drake.wslip.model import WslipParams, com_velocity
 from wslip_drake.wslip.plans import PlanKind, StanceTarget
 from wslip_drake.wslip.plant import WslipMode, WslipPlant, make_wslip_simulator
-from wslip_drake.wslip.stance_planner import StancePlannerConfig, StancePlannerSystem
+from wslip_drake.wslip.stance_planner import StancePlannerConfig
+from wslip_drake.wslip.stance_planner_system import StancePlannerSystem
 from wslip_drake.wslip.targets import landing_target
 
 # The paper's take-off state (Sec. VI-B): it gives a CoM apex of 1 m.

@@ -299,3 +299,52 @@ def landing_target(p: WslipParams, speed: float, t_end: float,
             f"the total leg force limit F_tot(L) = {p.total_leg_force_limit(L):.1f} N",
             limit="leg_force")
     return StanceTarget(kind=PlanKind.LANDING, t_end=float(t_end), L=L, v=float(speed))
+
+
+@dataclass
+class ReachableTakeoff:
+    """The take-off target a jump aims at: the request, or the stance
+    planner's reach from the jump start when the request is beyond it."""
+
+    # The TAKEOFF target (absolute time).
+    target: StanceTarget
+    # The W-SLIP apex the target aims at [m].
+    template_apex: float
+    # None, or the limit that capped the request ("leg_force", "wheel_torque",
+    # "normal_force" or "planner").
+    capped_by: str | None = None
+
+
+def reachable_takeoff_target(p: WslipParams, planner, template_apex: float, speed: float,
+                             t_end: float, rule: TakeoffRule, *, horizon: float,
+                             t_start: float, start_state) -> ReachableTakeoff:
+    """The take-off target for ``template_apex``, capped at ``planner``'s reach.
+
+    Raises InfeasibleTargetError if the apex is beyond the energy bound
+    (:func:`takeoff_state`). That bound is only necessary: a request within
+    it that the stance planner (``planner.plan(t_start, start_state,
+    target)``) cannot reach from ``start_state`` is lowered, by bisection to
+    1 mm between 1 cm above the take-off CoM height and the request, then 5
+    mm below the reach for the approach's small tilt and speed errors at the
+    jump start. Beyond the reach every take-off plan fails, and following a
+    failed plan crouches into the knee stop.
+    """
+    def target(apex: float) -> StanceTarget:
+        return takeoff_target(p, apex, speed, t_end, rule, horizon=horizon,
+                              initial_com_speed=speed)
+
+    def attempt(apex: float):
+        return planner.plan(t_start, start_state, target(apex)).diagnostics
+
+    requested = target(template_apex)  # raises beyond the energy bound
+    first = attempt(template_apex)
+    if first.success:
+        return ReachableTakeoff(target=requested, template_apex=template_apex)
+    low = p.wheel_radius + p.m_b / p.M * p.L0 + 0.01
+    high = template_apex
+    while high - low > 1e-3:
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if attempt(mid).success else (low, mid)
+    aim = low - 5e-3
+    return ReachableTakeoff(target=target(aim), template_apex=aim,
+                            capped_by=first.binding_limit or "planner")

@@ -68,13 +68,12 @@ from wslip_drake.control.references import (
     TrackingReference,
     reference_from_samples,
 )
-from wslip_drake.diagrams import add_stance_controllers, add_station, standing_leg_length
+from wslip_drake.diagrams import add_stance_controllers, add_station
 from wslip_drake.perturbations import TorsoPush, perturb_torso
-from wslip_drake.projection import StateProjection
+from wslip_drake.projection import standing_leg_length
 from wslip_drake.station import (
     WHEEL_JOINT_NAMES,
     StationConfig,
-    make_nezha_station,
     nezha_instance,
 )
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
@@ -162,13 +161,6 @@ def drive_reference(config: DriveConfig, leg_length: float) -> TrackingReference
     s = drive_schedule(config, leg_length)
     return reference_from_samples(s["times"], leg_length=s["leg_length"],
                                   forward_speed=s["forward_speed"], yaw_rate=s["yaw_rate"])
-
-
-def nominal_leg_length(station_config: StationConfig | None = None) -> float:
-    """The W-SLIP leg length of the station's standing start pose [m]."""
-    station_config = station_config or StationConfig()
-    plant = make_nezha_station(station_config).GetSubsystemByName("plant")
-    return standing_leg_length(plant, StateProjection(plant, station_config))
 
 
 # ---------------------------------------------------------------------------
@@ -351,7 +343,7 @@ def simulate_drive(
     """
     config = config or DriveConfig()
     if reference is None:
-        reference = drive_reference(config, nominal_leg_length(config.station))
+        reference = drive_reference(config, standing_leg_length(config.station))
     diagram, loggers = make_drive_diagram(config, reference, meshcat=meshcat,
                                           wheel_torque_bias=wheel_torque_bias)
     simulator = Simulator(diagram)

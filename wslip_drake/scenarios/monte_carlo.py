@@ -187,7 +187,7 @@ RESULT_FIELDS = (
 
 def jump_config_for(case: dict) -> JumpConfig:
     """The case's JumpConfig: the nominal jump with the case's perturbations."""
-    from wslip_drake.jump import place_slope
+    from wslip_drake.scenarios.jump import place_slope
 
     config = copy.deepcopy(case["jump"])
     values = case["values"]
@@ -205,7 +205,8 @@ def jump_config_for(case: dict) -> JumpConfig:
 def run_case(case: dict) -> dict:
     """One jump of the sweep; returns its CSV row (plain Python values)."""
     from wslip_drake.config_loader import validate
-    from wslip_drake.jump import simulate_jump, summarize_jump
+    from wslip_drake.scenarios.jump import simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
     from wslip_drake.station import ACTUATOR_NAMES
     from wslip_drake.wslip.targets import InfeasibleTargetError
 

@@ -1,0 +1,88 @@
+"""The task-space controller's configuration: gains, limits, the joint model's choices."""
+
+import math
+from dataclasses import dataclass, field
+
+from wslip_drake.config_loader import ConfigError, bounded
+from wslip_drake.control.task_space.joint_model import MODE_NAMES, TASK_NAMES
+
+#: Choices of TaskSpaceConfig.inertia_model.
+INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
+
+
+@dataclass
+class TaskSpaceConfig:
+    """Gains and limits of the task-space controller; tasks in TASK_NAMES order."""
+
+    # Controller period [s]; the paper runs its tracking controllers at 500 Hz.
+    period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+    # Hip/knee torque bound |tau_c| <= torque_limit [N m] (paper: 60 N m).
+    torque_limit: float = bounded(60.0, 0.0, None, lo_open=True)
+    # K_P of eq. (stancecontrolPD) per task (L, phi, dx, dz) [1/s^2].
+    kp: list[float] = field(default_factory=lambda: [900.0, 400.0, 400.0, 400.0])
+    # K_D of eq. (stancecontrolPD) per task [1/s].
+    kd: list[float] = field(default_factory=lambda: [60.0, 40.0, 40.0, 40.0])
+    # Diagonal of Q in eq. (stancetrackwb) per task [m/s^2 or rad/s^2]^-2; with
+    # 4 tasks for 4 joints it matters only when a torque bound is active.
+    q_weights: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 1.0])
+    # Small weight on |tau_c|^2 [1/(N m)^2] that keeps the QP strictly convex
+    # near a singular J_t (straight knees).
+    torque_regularization: float = bounded(1e-6, 0.0, None)
+    # H_c of eq. (wbcmodel): "mirror_modes" (diagonal in the legs' common
+    # and differential joint motions, each at its own effective inertia) or
+    # "joint_diagonal" (diagonal in the joints, each at its common-mode
+    # inertia; the opposed modes are then 15-40x too light). Module doc.
+    inertia_model: str = "mirror_modes"
+    # Share of the observer's D_c compensated in each mirror mode
+    # (hip_common, knee_common, hip_differential, knee_differential), 0 to 1.
+    # The differential modes' effective inertia swings from 0.1 to 4 kg m^2
+    # with the wheels' contact (and a DOB whose nominal inertia exceeds the
+    # true one goes unstable), so by default only the common modes, which
+    # carry L and the torso pitch, are compensated.
+    disturbance_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.0, 0.0])
+    # Flight wheel speed loop gain k_w [N m s/rad].
+    wheel_speed_gain: float = bounded(0.2, 0.0, None)
+    # Flight wheel torque bound [N m] (the wheel motors' 10 N m).
+    wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
+    # In flight, track the reference's leg tilt with the hips instead of
+    # holding the torso pitch (the paper holds the torso; the tilt then
+    # follows from the angular momentum).
+    flight_tilt_task: bool = False
+    # Extension (False = paper): in flight, spin the wheels as reaction wheels
+    # so the leg tilt reaches the reference's final tilt at its end (the
+    # planned touchdown); module doc, "Flight tilt by the wheels".
+    flight_wheel_tilt: bool = False
+    # The wheels are back at the ground speed this long before the estimated
+    # touchdown [s]: the speed loop (k_w 0.2, 10 N m) returns 40 rad/s in about
+    # 15 ms, plus room for the estimate's error (measured at 0.8 m and 1.5 m/s:
+    # the wheels spun at 60 rad/s until 60 ms before contact, 4 rad/s off the
+    # ground speed at 20 ms before it, 1 rad/s at contact).
+    flight_wheel_return_time: float = bounded(0.06, 0.0, 1.0)
+    # Largest wheel joint rate the flight wheel tilt may command [rad/s]
+    # (the URDF's wheel velocity limit, 60 rad/s).
+    flight_wheel_max_rate: float = bounded(60.0, 0.0, None, lo_open=True)
+
+    def validate(self, path: str = "") -> None:
+        """Cross-field checks; errors name ``path.field``."""
+        prefix = f"{path}." if path else ""
+        if self.inertia_model not in INERTIA_MODELS:
+            raise ConfigError(f"{prefix}inertia_model: {self.inertia_model!r} is not one of "
+                              f"{', '.join(INERTIA_MODELS)}")
+        if len(self.disturbance_modes) != len(MODE_NAMES):
+            raise ConfigError(f"{prefix}disturbance_modes: needs {len(MODE_NAMES)} entries "
+                              f"({', '.join(MODE_NAMES)}), got {len(self.disturbance_modes)}")
+        for i, v in enumerate(self.disturbance_modes):
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"{prefix}disturbance_modes[{i}]: {v:g} is outside [0, 1]")
+        for name in ("kp", "kd", "q_weights"):
+            values = getattr(self, name)
+            if len(values) != len(TASK_NAMES):
+                raise ConfigError(
+                    f"{prefix}{name}: needs {len(TASK_NAMES)} entries "
+                    f"({', '.join(TASK_NAMES)}), got {len(values)}")
+            positive = name == "q_weights"
+            for i, v in enumerate(values):
+                if not (v > 0.0 if positive else v >= 0.0) or not math.isfinite(v):
+                    raise ConfigError(
+                        f"{prefix}{name}[{i}]: {v:g} must be "
+                        f"{'positive' if positive else 'non-negative'} and finite")

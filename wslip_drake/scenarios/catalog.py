@@ -1,0 +1,19 @@
+"""Every diagram the project builds, by name, for ``apps/draw_diagrams.py``."""
+
+from wslip_drake.config import JumpConfig
+from wslip_drake.diagrams import make_stance_control_diagram
+from wslip_drake.scenarios.jump import make_jump_diagram
+from wslip_drake.scenarios.view_robot import make_view_robot_diagram
+from wslip_drake.station import make_nezha_station
+from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
+
+
+def diagram_builders() -> dict:
+    """Every diagram the project builds, by name (default configurations)."""
+    return {
+        "station": lambda: make_nezha_station(),
+        "view_robot": lambda: make_view_robot_diagram(),
+        "stance_control": lambda: make_stance_control_diagram(),
+        "wslip_jump": lambda: make_wslip_jump_diagram().diagram,
+        "jump": lambda: make_jump_diagram(JumpConfig()).diagram,
+    }

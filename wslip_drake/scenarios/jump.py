@@ -1,0 +1,464 @@
+"""The jump (paper Fig. control framework): plan, build, run.
+
+:func:`plan_jump` does the planning that comes before the diagram (the
+feasibility checks, the take-off target capped at the stance planner's reach,
+the approach and balance references); :func:`make_jump_diagram` only wires
+the systems; :func:`simulate_jump` runs it and returns a :class:`JumpLog`
+(judged by :mod:`.jump_summary`).
+"""
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from wslip_drake.config import JumpConfig
+from wslip_drake.config_loader import validate as validate_config
+from wslip_drake.control.references import (
+    TrackingReference,
+    constant_reference,
+    reference_from_samples,
+)
+from wslip_drake.diagrams import add_stance_controllers, add_station, add_tilt_filter
+from wslip_drake.logging import (
+    ContactMonitor,
+    PlanRecord,
+    ReferenceSampler,
+    add_loggers,
+    read_logs,
+    seed_log_samples,
+)
+from wslip_drake.perturbations import (
+    add_actuation_delay,
+    add_sensors,
+    add_torso_push,
+    apply_plant_perturbations,
+)
+from wslip_drake.projection import WheelLoadEstimator, standing_leg_length
+from wslip_drake.robot_wslip import robot_wslip_params
+from wslip_drake.safety import SafetyMonitor
+from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
+from wslip_drake.station import terrain_height
+from wslip_drake.switching import (
+    PhaseSwitcher,
+    PhaseSwitcherConfig,
+    ReferenceSelector,
+    StanceTargetSelector,
+)
+from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
+from wslip_drake.wslip.flight_planner import FlightPlannerSystem
+from wslip_drake.wslip.model import WslipParams
+from wslip_drake.wslip.plans import StancePlan, StanceTarget
+from wslip_drake.wslip.stance_planner import StancePlanner, StancePlannerConfig
+from wslip_drake.wslip.stance_planner_system import StancePlannerSystem
+from wslip_drake.wslip.targets import (
+    landing_target,
+    reachable_takeoff_target,
+    takeoff_state,
+)
+
+
+@dataclass
+class JumpPlan:
+    """What the jump diagram is built from: everything decided before wiring."""
+
+    # W-SLIP parameters with the robot's masses and limits (what the planners use).
+    params: WslipParams
+    # The stance planner's configuration (its min_leg_length and horizons set).
+    stance_config: StancePlannerConfig
+    # The phase switcher's configuration (its landing_duration set).
+    switcher_config: PhaseSwitcherConfig
+    # The take-off target (absolute time) the stance planner aims at.
+    takeoff_target: StanceTarget
+    # The standing leg length of the start pose [m].
+    standing_leg_length: float
+    # The speed ramp up to the jump start, and the balance after landing.
+    approach: TrackingReference
+    after: TrackingReference
+    # Simulated time the jump needs: approach, take-off, a generous flight
+    # bound, landing and the balance check [s].
+    duration: float
+    # The commanded speed at take-off and after landing [m/s].
+    speed: float
+    # The robot CoM apex the take-off target aims at [m] (through the apex
+    # correction): the request, or less if the request is beyond the stance
+    # planner's reach from the jump start.
+    planned_apex: float = math.nan
+    # None, or the limit that capped the request ("leg_force", "wheel_torque",
+    # "normal_force" or "planner"): see planned_apex.
+    capped_by: str | None = None
+
+    def landing_target(self, t_touchdown: float) -> StanceTarget:
+        """The landing stance's target for a touchdown at ``t_touchdown``."""
+        return landing_target(self.params, self.speed,
+                              t_touchdown + self.stance_config.landing_horizon,
+                              self.standing_leg_length)
+
+    def cap_note(self, requested_apex: float) -> str | None:
+        """One line saying that, and why, the jump aims lower than asked (or None)."""
+        if self.capped_by is None:
+            return None
+        limit = self.capped_by.replace("_", " ")
+        return (f"note: a {requested_apex:g} m apex is beyond what the take-off planner "
+                f"reaches from the jump start ({limit} limit); aiming at "
+                f"{self.planned_apex:.3f} m")
+
+
+def plan_jump(config: JumpConfig) -> JumpPlan:
+    """Check the request and plan what the diagram needs (nothing is built).
+
+    Raises ConfigError (one line) for out-of-range fields and requests beyond
+    the robot, and ``targets.InfeasibleTargetError`` (naming the limit) if
+    the jump cannot be planned within the robot's limits. A request within
+    the (necessary) energy bound but beyond what the stance planner reaches
+    from the jump start is capped at the planner's reach
+    (:func:`~wslip_drake.wslip.targets.reachable_takeoff_target`): the jump is
+    then lower than asked, and :meth:`JumpPlan.cap_note` says so.
+    """
+    validate_config(config)  # ranges and check_request: one-line ConfigErrors
+    c = config
+    min_L = c.min_leg_length
+    params = robot_wslip_params(min_leg_length=min_L, force_margin=c.leg_force_margin,
+                                torque_margin=c.wheel_torque_margin)
+    switcher = c.switcher
+    stance_config = dataclasses.replace(
+        c.stance_planner, min_leg_length=min_L, takeoff_horizon=switcher.takeoff_horizon)
+    rule = dataclasses.replace(c.takeoff, min_leg_length=min_L)
+    L_stand = standing_leg_length(c.station)
+    # The start: rolling at the commanded speed at the standing leg length.
+    start_state = np.array([0.0, params.wheel_radius, L_stand, 0.0, c.speed, 0.0, 0.0, 0.0])
+    takeoff = reachable_takeoff_target(
+        params, StancePlanner(params, stance_config), c.template_apex(), c.speed,
+        switcher.takeoff_time, rule, horizon=switcher.takeoff_horizon,
+        t_start=switcher.jump_start_time, start_state=start_state)
+    landing_target(params, c.speed, 0.0, L_stand)  # raises if it cannot stand there
+    t_ramp = np.linspace(0.0, c.approach_time, 11)
+    ramp = 0.5 * (1 - np.cos(np.pi * t_ramp / c.approach_time))  # smooth 0 -> 1
+    approach = reference_from_samples(
+        np.append(t_ramp, switcher.jump_start_time),
+        leg_length=np.full(12, L_stand), forward_speed=c.speed * np.append(ramp, 1.0),
+        version=0)
+    after = constant_reference(leg_length=L_stand, forward_speed=c.speed, version=1)
+    duration = (switcher.takeoff_time + switcher.takeoff_window + 1.5
+                + stance_config.landing_horizon + c.balance_after)
+    return JumpPlan(
+        params=params, stance_config=stance_config,
+        switcher_config=dataclasses.replace(
+            switcher, landing_duration=stance_config.landing_horizon),
+        takeoff_target=takeoff.target, standing_leg_length=L_stand, approach=approach,
+        after=after, duration=duration, speed=c.speed,
+        planned_apex=c.robot_apex(takeoff.template_apex), capped_by=takeoff.capped_by)
+
+
+@dataclass
+class JumpDiagram:
+    """The jump diagram and the plan it was built from."""
+
+    # The Drake diagram.
+    diagram: Diagram
+    # The plan (take-off target, references, duration, apex cap).
+    plan: JumpPlan
+
+    # Shorthands of the plan's fields.
+    @property
+    def params(self) -> WslipParams:
+        return self.plan.params
+
+    @property
+    def takeoff_target(self) -> StanceTarget:
+        return self.plan.takeoff_target
+
+    @property
+    def standing_leg_length(self) -> float:
+        return self.plan.standing_leg_length
+
+    @property
+    def duration(self) -> float:
+        return self.plan.duration
+
+    @property
+    def planned_apex(self) -> float:
+        return self.plan.planned_apex
+
+    @property
+    def capped_by(self) -> str | None:
+        return self.plan.capped_by
+
+    def cap_note(self, requested_apex: float) -> str | None:
+        return self.plan.cap_note(requested_apex)
+
+
+def _one_step_after(period: float, time_step: float) -> tuple[float | None, float]:
+    """(period, offset) of a check one plant step after each tick of a
+    ``period`` system; (None, 0) (every step) unless ``period`` is a whole
+    number of steps."""
+    steps = period / time_step
+    if abs(steps - round(steps)) > 1e-9 * steps:
+        return None, 0.0
+    return period, time_step if round(steps) > 1 else 0.0
+
+
+def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
+                      plan: JumpPlan | None = None) -> JumpDiagram:
+    """station -> projection -> phase switcher, stance planner (25 Hz), flight
+    planner (once) -> reference selector -> controllers (500 Hz) -> station.
+
+    ``plan``: :func:`plan_jump`'s result for ``config`` (computed here if
+    None). With ``log``, adds the loggers of :mod:`wslip_drake.logging`.
+
+    ``config.perturbations`` changes the simulation only: the wheels'
+    friction, a "sensors" system between the projection and every consumer
+    of the projected state (the loggers keep the projection's ground truth),
+    an "actuation_delay" between the actuation mux and the station, and a
+    "torso_push" on the station's ``applied_spatial_force`` (then not
+    exported). The torso's mass and CoM are set on the simulation context
+    (``apply_plant_perturbations``, done by :func:`simulate_jump`).
+
+    Runtime faults (``config.faults``): a "safety_monitor" checks the sensed
+    states and the observers' estimates; the switcher reads it and the
+    stance planner's ``status``; its ``fallback`` and ``safe_mode`` go to the
+    reference selector, the controllers and the observers' ``reset``.
+    """
+    plan = plan if plan is not None else plan_jump(config)
+    c, perturbations = config, config.perturbations
+    builder = DiagramBuilder()
+    station, plant, projection = add_station(builder, c.station, meshcat=meshcat,
+                                             wheel_friction=perturbations.wheel_friction)
+    switcher = builder.AddNamedSystem("phase_switcher", PhaseSwitcher(plan.switcher_config))
+    load = builder.AddNamedSystem("wheel_load_estimator", WheelLoadEstimator(plant))
+    targets = builder.AddNamedSystem(
+        "stance_target_selector", StanceTargetSelector(plan.takeoff_target, plan.landing_target))
+    # The planners' inputs come from the switcher's state, which changes only
+    # at its ticks: they check for a change one plant step after each tick.
+    check = _one_step_after(plan.switcher_config.period, c.station.time_step)
+    window = c.faults.planner_failure_window  # (injected failures, for tests)
+    stance = builder.AddNamedSystem("stance_planner", StancePlannerSystem(
+        plan.params, plan.stance_config, fail_from=window[0] if window else None,
+        fail_until=window[1] if window else math.inf, publish_failed_attempts=False,
+        target_check_period=check[0], target_check_offset=check[1]))
+    flight = builder.AddNamedSystem("flight_planner", FlightPlannerSystem(
+        plan.params, c.flight_planner, terrain=lambda x: terrain_height(c.station, x),
+        latch_period=check[0], latch_offset=check[1]))
+    selector = builder.AddNamedSystem("reference_selector", ReferenceSelector(
+        plan.approach, plan.after, standing_leg_length=plan.standing_leg_length,
+        fallback_duration=plan.switcher_config.fallback_duration))
+    safety = builder.AddNamedSystem("safety_monitor", SafetyMonitor(c.faults))
+
+    # What the planners, switcher and controllers sense (the projection's
+    # ports, through the sensor perturbations and the tilt filter).
+    sensed = add_tilt_filter(builder, add_sensors(builder, projection, perturbations),
+                             c.tilt_filter)
+    builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
+    builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
+    builder.Connect(sensed.wslip_state, safety.GetInputPort("wslip_state"))
+    builder.Connect(sensed.twip_state, safety.GetInputPort("twip_state"))
+    builder.Connect(station.GetOutputPort("state"), load.GetInputPort("plant_state"))
+    builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))
+    for port in ("phase", "event_times"):
+        builder.Connect(switcher.GetOutputPort(port), targets.GetInputPort(port))
+        builder.Connect(switcher.GetOutputPort(port), selector.GetInputPort(port))
+    builder.Connect(targets.GetOutputPort("stance_target"), stance.GetInputPort("stance_target"))
+    builder.Connect(switcher.GetOutputPort("takeoff_state"), flight.GetInputPort("takeoff_state"))
+    builder.Connect(stance.GetOutputPort("stance_plan"), selector.GetInputPort("stance_plan"))
+    builder.Connect(flight.GetOutputPort("flight_plan"), selector.GetInputPort("flight_plan"))
+    builder.Connect(stance.GetOutputPort("status"), switcher.GetInputPort("planner_status"))
+    builder.Connect(switcher.GetOutputPort("fallback"), selector.GetInputPort("fallback"))
+    builder.Connect(safety.GetOutputPort("estimate_fault"),
+                    switcher.GetInputPort("estimate_fault"))
+    controllers = add_stance_controllers(
+        builder, station, sensed, selector.GetOutputPort("reference"), c.controllers,
+        actuation_input=add_actuation_delay(builder, station, perturbations,
+                                            c.station.time_step))
+    actuation = controllers.mux.GetOutputPort("actuation")
+    builder.Connect(actuation, load.GetInputPort("actuation"))
+    safe_mode = switcher.GetOutputPort("safe_mode")
+    for ctrl in (controllers.tvlqr, controllers.task_space):
+        builder.Connect(safe_mode, ctrl.GetInputPort("safe_mode"))
+    for name, obs in (("wheel_disturbance", controllers.twip_observer),
+                      ("upper_body_disturbance", controllers.upper_body_observer)):
+        if obs is not None:
+            builder.Connect(safe_mode, obs.GetInputPort("reset"))
+            builder.Connect(obs.GetOutputPort("disturbance"), safety.GetInputPort(name))
+
+    # Ground truth (the projection's own ports) and the switcher's records.
+    truth = dict(
+        state=station.GetOutputPort("state"),
+        wslip_state=projection.GetOutputPort("wslip_state"),
+        twip_state=projection.GetOutputPort("twip_state"),
+        com_state=projection.GetOutputPort("com_state"),
+        wheel_heights=projection.GetOutputPort("wheel_heights"),
+        actuation=actuation, phase=switcher.GetOutputPort("phase_index"),
+        wheel_load=load.GetOutputPort("wheel_load"))
+    for name, port in truth.items():
+        builder.ExportOutput(port, name)
+    for name in ("event_times", "faults", "takeoff_state", "fault_times", "fallback",
+                 "safe_mode"):
+        builder.ExportOutput(switcher.GetOutputPort(name), name)
+    builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
+    builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
+    builder.ExportOutput(flight.GetOutputPort("flight_plan"), "flight_plan")
+    if add_torso_push(builder, station, perturbations) is None:
+        builder.ExportInput(station.GetInputPort("applied_spatial_force"),
+                            "applied_spatial_force")
+    if log:
+        sampler = builder.AddNamedSystem("reference_sampler", ReferenceSampler())
+        builder.Connect(selector.GetOutputPort("reference"), sampler.get_input_port())
+        record = builder.AddNamedSystem(
+            "plan_record", PlanRecord(StancePlan.placeholder(plan.params)))
+        builder.Connect(stance.GetOutputPort("stance_plan"), record.get_input_port())
+        monitor = builder.AddNamedSystem("contact_monitor", ContactMonitor(plant))
+        builder.Connect(station.GetOutputPort("contact_results"), monitor.get_input_port())
+        add_loggers(builder, dict(truth, reference=sampler.get_output_port(),
+                                  contacts=monitor.get_output_port(),
+                                  plans=record.get_output_port()))
+    diagram = builder.Build()
+    diagram.set_name("jump")
+    return JumpDiagram(diagram=diagram, plan=plan)
+
+
+@dataclass
+class JumpLog:
+    """Everything a jump did, sampled every ``LOG_PERIOD`` (rows are channels)."""
+
+    # Sample times [s].
+    t: np.ndarray
+    # Plant positions and velocities (rows follow position_names / velocity_names).
+    q: np.ndarray
+    v: np.ndarray
+    # Commanded actuation in the station's actuator order [N m].
+    u: np.ndarray
+    # Phase index per sample (Phase values).
+    phase: np.ndarray
+    # W-SLIP state (x, z, L, theta, xdot, zdot, Ldot, thetadot).
+    wslip: np.ndarray
+    # T-WIP state (tilt, tilt_rate, forward_speed, yaw_rate).
+    twip: np.ndarray
+    # Whole-body CoM (x, y, z, xdot, ydot, zdot) in world.
+    com: np.ndarray
+    # Axle heights above the terrain (left, right) [m].
+    wheel_heights: np.ndarray
+    # Estimated wheel load [N].
+    wheel_load: np.ndarray
+    # Reference (L*, theta*, xdot*, tau_w*).
+    reference: np.ndarray
+    # (wheel, other) contact counts.
+    contacts: np.ndarray
+    # Stance plan records (t_start, solve ms, success, kind) at 25 Hz.
+    plans: np.ndarray
+    # (jump start, take-off, touchdown) times from the switcher (NaN: none).
+    event_times: np.ndarray
+    # Fault bits (Fault).
+    faults: int
+    # The robot apex the take-off target aimed at [m], and the limit that
+    # capped it below the request (None: not capped).
+    planned_apex: float = math.nan
+    apex_capped_by: str | None = None
+    # First time of each fault of phase_switcher.FAULT_ORDER [s] (NaN: never).
+    fault_times: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    # The switcher's fallback to BALANCE: (time [s], index of the Phase left), NaN: none.
+    fallback: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    # Whether the safe balance mode was latched, and the SafetyMonitor bits
+    # (safety.EstimateFault) that latched it.
+    safe_mode: bool = False
+    estimate_fault: int = 0
+    # Plant coordinate names.
+    position_names: list = field(default_factory=list)
+    velocity_names: list = field(default_factory=list)
+    # Wall-clock time of the simulation [s].
+    wall_time: float = 0.0
+    # Simulated time [s].
+    sim_time: float = 0.0
+
+
+def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.0,
+                  max_time: float | None = None, jump=None) -> JumpLog:
+    """Build and run the jump; stop ``balance_after`` after touchdown, at a fall,
+    or at ``max_time`` (default: the diagram's planned duration).
+
+    ``jump``: a ``make_jump_diagram(config, meshcat=meshcat, log=True)`` built
+    by the caller (e.g. to report ``jump.cap_note`` before anything moves)."""
+    if jump is None:
+        jump = make_jump_diagram(config, meshcat=meshcat, log=True)
+    diagram = jump.diagram
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    context = simulator.get_mutable_context()
+    # The simulated torso only: the controllers' own plant contexts stay nominal.
+    apply_plant_perturbations(diagram, context, config.perturbations)
+    seed_log_samples(diagram, context)
+    visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
+    if visualizer is not None:
+        visualizer.StartRecording(set_transforms_while_recording=True)
+    t_max = max_time if max_time is not None else jump.duration
+    events_port = diagram.GetOutputPort("event_times")
+    twip_port = diagram.GetOutputPort("twip_state")
+    wall = time.perf_counter()
+    t = 0.0
+    while t < t_max - 1e-9:
+        t = min(t + 0.05, t_max)
+        simulator.AdvanceTo(t)
+        t_td = events_port.Eval(context)[2]
+        if not math.isnan(t_td) and t >= t_td + config.balance_after + 0.1:
+            break
+        if abs(math.degrees(twip_port.Eval(context)[0])) > FALL_TILT_DEG:
+            break
+    wall = time.perf_counter() - wall
+    if visualizer is not None:
+        publish_recording(visualizer)
+    logs = read_logs(diagram, context)
+    plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+    nq = plant.num_positions()
+    state = logs["state"].data()
+    return JumpLog(
+        t=logs["state"].sample_times(), q=state[:nq], v=state[nq:],
+        u=logs["actuation"].data(), phase=logs["phase"].data()[0],
+        wslip=logs["wslip_state"].data(), twip=logs["twip_state"].data(),
+        com=logs["com_state"].data(), wheel_heights=logs["wheel_heights"].data(),
+        wheel_load=logs["wheel_load"].data()[0], reference=logs["reference"].data(),
+        contacts=logs["contacts"].data(), plans=logs["plans"].data(),
+        event_times=events_port.Eval(context).copy(),
+        faults=int(diagram.GetOutputPort("faults").Eval(context)[0]),
+        position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),
+        velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)),
+        wall_time=wall, sim_time=float(context.get_time()),
+        planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
+        **_fault_record(diagram, context),
+    )
+
+
+
+def _fault_record(diagram, context) -> dict:
+    """The JumpLog fields of the switcher's fault record at the end of a run."""
+    switcher = diagram.GetSubsystemByName("phase_switcher")
+    return dict(
+        fault_times=diagram.GetOutputPort("fault_times").Eval(context).copy(),
+        fallback=diagram.GetOutputPort("fallback").Eval(context).copy(),
+        safe_mode=bool(diagram.GetOutputPort("safe_mode").Eval(context)[0]),
+        estimate_fault=switcher.estimate_fault_code(switcher.GetMyContextFromRoot(context)))
+
+
+
+def place_slope(config: JumpConfig, slope_deg: float) -> float:
+    """Put a slope of ``slope_deg`` into ``config``'s terrain, starting halfway
+    between the predicted take-off and landing points; returns its start x.
+
+    Take-off x: the approach ramp's distance plus half the take-off stance at
+    ``speed``; landing: a ballistic flight of 2 c_z dot / g at ``speed``.
+    """
+    s = config.switcher
+    x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
+                                + 0.5 * s.takeoff_horizon)
+    params = robot_wslip_params(min_leg_length=config.min_leg_length)
+    state = takeoff_state(params, config.template_apex(), config.speed, config.takeoff)
+    flight_time = 2.0 * state.com_vz / params.g
+    start_x = x_takeoff + 0.5 * config.speed * flight_time
+    config.station.terrain.kind = "slope"
+    config.station.terrain.slope_deg = slope_deg
+    config.station.terrain.start_x = start_x
+    return start_x
+
+

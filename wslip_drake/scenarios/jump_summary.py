@@ -1,0 +1,157 @@
+"""Judging a jump: :func:`summarize_jump` turns a :class:`~.jump.JumpLog` into
+the numbers ``apps/jump.py`` writes to ``summary.json``.
+
+Success means: both wheels leave the ground with at least ``CLEARANCE`` for
+at least ``MIN_AIRTIME``; only the wheels ever touch the ground; and
+``BALANCE_CHECK_DELAY`` after touchdown the robot is balanced (|tilt| < 5
+deg, |v - v_cmd| < 0.1 m/s). These are judged from the simulator's ground
+truth (contact results, wheel heights), which the controllers never see.
+"""
+
+import math
+
+import numpy as np
+
+from wslip_drake.config import JumpConfig
+from wslip_drake.logging import LOG_PERIOD
+from wslip_drake.safety import EstimateFault
+from wslip_drake.station import WHEEL_RADIUS, terrain_height
+from wslip_drake.switching import FAULT_ORDER, Fault, Phase
+
+#: Wheel clearance the success rule asks for [m] and for how long [s].
+CLEARANCE, MIN_AIRTIME = 0.02, 0.05
+#: When, after touchdown, balance is judged [s], and its tolerances.
+BALANCE_CHECK_DELAY, MAX_TILT_DEG, MAX_SPEED_ERROR = 2.0, 5.0, 0.1
+#: A tilt beyond this is a fall; the simulation stops there [deg].
+FALL_TILT_DEG = 60.0
+
+
+def airborne_intervals(t, wheel_heights, clearance=CLEARANCE):
+    """[(start, end)] where both axles are ``clearance`` above their rest height."""
+    up = np.all(wheel_heights - WHEEL_RADIUS >= clearance, axis=0)
+    intervals, start = [], None
+    for ti, u in zip(t, up, strict=True):
+        if u and start is None:
+            start = ti
+        if not u and start is not None:
+            intervals.append((start, ti))
+            start = None
+    if start is not None:
+        intervals.append((start, t[-1]))
+    return intervals
+
+
+def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
+    """The jump's summary (the keys of ``summary.json``) and its success."""
+    t = log.t
+    t_jump, t_to, t_td = (float(x) for x in log.event_times)
+    flight = airborne_intervals(t, log.wheel_heights)
+    longest = max(flight, key=lambda ab: ab[1] - ab[0]) if flight else None
+    airborne = longest is not None and longest[1] - longest[0] >= MIN_AIRTIME - 1e-9
+    other_contacts = bool(np.any(log.contacts[1] > 0))
+    tilt_deg = np.degrees(log.twip[0])
+    fell = bool(np.max(np.abs(tilt_deg)) > FALL_TILT_DEG) or other_contacts
+    ground = terrain_height(config.station, float(log.wslip[0, 0]))
+    if not math.isnan(t_to):
+        i_to = np.searchsorted(t, t_to)
+        ground = terrain_height(config.station, float(log.wslip[0, i_to]))
+    in_flight = (log.phase == int(Phase.FLIGHT))
+    apex = float(np.max(log.com[2, in_flight])) - ground if np.any(in_flight) else math.nan
+    balanced, check = False, {}
+    if not math.isnan(t_td):
+        t_check = t_td + BALANCE_CHECK_DELAY
+        if t[-1] >= t_check - LOG_PERIOD:
+            i = min(np.searchsorted(t, t_check), len(t) - 1)
+            tilt, speed = float(tilt_deg[i]), float(log.twip[2, i])
+            check = dict(time_s=float(t[i]), tilt_deg=tilt, speed_m_s=speed)
+            balanced = abs(tilt) < MAX_TILT_DEG and abs(speed - config.speed) < MAX_SPEED_ERROR
+    success = bool(airborne and not other_contacts and balanced and not fell)
+    limits = {name: float(np.max(np.abs(log.u[k]))) for k, name in enumerate(actuator_names)}
+    records = log.plans
+    _, first = np.unique(records[0], return_index=True)
+    solve_ms = records[1, first][records[1, first] > 0]
+    phases = []
+    for k in range(len(t)):
+        if k == 0 or log.phase[k] != log.phase[k - 1]:
+            phases.append(dict(name=Phase(int(log.phase[k])).name, start_s=float(t[k])))
+    # A failed run names its faults first (a jump may succeed despite one).
+    reasons = [] if success else [f"fault {f['what']} at {f['time_s']:.3f} s"
+                                  for f in fault_list(log) if f["time_s"] is not None]
+    over = np.flatnonzero(np.abs(tilt_deg) > FALL_TILT_DEG)
+    if over.size:
+        k = int(over[0])
+        reasons.insert(0, f"fell: |tilt| > {FALL_TILT_DEG:g} deg in "
+                          f"{Phase(int(log.phase[k])).name}")
+    if not airborne:
+        reasons.append(f"no flight with both wheels >= {100 * CLEARANCE:.0f} cm up for "
+                       f">= {1e3 * MIN_AIRTIME:.0f} ms")
+    if other_contacts:
+        reasons.append("a part other than the wheels touched the ground")
+    if not balanced:
+        reasons.append("not balanced 2 s after touchdown" if check else
+                       "no touchdown, or the run ended before the balance check")
+    return dict(
+        success=success,
+        fell=fell,
+        failure_reasons=reasons,
+        desired_apex_m=config.apex,
+        achieved_com_apex_m=apex,
+        planned_apex_m=log.planned_apex,
+        apex_capped_by=log.apex_capped_by,
+        apex_error_m=apex - config.apex if not math.isnan(apex) else math.nan,
+        speed_m_s=config.speed,
+        jump_start_time_s=t_jump,
+        takeoff_time_s=t_to,
+        touchdown_time_s=t_td,
+        flight_time_s=t_td - t_to,
+        wheel_airtime_s=(longest[1] - longest[0]) if longest else 0.0,
+        max_abs_tilt_deg=float(np.max(np.abs(tilt_deg))),
+        max_abs_torque_nm=limits,
+        balance_check=check,
+        planner_solve_ms=dict(
+            median=float(np.median(solve_ms)) if solve_ms.size else math.nan,
+            max=float(np.max(solve_ms)) if solve_ms.size else math.nan,
+            count=int(solve_ms.size)),
+        phases=phases,
+        faults=fault_list(log),
+        fallback=fallback_summary(log),
+        sim_time_s=log.sim_time,
+        wall_time_s=log.wall_time,
+        realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
+    )
+
+
+def fault_list(log) -> list[dict]:
+    """summary.json ``faults``: {"what": Fault name, "time_s": first time} per
+    fault that happened, in time order (ESTIMATE_INVALID adds "detail", the
+    SafetyMonitor's reasons)."""
+    faults = []
+    for fault, t in zip(FAULT_ORDER, log.fault_times, strict=True):
+        if not log.faults & fault:
+            continue
+        entry = dict(what=fault.name, time_s=None if math.isnan(t) else float(t))
+        if fault == Fault.ESTIMATE_INVALID and log.estimate_fault:
+            entry["detail"] = [f.name for f in EstimateFault
+                               if f and log.estimate_fault & f]
+        faults.append(entry)
+    return sorted(faults, key=lambda f: math.inf if f["time_s"] is None else f["time_s"])
+
+
+def fallback_summary(log) -> dict | None:
+    """summary.json ``fallback``: what the controllers did about the faults
+    (None without faults)."""
+    t, left = (float(v) for v in log.fallback)
+    if math.isnan(t):
+        if not log.faults and not log.safe_mode:
+            return None
+        if log.safe_mode:  # latched in flight; the run ended before touchdown
+            return dict(time_s=None, from_phase="FLIGHT", safe_mode=True,
+                        action="safe balance mode; BALANCE from the touchdown")
+        # A landing planner that failed keeps its last valid plan (or balances
+        # at the standing leg length); no return to BALANCE was needed.
+        return dict(time_s=None, from_phase=None,
+                    action="landing: the last valid landing plan kept (without one, balance "
+                           "at the standing leg length)", safe_mode=log.safe_mode)
+    return dict(time_s=t, from_phase=Phase(int(left)).name,
+                action="back to BALANCE: reference to standing still at the standing leg length",
+                safe_mode=log.safe_mode)

@@ -1,0 +1,67 @@
+"""The stance planner's target for each phase (paper Remark 1)."""
+
+import math
+from collections.abc import Callable
+
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from wslip_drake.switching.phase_switcher import Phase
+from wslip_drake.wslip.plans import PlanKind, StanceTarget
+
+#: A target the stance planner treats as "no plan wanted" (its horizon is over).
+IDLE_TARGET = StanceTarget(kind=PlanKind.TAKEOFF, t_end=-math.inf, L=0.79)
+
+
+class StanceTargetSelector(LeafSystem):
+    """The stance planner's mode: the take-off target in take-off stance, the
+    landing target (set at the estimated touchdown) in landing stance, idle
+    otherwise (paper Remark 1).
+
+    .. pydrake_system::
+
+        name: StanceTargetSelector
+        input_ports:
+        - phase
+        - event_times
+        output_ports:
+        - stance_target
+
+    ``takeoff_target`` is a TAKEOFF :class:`StanceTarget` ending at the
+    planned take-off time; ``landing_target(t_touchdown)`` returns the
+    LANDING target (steady rolling at the commanded speed and standing leg
+    length) ending ``landing_horizon`` after the estimated touchdown. The
+    output is a pure function of the switcher's state-only outputs; equal
+    targets compare equal, so the planner replans only when it changes.
+    """
+
+    def __init__(self, takeoff_target: StanceTarget,
+                 landing_target: Callable[[float], StanceTarget]):
+        super().__init__()
+        self._takeoff_target = takeoff_target
+        self._landing_target = landing_target
+        self._phase = self.DeclareAbstractInputPort("phase", AbstractValue.Make(Phase.BALANCE))
+        self._event_times = self.DeclareVectorInputPort("event_times", 3)
+        self._target = self.DeclareAbstractOutputPort(
+            "stance_target", lambda: AbstractValue.Make(IDLE_TARGET), self._calc_target,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def get_phase_input_port(self):
+        return self._phase
+
+    def get_event_times_input_port(self):
+        return self._event_times
+
+    def get_stance_target_output_port(self):
+        return self._target
+
+    def _calc_target(self, context, output):
+        phase = self._phase.Eval(context)
+        if phase == Phase.TAKEOFF_STANCE:
+            output.set_value(self._takeoff_target)
+        elif phase == Phase.LANDING_STANCE:
+            output.set_value(self._landing_target(float(self._event_times.Eval(context)[2])))
+        else:
+            output.set_value(IDLE_TARGET)
+
+
