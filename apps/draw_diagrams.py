@@ -15,14 +15,14 @@ from wslip_drake.scenarios.catalog import diagram_builders
 from wslip_drake.visualization import write_diagram_graph
 
 
-def main() -> int:
+def main(argv=None) -> int:
     builders = diagram_builders()
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "diagrams"),
                         help="output folder (default: the repository's diagrams/)")
     parser.add_argument("--only", action="append", default=None, metavar="NAME",
                         help=f"draw only these diagrams (any of: {', '.join(builders)})")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     names = args.only or list(builders)
     unknown = [n for n in names if n not in builders]
     if unknown:

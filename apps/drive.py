@@ -110,7 +110,7 @@ def plot_drive(log, path, *, title: str) -> None:
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated seconds, in (0, 60] (default 10)")
@@ -137,7 +137,7 @@ def main() -> int:
                         help="also show the run live in Meshcat (prints its URL), at real time")
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     config = load_app_config(DriveConfig, args)
     for flag, name in FLAGS.items():

@@ -13,7 +13,6 @@ the fit into the config if it should be used. The last line is one JSON
 object.
 """
 
-import dataclasses
 import json
 import math
 from concurrent.futures import ProcessPoolExecutor
@@ -23,38 +22,14 @@ import numpy as np
 from wslip_drake.cli import ArgumentParser, check_flag, run_app
 from wslip_drake.config import JumpConfig, load_app_config
 from wslip_drake.config_loader import add_config_arguments
-
-#: (template apex [m], speed [m/s]): the jumps the default fit was made on
-#: (JumpConfig.apex_fit_offset's comment), none a paper case.
-FIT_JUMPS = ((0.85, 1.5), (0.9, 0.0), (0.9, 0.5), (1.0, 0.0), (1.0, 0.5), (1.0, 1.0),
-             (1.08, 0.5))
+from wslip_drake.scenarios.apex_fit import FIT_JUMPS, fit_line, run_template_jump
 
 
-def run_template_jump(job):
-    """The robot's CoM apex for a template apex target (correction off)."""
-    template_apex, speed, base = job
-    from wslip_drake.scenarios.jump import simulate_jump
-    from wslip_drake.scenarios.jump_summary import summarize_jump
-    from wslip_drake.station import ACTUATOR_NAMES
-
-    config = dataclasses.replace(base, apex=template_apex, speed=speed,
-                                 apex_fit_offset=0.0, apex_fit_slope=1.0)
-    summary = summarize_jump(simulate_jump(config), config, ACTUATOR_NAMES)
-    return float(summary["achieved_com_apex_m"]), bool(summary["success"])
-
-
-def fit_line(template, robot) -> tuple[float, float]:
-    """Least-squares (offset, slope) of robot = offset + slope * template."""
-    A = np.column_stack([np.ones(len(template)), template])
-    (offset, slope), *_ = np.linalg.lstsq(A, np.asarray(robot), rcond=None)
-    return float(offset), float(slope)
-
-
-def main() -> int:
+def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=2, help="parallel jumps, in [1, 64]")
     add_config_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     base = load_app_config(JumpConfig, args)
     workers = int(check_flag(args.workers, "--workers", 1, 64))
     jobs = [(a, v, base) for a, v in FIT_JUMPS]

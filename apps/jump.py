@@ -96,7 +96,7 @@ def plot_jump(log, summary, config, path) -> None:
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--apex", type=float, default=None,
                         help="desired whole-body CoM apex above the take-off ground [m] "
@@ -110,7 +110,7 @@ def main() -> int:
                         help="also show the run live in Meshcat (prints its URL), at real time")
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     config = load_app_config(JumpConfig, args)
     if args.speed is not None:

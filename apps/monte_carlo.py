@@ -186,7 +186,7 @@ def write_report(path, config, stats, timings, command) -> None:
     write_atomic(path, "\n".join(lines))
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=None,
                         help="runs per condition, in [1, 100000] (default: the config's, 25)")
@@ -196,7 +196,7 @@ def main() -> int:
                              "that the rows agree, and report each wall time")
     add_sweep_arguments(parser)
     add_config_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     check_sweep_arguments(args)
     config = load_app_config(MonteCarloConfig, args)

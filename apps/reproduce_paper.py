@@ -13,7 +13,6 @@ Writes ``paper_jumps.md`` (the table), ``paper_jumps.json`` (the summaries)
 and ``paper_jumps.png`` (CoM paths and apex errors).
 """
 
-import dataclasses
 import json
 import math
 from concurrent.futures import ProcessPoolExecutor
@@ -27,79 +26,8 @@ import numpy as np  # noqa: E402
 from wslip_drake.cli import ArgumentParser, check_flag, prepare_out_dir, run_app  # noqa: E402
 from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
+from wslip_drake.scenarios.paper_cases import CASES, fmt, run_case, write_table  # noqa: E402
 from wslip_drake.visualization import write_atomic  # noqa: E402
-
-#: (name, apex [m], speed [m/s], slope [deg] or None)
-CASES = (
-    ("0.8 m at 1.5 m/s", 0.8, 1.5, None),
-    ("1.0 m at 0.5 m/s", 1.0, 0.5, None),
-    ("1.2 m at 1.0 m/s", 1.2, 1.0, None),
-    ("1.4 m from rest", 1.4, 0.0, None),
-    ("5 deg slope landing", 1.0, 0.5, 5.0),
-)
-
-
-def _run_case(job):
-    """One jump in a worker process: (name, corrected, summary, CoM path)."""
-    name, apex, speed, slope, corrected, base = job
-    from wslip_drake.config_loader import ConfigError
-    from wslip_drake.scenarios.jump import place_slope, simulate_jump
-    from wslip_drake.scenarios.jump_summary import summarize_jump
-    from wslip_drake.station import ACTUATOR_NAMES
-    from wslip_drake.wslip.targets import InfeasibleTargetError
-
-    config = dataclasses.replace(base, apex=apex, speed=speed)
-    if not corrected:
-        config = dataclasses.replace(config, apex_fit_offset=0.0, apex_fit_slope=1.0)
-    if slope is not None:
-        config = dataclasses.replace(config, station=dataclasses.replace(
-            config.station, terrain=dataclasses.replace(config.station.terrain)))
-        place_slope(config, slope)
-    try:
-        log = simulate_jump(config)
-    except (ConfigError, InfeasibleTargetError) as e:
-        # Not planned (the uncorrected 1.4 m: beyond the leg-force energy
-        # bound); the table says why.
-        return name, corrected, dict(success=False, failure_reasons=[str(e)],
-                                     achieved_com_apex_m=math.nan, flight_time_s=math.nan,
-                                     desired_apex_m=apex, speed_m_s=speed), None
-    summary = summarize_jump(log, config, ACTUATOR_NAMES)
-    step = max(1, len(log.t) // 600)
-    path = np.vstack([log.com[0, ::step], log.com[2, ::step]])
-    return name, corrected, summary, path
-
-
-def _fmt(x, spec=".3f"):
-    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
-
-
-def write_table(results, path):
-    lines = [
-        "| case | desired apex [m] | speed [m/s] | achieved apex [m] | error [m] | error [%] "
-        "| flight [s] | success | without correction: apex [m] (error) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, apex, speed, _ in CASES:
-        s = results.get((name, True), {})
-        u = results.get((name, False))
-        achieved = s.get("achieved_com_apex_m", math.nan)
-        err = achieved - apex
-        ok = "yes" if s.get("success") else "no: " + "; ".join(s.get("failure_reasons", []))
-        raw = "not run"
-        if u is not None:
-            ua = u.get("achieved_com_apex_m", math.nan)
-            raw = f"{_fmt(ua)} ({_fmt(ua - apex, '+.3f')})"
-            if math.isnan(ua) and u.get("failure_reasons"):
-                raw = "not planned: " + u["failure_reasons"][0].split(";")[0]
-        lines.append(
-            f"| {name} | {apex:g} | {speed:g} | {_fmt(achieved)} | {_fmt(err, '+.3f')} | "
-            f"{_fmt(100 * err / apex, '+.1f')} | {_fmt(s.get('flight_time_s', math.nan))} | "
-            f"{ok} | {raw} |")
-    n_ok = sum(1 for name, *_ in CASES if results.get((name, True), {}).get("success"))
-    lines.append("")
-    lines.append(f"{n_ok} of {len(CASES)} cases succeed.")
-    write_atomic(path, "\n".join(lines) + "\n")
-    return "\n".join(lines)
 
 
 def plot(results, paths, path):
@@ -131,14 +59,14 @@ def plot(results, paths, path):
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     parser.add_argument("--workers", type=int, default=2, help="parallel jumps, in [1, 64]")
     parser.add_argument("--no-uncorrected", action="store_true",
                         help="skip the runs without the apex correction")
     add_config_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     base = load_app_config(JumpConfig, args)
     workers = int(check_flag(args.workers, "--workers", 1, 64))
     out = prepare_out_dir(args.out, "paper")
@@ -147,11 +75,11 @@ def main() -> int:
             for name, apex, speed, slope in CASES]
     results, paths = {}, {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for name, corrected, summary, path in pool.map(_run_case, jobs):
+        for name, corrected, summary, path in pool.map(run_case, jobs):
             results[(name, corrected)] = summary
             paths[(name, corrected)] = path
             tag = "" if corrected else " (no correction)"
-            print(f"{name}{tag}: apex {_fmt(summary.get('achieved_com_apex_m', math.nan))} m, "
+            print(f"{name}{tag}: apex {fmt(summary.get('achieved_com_apex_m', math.nan))} m, "
                   f"{'success' if summary.get('success') else 'failed'}", flush=True)
     table = write_table(results, out / "paper_jumps.md")
     plot(results, paths, out / "paper_jumps.png")

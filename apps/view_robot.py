@@ -55,7 +55,7 @@ def plot_demo(log, path) -> None:
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--terrain", choices=TERRAIN_KINDS, default=None,
                         help="terrain kind (overrides station.terrain.kind)")
@@ -65,7 +65,7 @@ def main() -> int:
                         help="also show the run live in Meshcat (prints its URL), at real time")
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     config = load_app_config(ViewRobotConfig, args)
     if args.terrain is not None:

@@ -4,7 +4,7 @@
     python bench/sweep_bench.py [--cases 200]
 
 Target (issue 6): a 200-run sweep on 2 workers finishes in about half the
-time of 1 worker. The cases are RoA trials of apps/roa.py (``run_case``: the
+time of 1 worker. The cases are RoA trials of ``wslip_drake.scenarios.roa`` (``run_case``: the
 25 Hz stance planner in closed loop on the hybrid W-SLIP, about 0.3 s each),
 on the slices theta = 0 and 15 deg of a thetadot x Ldot grid, run through
 ``wslip_drake.sweep.run_sweep`` on a fresh ``ProcessPoolExecutor`` each time;
@@ -15,16 +15,15 @@ is one JSON object.
 """
 
 import argparse
-import importlib.util
 import json
 import math
 import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from wslip_drake.scenarios import roa
 from wslip_drake.sweep import format_value, open_executor, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,17 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 # of a real sweep, so the cases run to take-off (~0.3 s), not to an early fall.
 THETAS = (0.0, 15.0)
 
-
-def _load_roa():
-    """apps/roa.py as the module ``roa`` (forked workers find it in sys.modules)."""
-    spec = importlib.util.spec_from_file_location("roa", ROOT / "apps" / "roa.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["roa"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-roa = _load_roa()
 FIELDNAMES = (*roa.FIELDNAMES, "case_wall_s")
 
 
@@ -80,7 +68,7 @@ def main() -> int:
         parser.error("--cases: must be in [2, 10000]")
     cases = make_cases(args.cases)
     load_start = os.getloadavg()[0]
-    print(f"{len(cases)} RoA trials (apps/roa.py run_case), {os.cpu_count()} CPUs, load "
+    print(f"{len(cases)} RoA trials (scenarios.roa.run_case), {os.cpu_count()} CPUs, load "
           f"average {load_start:.2f} (other processes' CPU use slows the 2-worker run)")
     walls, medians, outcomes = {}, {}, {}
     with tempfile.TemporaryDirectory() as tmp:

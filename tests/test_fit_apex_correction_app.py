@@ -5,23 +5,15 @@ The second test reruns the seven fitting jumps (about 20 s): if a change to
 the planners, controllers or station moves the robot's apex, it fails and
 says to refit (the app prints the new constants)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-APP = Path(__file__).resolve().parents[1] / "apps" / "fit_apex_correction.py"
+from wslip_drake.scenarios.apex_fit import fit_line
+
 # How far the configured correction may be from the jumps it is fitted on.
 TOLERANCE_M = 0.005
-
-
-def _app():
-    spec = importlib.util.spec_from_file_location("fit_apex_correction", APP)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_fit_line_is_least_squares():
@@ -29,7 +21,7 @@ def test_fit_line_is_least_squares():
     template = rng.uniform(0.8, 1.1, 7)
     robot = -0.4 + 1.55 * template + 0.003 * rng.standard_normal(7)
     slope, offset = np.polyfit(template, robot, 1)
-    assert _app().fit_line(template, robot) == pytest.approx((offset, slope), abs=1e-12)
+    assert fit_line(template, robot) == pytest.approx((offset, slope), abs=1e-12)
 
 
 def test_the_configured_correction_fits_the_current_code(app_runner):
