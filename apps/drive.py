@@ -18,7 +18,6 @@ Writes into the output folder:
                commanded torques against their limits; the observers' estimates
 """
 
-import dataclasses
 
 import matplotlib
 
@@ -27,7 +26,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from pydrake.geometry import StartMeshcat  # noqa: E402
 
-from wslip_drake.cli import ArgumentParser, check_flag, prepare_out_dir, run_app  # noqa: E402
+from wslip_drake.cli import (  # noqa: E402
+    ArgumentParser,
+    add_field_flag,
+    check_flag,
+    prepare_out_dir,
+    run_app,
+    set_field_flags,
+)
 from wslip_drake.config import load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.config_loader import validate as validate_config  # noqa: E402
@@ -36,21 +42,17 @@ from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
 from wslip_drake.visualization import save_recording, set_default_camera  # noqa: E402
 
 #: Flag -> DriveConfig field; the allowed ranges are the fields' own.
+#: flag -> (DriveConfig field, what it sets); ranges and defaults from the field.
 FLAGS = {
-    "--duration": "duration",
-    "--speed": "speed",
-    "--yaw-rate": "yaw_rate",
-    "--squat-amplitude": "squat_amplitude",
-    "--squat-frequency": "squat_frequency",
-    "--push-newtons": "push_newtons",
-    "--push-duration": "push_duration",
-    "--push-time": "push_time",
+    "--duration": ("duration", "simulated seconds"),
+    "--speed": ("speed", "forward speed of the drive and turn [m/s]"),
+    "--yaw-rate": ("yaw_rate", "yaw rate of the turn [rad/s]"),
+    "--squat-amplitude": ("squat_amplitude", "leg-length sine amplitude [m]"),
+    "--squat-frequency": ("squat_frequency", "leg-length sine frequency [Hz]"),
+    "--push-newtons": ("push_newtons", "push on the torso along the heading [N] (0: none)"),
+    "--push-duration": ("push_duration", "push duration [s]"),
+    "--push-time": ("push_time", "push start [s]; the push must end within --duration"),
 }
-
-
-def _field_range(name: str) -> dict:
-    meta = {f.name: f.metadata for f in dataclasses.fields(DriveConfig)}[name]
-    return dict(lo=meta["lo"], hi=meta["hi"], lo_open=meta["lo_open"], hi_open=meta["hi_open"])
 
 
 def plot_drive(log, path, *, title: str) -> None:
@@ -112,25 +114,8 @@ def plot_drive(log, path, *, title: str) -> None:
 
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated seconds, in (0, 60] (default 10)")
-    parser.add_argument("--speed", type=float, default=None,
-                        help="forward speed of the drive and turn [m/s], in [-1.5, 1.5] "
-                             "(default 1)")
-    parser.add_argument("--yaw-rate", type=float, default=None,
-                        help="yaw rate of the turn [rad/s], in [-2, 2] (default 1)")
-    parser.add_argument("--squat-amplitude", type=float, default=None,
-                        help="leg-length sine amplitude [m], in [0, 0.12] (default 0.1)")
-    parser.add_argument("--squat-frequency", type=float, default=None,
-                        help="leg-length sine frequency [Hz], in (0, 2] (default 1)")
-    parser.add_argument("--push-newtons", type=float, default=None,
-                        help="push on the torso along the heading [N], in [-100, 100] "
-                             "(default 0: no push)")
-    parser.add_argument("--push-duration", type=float, default=None,
-                        help="push duration [s], in (0, 2] (default 0.2)")
-    parser.add_argument("--push-time", type=float, default=None,
-                        help="push start [s]; the push must end within --duration "
-                             "(default 8)")
+    for flag, (name, what) in FLAGS.items():
+        add_field_flag(parser, flag, DriveConfig, name, what)
     parser.add_argument("--no-observers", action="store_true",
                         help="run without the disturbance observers (D_w = D_c = 0)")
     parser.add_argument("--meshcat", action="store_true",
@@ -140,10 +125,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     config = load_app_config(DriveConfig, args)
-    for flag, name in FLAGS.items():
-        value = getattr(args, flag[2:].replace("-", "_"))
-        if value is not None:
-            setattr(config, name, check_flag(value, flag, **_field_range(name)))
+    set_field_flags(config, args, {flag: name for flag, (name, _) in FLAGS.items()})
     if args.no_observers:
         config.controllers.use_observers = False
     if config.push_newtons != 0.0:  # the push (default or given) must end within the run

@@ -21,17 +21,19 @@ import numpy as np
 
 from wslip_drake.cli import ArgumentParser, check_flag, run_app
 from wslip_drake.config import JumpConfig, load_app_config
-from wslip_drake.config_loader import add_config_arguments
+from wslip_drake.config_loader import add_config_arguments, describe_range
 from wslip_drake.scenarios.apex_fit import FIT_JUMPS, fit_line, run_template_jump
+from wslip_drake.sweep import WORKERS_RANGE
 
 
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--workers", type=int, default=2, help="parallel jumps, in [1, 64]")
+    parser.add_argument("--workers", type=int, default=2,
+                        help=f"parallel jumps, in {describe_range(*WORKERS_RANGE)} (default 2)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     base = load_app_config(JumpConfig, args)
-    workers = int(check_flag(args.workers, "--workers", 1, 64))
+    workers = int(check_flag(args.workers, "--workers", *WORKERS_RANGE))
     jobs = [(a, v, base) for a, v in FIT_JUMPS]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(run_template_jump, jobs))

@@ -27,13 +27,15 @@ from pydrake.geometry import StartMeshcat  # noqa: E402
 
 from wslip_drake.cli import (  # noqa: E402
     ArgumentParser,
+    add_field_flag,
     check_flag,
     prepare_out_dir,
     run_app,
 )
 from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
-from wslip_drake.config_loader import add_config_arguments  # noqa: E402
+from wslip_drake.config_loader import add_config_arguments, describe_range  # noqa: E402
 from wslip_drake.scenarios.jump import (  # noqa: E402
+    SLOPE_RANGE_DEG,
     make_jump_diagram,  # noqa: E402
     place_slope,
     simulate_jump,
@@ -98,14 +100,15 @@ def plot_jump(log, summary, config, path) -> None:
 
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--apex", type=float, default=None,
-                        help="desired whole-body CoM apex above the take-off ground [m] "
-                             "(default 1.0)")
-    parser.add_argument("--speed", type=float, default=None,
-                        help="forward speed at take-off and after landing [m/s] (default 0.5)")
+    add_field_flag(parser, "--apex", JumpConfig, "apex",
+                   "desired whole-body CoM apex above the take-off ground [m]; the robot's "
+                   "limits bound it")
+    add_field_flag(parser, "--speed", JumpConfig, "speed",
+                   "forward speed at take-off and after landing [m/s]")
     parser.add_argument("--slope-deg", type=float, default=None,
                         help="land on a ground inclined by this angle (upward positive), "
-                             "starting between take-off and landing [deg]")
+                             "starting between take-off and landing [deg], in "
+                             f"{describe_range(*SLOPE_RANGE_DEG)}")
     parser.add_argument("--meshcat", action="store_true",
                         help="also show the run live in Meshcat (prints its URL), at real time")
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
@@ -119,7 +122,7 @@ def main(argv=None) -> int:
         config.apex = check_flag(args.apex, "--apex")  # finite; the range below
     slope_at = None
     if args.slope_deg is not None:
-        check_flag(args.slope_deg, "--slope-deg", -10.0, 10.0)
+        check_flag(args.slope_deg, "--slope-deg", *SLOPE_RANGE_DEG)
         slope_at = place_slope(config, args.slope_deg)
     # What the robot can do (wheel speed and torque, leg force, friction on
     # the slope), then the configured ranges, with the flags' names.

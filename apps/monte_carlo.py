@@ -50,7 +50,7 @@ from wslip_drake.sweep import (  # noqa: E402
 )
 from wslip_drake.visualization import write_atomic  # noqa: E402
 
-#: The issue's targets: condition -> minimum success rate with observers on.
+#: The targets: condition -> minimum success rate with observers on.
 TARGETS = {"torso_mass": 0.95, "friction_noise_latency": 0.90}
 
 

@@ -25,8 +25,9 @@ import numpy as np  # noqa: E402
 
 from wslip_drake.cli import ArgumentParser, check_flag, prepare_out_dir, run_app  # noqa: E402
 from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
-from wslip_drake.config_loader import add_config_arguments  # noqa: E402
+from wslip_drake.config_loader import add_config_arguments, describe_range  # noqa: E402
 from wslip_drake.scenarios.paper_cases import CASES, fmt, run_case, write_table  # noqa: E402
+from wslip_drake.sweep import WORKERS_RANGE
 from wslip_drake.visualization import write_atomic  # noqa: E402
 
 
@@ -62,13 +63,14 @@ def plot(results, paths, path):
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
-    parser.add_argument("--workers", type=int, default=2, help="parallel jumps, in [1, 64]")
+    parser.add_argument("--workers", type=int, default=2,
+                        help=f"parallel jumps, in {describe_range(*WORKERS_RANGE)} (default 2)")
     parser.add_argument("--no-uncorrected", action="store_true",
                         help="skip the runs without the apex correction")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     base = load_app_config(JumpConfig, args)
-    workers = int(check_flag(args.workers, "--workers", 1, 64))
+    workers = int(check_flag(args.workers, "--workers", *WORKERS_RANGE))
     out = prepare_out_dir(args.out, "paper")
     jobs = [(name, apex, speed, slope, corrected, base)
             for corrected in ((True,) if args.no_uncorrected else (True, False))

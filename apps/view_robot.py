@@ -20,7 +20,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from pydrake.geometry import StartMeshcat  # noqa: E402
 
-from wslip_drake.cli import ArgumentParser, check_flag, prepare_out_dir, run_app  # noqa: E402
+from wslip_drake.cli import (  # noqa: E402
+    ArgumentParser,
+    add_field_flag,
+    prepare_out_dir,
+    run_app,
+    set_field_flags,
+)
 from wslip_drake.config import ViewRobotConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.scenarios.view_robot import simulate_view_robot  # noqa: E402
@@ -59,8 +65,7 @@ def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--terrain", choices=TERRAIN_KINDS, default=None,
                         help="terrain kind (overrides station.terrain.kind)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated seconds, in (0, 120] (default 6)")
+    add_field_flag(parser, "--duration", ViewRobotConfig, "duration", "simulated seconds")
     parser.add_argument("--meshcat", action="store_true",
                         help="also show the run live in Meshcat (prints its URL), at real time")
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
@@ -70,8 +75,7 @@ def main(argv=None) -> int:
     config = load_app_config(ViewRobotConfig, args)
     if args.terrain is not None:
         config.station.terrain.kind = args.terrain
-    if args.duration is not None:
-        config.duration = check_flag(args.duration, "--duration", 0.0, 120.0, lo_open=True)
+    set_field_flags(config, args, {"--duration": "duration"})
     # Everything is validated; only now touch the disk.
     out = prepare_out_dir(args.out, "view_robot")
 

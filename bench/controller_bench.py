@@ -24,7 +24,7 @@
    the projection is computed inside the first of them that reads it), as
    ``jump_bench`` does. Inside the simulation the plant's step runs between
    two ticks, and the tick is slower than replayed (caches); this is the
-   figure a user's simulation sees. Not the issue's target, which is the
+   figure a user's simulation sees. Not the target, which is the
    replayed tick.
 
 If the tick's median is above the 0.3 ms target, the replay is run again

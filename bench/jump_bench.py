@@ -4,7 +4,7 @@ and the planner and controller time per call inside the jump.
 
     python bench/jump_bench.py [--apex 1.0] [--speed 0.5] [--repeats 1]
 
-Targets (issue: the full jump): the closed-loop jump at >= 1x real time on
+Targets: the closed-loop jump at >= 1x real time on
 this machine (aim for 2x). The passive plant is the same station with zero
 actuation over the same simulated time (the robot falls over: contact is
 part of the plant's cost). Per-call times are measured by wrapping the

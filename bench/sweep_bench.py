@@ -3,7 +3,7 @@
 
     python bench/sweep_bench.py [--cases 200]
 
-Target (issue 6): a 200-run sweep on 2 workers finishes in about half the
+Target: a 200-run sweep on 2 workers finishes in about half the
 time of 1 worker. The cases are RoA trials of ``wslip_drake.scenarios.roa`` (``run_case``: the
 25 Hz stance planner in closed loop on the hybrid W-SLIP, about 0.3 s each),
 on the slices theta = 0 and 15 deg of a thetadot x Ldot grid, run through

@@ -36,7 +36,7 @@ def _table_rows():
 ROWS = _table_rows()
 
 
-def test_table_covers_the_issue_list():
+def test_table_covers_the_required_cases():
     """The required list: apex (non-positive, infeasible), wheel speed, NaN/inf,
     unknown / mistyped fields, malformed YAML, missing model file, slope vs
     friction, zero workers."""

@@ -1,5 +1,5 @@
 """Smoke tests of the benchmark scripts (short runs): they finish and their
-last line is the JSON object the README and the issues read. No timing is
+last line is the JSON object the docs read. No timing is
 asserted here (timings live in the benchmarks' output, not in tests)."""
 
 import json

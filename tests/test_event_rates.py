@@ -1,5 +1,5 @@
 """Event timing that keeps the jump cheap to simulate, and the fast paths that
-must agree with the plain rules (issue: the full jump, bench target).
+must agree with the plain rules (the jump's benchmark).
 
 - The stance planner's target check as a periodic event one plant step after
   each switcher tick replans at the same instant as the per-step check.

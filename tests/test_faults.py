@@ -1,4 +1,4 @@
-"""Runtime faults and fallbacks (issue 6, item 5).
+"""Runtime faults and fallbacks.
 
 Unit tests with FixValue inputs: the stance planner system as the jump
 builds it never publishes a failed plan, and it reports injected failures as

@@ -39,4 +39,4 @@ def test_zero_workers_is_a_one_line_error(app_runner):
     result = app_runner("fit_apex_correction", "--workers", "0")
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
-        "fit_apex_correction.py: error: --workers: 0 is outside the allowed range [1, 64]"]
+        "fit_apex_correction.py: error: --workers: 0 is outside the allowed range [1, 256]"]

@@ -1,14 +1,21 @@
-"""Super-twisting observer: convergence on a known constant disturbance."""
+"""Super-twisting observer, eq. (dob) of the paper: the system against the
+equations written out here, and convergence on a known constant disturbance."""
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from wslip_drake.control.observers import (
-    SuperTwistingGains,
-    SuperTwistingObserver,
-    super_twisting_step,
-)
+from wslip_drake.control.observers import SuperTwistingGains, SuperTwistingObserver
+
+
+def dob_step(xi, z, y, f, k1, k2, h):
+    """Eq. (dob), forward Euler at period h, written out independently:
+    D = -k1 sqrt|xi - y| sigma(xi - y) - k2 int sigma(xi - y) dt,
+    xi' = f + D, with z the integral of sigma; returns (xi+, z+, D)."""
+    xi, z, y, f = (np.asarray(v, dtype=float) for v in (xi, z, y, f))
+    sigma = np.sign(xi - y)
+    D = -k1 * np.sqrt(np.abs(xi - y)) * sigma - k2 * z
+    return xi + h * (f + D), z + h * sigma, D
 
 
 def _run_offline(d, f_of_t, gains, t_end=3.0):
@@ -21,20 +28,55 @@ def _run_offline(d, f_of_t, gains, t_end=3.0):
     for k in range(int(t_end / h)):
         t = k * h
         f = f_of_t(t)
-        xi, z, D = super_twisting_step(xi, z, y, f, gains.k1, gains.k2, h)
+        xi, z, D = dob_step(xi, z, y, f, gains.k1, gains.k2, h)
         Ds.append(D)
         y = y + h * (f + d)  # exact for f, d constant over the step
     return np.array(Ds)
 
 
-def test_converges_to_constant_disturbance():
+def test_the_written_out_observer_converges_to_a_constant_disturbance():
+    """The equations themselves (the reference of the tests below) estimate d."""
     gains = SuperTwistingGains(k1=15.0, k2=150.0, period=0.002)
     d = np.array([3.0, -1.5])
     Ds = _run_offline(d, lambda t: np.array([np.sin(t), 0.5]), gains)
-    tail = Ds[-500:]
-    np.testing.assert_allclose(tail.mean(axis=0), d, atol=0.05)
-    # Chattering bounded by the discretisation: about k2 h.
-    assert np.max(np.abs(tail - d)) < 3 * gains.k2 * gains.period
+    np.testing.assert_allclose(Ds[-500:].mean(axis=0), d, atol=0.05)
+
+
+def test_leaf_system_in_closed_loop_matches_the_equations_tick_by_tick():
+    """The observer system on a plant y' = f + d, sampled at its ticks, against
+    dob_step run on the same measurements."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator
+
+    gains = SuperTwistingGains(k1=8.0, k2=100.0, period=0.002)
+    d, f = np.array([2.0, -1.0]), np.array([-0.5, 0.3])
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(Integrator(2))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(f + d)).get_output_port(),
+                    plant.get_input_port())
+    obs = builder.AddSystem(SuperTwistingObserver(2, gains))
+    builder.Connect(plant.get_output_port(), obs.get_measured_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource(f)).get_output_port(),
+                    obs.get_model_rate_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(),
+                    obs.get_freeze_input_port())
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    obs_context = obs.GetMyContextFromRoot(sim.get_context())
+    h = gains.period
+    xi, z = None, np.zeros(2)
+    for k in range(200):
+        y = (f + d) * k * h  # the integrator's state at the tick t_k (from 0)
+        if xi is None:
+            xi_next, D = y.copy(), np.zeros(2)  # the first tick initialises xi = y
+        else:
+            xi_next, z, D = dob_step(xi, z, y, f, gains.k1, gains.k2, h)
+        sim.AdvanceTo(k * h + 1e-4)
+        np.testing.assert_allclose(obs.get_disturbance_output_port().Eval(obs_context), D,
+                                   atol=1e-9)
+        xi = xi_next
+
+
 
 
 @pytest.mark.parametrize("n", [2, 4])  # (4: the size of the robot's two observers)
@@ -51,11 +93,11 @@ def test_leaf_system_matches_offline_steps_and_freezes(n):
     sim.AdvanceTo(0.0)  # the t = 0 tick initialises xi = y, z = 0
     np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), y)
     sim.AdvanceTo(0.0021)  # one more tick: xi = y + h (f + 0), D = 0 (s = 0)
-    xi_ref, z_ref, D_ref = super_twisting_step(y, np.zeros(n), y, f, gains.k1, gains.k2,
+    xi_ref, z_ref, D_ref = dob_step(y, np.zeros(n), y, f, gains.k1, gains.k2,
                                                gains.period)
     np.testing.assert_allclose(obs.get_state_estimate_output_port().Eval(context), xi_ref)
     sim.AdvanceTo(0.0041)  # s = h f now: a nonzero estimate
-    _, _, D2 = super_twisting_step(xi_ref, z_ref, y, f, gains.k1, gains.k2, gains.period)
+    _, _, D2 = dob_step(xi_ref, z_ref, y, f, gains.k1, gains.k2, gains.period)
     D_now = obs.get_disturbance_output_port().Eval(context)
     np.testing.assert_allclose(D_now, D2)
     assert np.linalg.norm(D_now) > 0

@@ -144,7 +144,7 @@ def test_robot_params_total_limit_is_conservative(plant, min_leg_length):
     envelope = np.max(np.maximum(p.total_leg_force_limit(Lr) - spring,
                                  p.total_leg_force_limit(Lr) + spring))
     assert p.leg_force_max == pytest.approx(envelope, rel=1e-9)
-    # Masses and the wheel limit as before: 12.7 kg, 9.5 kg base, 2 x 10 N m less 20 %.
+    # Masses and the wheel limit: 12.7 kg, 9.5 kg base, 2 x 10 N m less 20 %.
     assert (p.M, p.m_b, p.wheel_torque_max) == (pytest.approx(12.7), pytest.approx(9.5),
                                                 pytest.approx(16.0))
     assert p.wheel_radius == WHEEL_RADIUS

@@ -1,4 +1,4 @@
-"""Landings that survive a torso heavier than the controllers' model (issue 6).
+"""Landings that survive a torso heavier than the controllers' model.
 
 References: Drake's LinearQuadraticRegulator on the T-WIP linearisation (the
 balance gain the TV-LQR must use between touchdown and its next gain tick),
@@ -66,7 +66,7 @@ def test_touchdown_gets_the_balance_gain_before_the_next_gain_tick(plant):
 
 def test_jump_lands_with_the_torso_twenty_percent_heavier():
     """1.0 m at 0.5 m/s, the simulated torso 20% heavier than the controllers'
-    model (the top of the issue's U[0.8, 1.2]): it fell in the landing stance
+    model (the top of the Monte Carlo's U[0.8, 1.2]): it fell in the landing stance
     (touchdown at -13.5 deg, the wheels without feedback for 32 ms); now it
     lands and balances."""
     config = JumpConfig()

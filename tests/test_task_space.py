@@ -399,6 +399,7 @@ def test_a_failed_solve_in_a_tick_falls_back_and_is_counted(plant, monkeypatch):
     unconstrained solution of the same cost clipped to the bounds, the flag
     is kept and the failure counter grows."""
     from wslip_drake.control import task_space
+    from wslip_drake.control.task_space import controller
 
     tsc = TaskSpaceController(plant)
     x = plant.GetPositionsAndVelocities(plant.CreateDefaultContext())
@@ -408,7 +409,7 @@ def test_a_failed_solve_in_a_tick_falls_back_and_is_counted(plant, monkeypatch):
     H = qp.A.T @ Q @ qp.A + qp.regularization * np.eye(4)
     expected = np.clip(np.linalg.solve(H, qp.A.T @ Q @ qp.c), -qp.limit, qp.limit)
     assert np.any(np.abs(expected) == qp.limit)  # (the clipping matters here)
-    monkeypatch.setattr(task_space, "_joint_torque_kernel",
+    monkeypatch.setattr(controller, "joint_torque_kernel",
                         lambda *args: task_space.QP_NO_SOLUTION)
     sim = Simulator(tsc, ctx)
     sim.AdvanceTo(0.003)  # the initialization update and the ticks at 0 and 2 ms

@@ -3,6 +3,9 @@
 - :class:`ArgumentParser` reports a bad flag as one line and exits with 2.
 - :func:`run_app` turns a user mistake (:class:`UsageError`, ``ConfigError``)
   into one line on stderr and exit status 2, with no traceback.
+- :func:`add_field_flag` / :func:`set_field_flags`: a flag for a ``bounded``
+  config field, its range and default in the help and its check taken from
+  the field (one place for each range).
 - :func:`fresh_run_dir` picks a new folder under ``runs/`` and
   :func:`prepare_out_dir` creates the output folder only once the input is
   known to be good, so bad input writes nothing.
@@ -11,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import math
 import sys
@@ -54,6 +58,40 @@ def check_flag(value: float, flag: str, lo=None, hi=None, *, lo_open=False, hi_o
     ):
         raise UsageError(f"{flag}: {value:g} is outside the allowed range {rng}")
     return value
+
+
+def field_bounds(schema, name: str) -> dict:
+    """The ``bounded`` range of field ``name`` of ``schema``: check_flag's keywords."""
+    (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
+    meta = f.metadata
+    return dict(lo=meta["lo"], hi=meta["hi"], lo_open=meta["lo_open"], hi_open=meta["hi_open"])
+
+
+def _dest(flag: str) -> str:
+    return flag.lstrip("-").replace("-", "_")
+
+
+def add_field_flag(parser, flag: str, schema, name: str, what: str, *, type=float) -> None:
+    """``flag`` sets field ``name`` of ``schema``; the help says ``what``, then the
+    field's allowed range and default."""
+    (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
+    help_text = what
+    if "lo" in f.metadata:
+        help_text += f", in {describe_range(**field_bounds(schema, name))}"
+    if f.default is not dataclasses.MISSING:
+        help_text += f" (default {f.default:g})"
+    parser.add_argument(flag, dest=_dest(flag), type=type, default=None, help=help_text)
+
+
+def set_field_flags(config, args, flags: dict[str, str]) -> None:
+    """Each given flag of ``flags`` (flag -> field name) into ``config``, checked
+    against the field's range (a one-line UsageError naming the flag)."""
+    for flag, name in flags.items():
+        value = getattr(args, _dest(flag))
+        if value is not None:
+            bounds = field_bounds(type(config), name) if "lo" in {
+                f.name: f.metadata for f in dataclasses.fields(config)}[name] else {}
+            setattr(config, name, check_flag(value, flag, **bounds))
 
 
 def fresh_run_dir(app: str, root: str | Path = "runs") -> Path:

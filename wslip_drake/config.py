@@ -74,7 +74,7 @@ class ViewRobotConfig:
     # TV-LQR sweeps the whole demo plan at once (up to its 60 s horizon).
     controllers: ControllerConfig = field(default_factory=whole_plan_controllers)
     # Simulated time of the demo [s].
-    duration: float = bounded(6.0, 0.0, 120.0)
+    duration: float = bounded(6.0, 0.0, 120.0, lo_open=True)
     # Forward speed commanded in the rolling part of the demo [m/s].
     speed: float = bounded(0.5, -1.5, 1.5)
     # Yaw rate commanded in the turning part of the demo [rad/s].

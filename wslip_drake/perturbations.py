@@ -1,4 +1,4 @@
-"""Perturbations of the *simulated* robot only (issue 6): the controllers and
+"""Perturbations of the *simulated* robot only: the controllers and
 planners keep the nominal model.
 
 - :class:`PerturbationConfig`: the ``perturbations`` field of ``JumpConfig``;

@@ -471,7 +471,7 @@ class TiltFilterConfig:
     # 25 Hz from the tilt it is given, and a 0.5 deg tilt error near take-off
     # is steered out by the plan's wheel motion; with raw 0.5 deg noise the
     # take-off plans' speed swung by 1 m/s and left an angular momentum
-    # the flight wheels could not absorb (Monte Carlo, issue 6).
+    # the flight wheels could not absorb (Monte Carlo).
     gain: float = bounded(0.1, 0.0, 1.0, lo_open=True)
     # Its period [s]: the controllers' 500 Hz.
     period: float = bounded(0.002, 0.0, 0.1, lo_open=True)

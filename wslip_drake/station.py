@@ -49,6 +49,7 @@ Every terrain box reaches down to z = -TERRAIN_BOTTOM and spans
 # reads the config dataclasses' field types, which must not be strings.
 
 import importlib.resources
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,6 +129,18 @@ TERRAIN_KINDS = ("flat", "slope", "step", "gap")
 CONTACT_APPROXIMATIONS = ("lagged", "similar", "sap", "tamsi")
 _TERRAIN_COLOR = np.array([0.55, 0.60, 0.50, 1.0])
 _TERRAIN_ALT_COLOR = np.array([0.65, 0.55, 0.45, 1.0])
+
+
+class _NoDeformableHalfSpaceWarning(logging.Filter):
+    """Drops Drake's note that a rigid half space gets no deformable contact:
+    the scene has no deformable bodies, so it says nothing to a user."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith(
+            "Rigid (non-deformable) half spaces are not currently supported for deformable")
+
+
+logging.getLogger("drake").addFilter(_NoDeformableHalfSpaceWarning())
 
 
 def models_dir() -> str:
@@ -484,15 +497,10 @@ def make_nezha_station(config: StationConfig | None = None, *, meshcat=None,
         time_step=config.time_step,
         discrete_contact_approximation=config.discrete_contact_approximation,
         contact_model="point",
-        # The plant's step is then a discrete update (with sampled output
-        # ports, Drake 1.51's default, it is an unrestricted one and runs in
-        # the pass before the discrete updates). So every 500 Hz system acts
-        # on the same sample x(t_k): the switcher (unrestricted) and the
-        # controllers (discrete) alike, and the projection is computed once
-        # per tick, not twice. A torque computed at t_k from x(t_k) then acts
-        # from the plant's step at t_k + 1 ms (before: the controllers read
-        # the state the step at t_k had just made). Passive plant about 20 %
-        # faster (bench/jump_bench.py).
+        # The plant's step is a discrete update (not the unrestricted one of
+        # sampled output ports), so every 500 Hz system acts on the same
+        # sample x(t_k) and the projection is computed once per tick; a
+        # torque computed at t_k acts from the step at t_k + 1 ms.
         use_sampled_output_ports=False,
     )
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)

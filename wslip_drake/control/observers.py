@@ -21,7 +21,7 @@ The observer freezes (state and estimate held) while its ``freeze`` input is
 nonzero (flight) and restarts from xi = y, z = 0 (zero estimate) when the
 freeze ends (touchdown).
 
-Safe mode and guards (issue 6, runtime faults): while the optional ``reset``
+Safe mode and guards: while the optional ``reset``
 input is nonzero (the phase switcher's safe balance mode) the estimate is
 zero and the observer is held uninitialised, so it would restart from the
 measurement when ``reset`` falls. A tick whose ``measured`` or
@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, void
+from numba import njit
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from wslip_drake.compiled import BOOL, FLOAT, OUT_VECTOR, VECTOR
@@ -59,16 +59,6 @@ def _finite(v) -> bool:
     return math.isfinite(v.sum()) or bool(np.isfinite(v).all())
 
 
-def super_twisting_step(xi, z, y, f, k1, k2, h):
-    """One discrete step of eq. (dob) per entry of the n-vectors xi, z, y, f;
-    returns (xi+, z+, D)."""
-    xi = np.asarray(xi, dtype=float)
-    out = np.empty(3 * len(xi))
-    _super_twisting_into(xi, np.asarray(z, dtype=float), np.asarray(y, dtype=float),
-                         np.asarray(f, dtype=float), k1, k2, h, out)
-    return np.split(out, 3)
-
-
 @njit(cache=True)
 def _step(xi, z, y, f, k1, k2, h, out):
     """(xi+, z+, D) of eq. (dob) into out[:3 n]."""
@@ -80,12 +70,6 @@ def _step(xi, z, y, f, k1, k2, h, out):
         out[i] = xi[i] + h * (f[i] + D_i)
         out[n + i] = z[i] + h * sgn
         out[2 * n + i] = D_i
-
-
-@njit(void(VECTOR, VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)
-def _super_twisting_into(xi, z, y, f, k1, k2, h, out):
-    """super_twisting_step into out[:3 n] = (xi+, z+, D). Compiled (numba)."""
-    _step(xi, z, y, f, k1, k2, h, out)
 
 
 @njit(BOOL(VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, FLOAT, OUT_VECTOR), cache=True)

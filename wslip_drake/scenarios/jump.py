@@ -442,6 +442,10 @@ def _fault_record(diagram, context) -> dict:
 
 
 
+#: The landing slopes the jump is made for [deg] (apps/jump.py --slope-deg).
+SLOPE_RANGE_DEG = (-10.0, 10.0)
+
+
 def place_slope(config: JumpConfig, slope_deg: float) -> float:
     """Put a slope of ``slope_deg`` into ``config``'s terrain, starting halfway
     between the predicted take-off and landing points; returns its start x.

@@ -116,7 +116,7 @@ class ConditionConfig:
 
 
 def default_conditions() -> list:
-    """The issue's two target conditions, each with observers on and off."""
+    """The two target conditions, each with observers on and off."""
     conditions = []
     for observers in (True, False):
         conditions.append(ConditionConfig(

@@ -401,3 +401,4 @@ class PhaseSwitcher(LeafSystem):
 
     def estimate_fault_code(self, context) -> int:
         """The SafetyMonitor bits that latched the safe mode (0: none)."""
+        return int(context.get_discrete_state(self._times).get_value()[_ESTIMATE_CODE])
