@@ -30,7 +30,7 @@ from wslip_drake.cli import (  # noqa: E402
 from wslip_drake.config import ViewRobotConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.scenarios.view_robot import simulate_view_robot  # noqa: E402
-from wslip_drake.station import TERRAIN_KINDS  # noqa: E402
+from wslip_drake.terrain import TERRAIN_KINDS  # noqa: E402
 from wslip_drake.visualization import save_recording, set_default_camera  # noqa: E402
 
 

@@ -18,10 +18,10 @@ from wslip_drake.station import (
     STANDING_HIP_ANGLE,
     STANDING_KNEE_ANGLE,
     StationConfig,
-    TerrainConfig,
     make_nezha_station,
     standing_positions,
 )
+from wslip_drake.terrain import TerrainConfig
 
 R, L1, L2 = 0.08, 0.44, 0.44
 WHEELS = ("left_wheel", "right_wheel")

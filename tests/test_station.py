@@ -20,12 +20,11 @@ from wslip_drake.station import (
     ACTUATOR_NAMES,
     STANDING_JOINT_ANGLES,
     StationConfig,
-    TerrainConfig,
     make_nezha_station,
     sphere_rest_height,
     standing_positions,
-    terrain_height,
 )
+from wslip_drake.terrain import TerrainConfig, terrain_height
 
 R = 0.08
 

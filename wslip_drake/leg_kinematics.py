@@ -23,7 +23,7 @@ asked the plant for in ~20 calls per tick (plus the small numpy algebra
 around them); one evaluation here does it in a few hundred float operations,
 in :func:`leg_kinematics_kernel` (compiled with numba; see
 :mod:`wslip_drake.compiled`), which the projection's and the task-space
-controller's own kernels call directly on the flat layout ``_LAYOUT``.
+controller's own kernels call directly on the flat layout :data:`LEGS`.
 
 The model is exact for this robot (to rounding) and is checked at
 construction: the zero-pose extraction is compared with the plant at random
@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, void
 
-from wslip_drake.compiled import INDICES, OUT_VECTOR, VECTOR
+from wslip_drake.compiled import INDICES, OUT_VECTOR, VECTOR, FlatLayout
 from wslip_drake.station import (
     BASE_BODY,
     LEG_JOINT_NAMES,
@@ -74,7 +74,7 @@ class LegState:
     """Kinematics of both legs at one plant state (see the module doc).
 
     Every field is an array: a view into the kernel's one flat output
-    (``_LAYOUT``).
+    (:data:`LEGS`).
     """
 
     # R_WB, the torso's rotation in world (3, 3).
@@ -98,31 +98,50 @@ class LegState:
     shank_spin: np.ndarray
 
 
-#: Layout of :func:`leg_kinematics_kernel`'s flat output: LegState's fields
-#: in order, (name, offset, shape). Offsets are module constants so that the
-#: compiled kernels can index by them.
+#: :func:`leg_kinematics_kernel`'s flat output: LegState's fields in order.
+LEGS = FlatLayout(("R_WB", (3, 3)), ("axle", (2, 3)), ("axle_jacobian", (2, 3, 4)),
+                  ("axle_bias", (2, 3)), ("m_b_com", 3), ("m_b_jacobian", (3, 4)),
+                  ("m_b_bias", 3), ("gravity", 4), ("com", 3), ("com_velocity", 3),
+                  ("shank_spin", 2))
 R_WB, AXLE, AXLE_J, AXLE_B, MB_COM, MB_J, MB_B, GRAVITY, COM, COM_V, SPIN, N_OUT = (
-    0, 9, 15, 39, 45, 48, 60, 63, 67, 70, 73, 75)
-_LAYOUT = (("R_WB", R_WB, (3, 3)), ("axle", AXLE, (2, 3)), ("axle_jacobian", AXLE_J, (2, 3, 4)),
-           ("axle_bias", AXLE_B, (2, 3)), ("m_b_com", MB_COM, (3,)),
-           ("m_b_jacobian", MB_J, (3, 4)), ("m_b_bias", MB_B, (3,)), ("gravity", GRAVITY, (4,)),
-           ("com", COM, (3,)), ("com_velocity", COM_V, (3,)), ("shank_spin", SPIN, (2,)))
-#: Layout of the geometry vector: per leg (left at 0, right at _LEG_SIZE) the
-#: zero-pose points in T (hip, knee, axle, thigh CoM, shank CoM: 3 each) and
-#: the masses (thigh, shank, wheel); then the torso's CoM in T and mass, m_b,
+    LEGS.offsets())
+#: One leg's zero-pose geometry in T: points (hip, knee, axle, thigh CoM,
+#: shank CoM) and masses (thigh, shank, wheel).
+LEG = FlatLayout(("hip", 3), ("knee", 3), ("axle", 3), ("thigh_com", 3), ("shank_com", 3),
+                 ("thigh_mass", 1), ("shank_mass", 1), ("wheel_mass", 1))
+(_HIP, _KNEE, _AXLE0, _THIGH_COM, _SHANK_COM, _M_THIGH, _M_SHANK, _M_WHEEL,
+ _LEG_SIZE) = LEG.offsets()
+#: The geometry vector: both legs, then the torso's CoM in T and mass, m_b,
 #: the total mass and the gravity vector in world.
-_LEG_SIZE = 18
-_TORSO_COM, _TORSO_MASS, _M_B, _TOTAL_MASS, _G = 36, 39, 40, 41, 42
-_N_GEOMETRY = 45
+GEOMETRY = FlatLayout(("left_leg", _LEG_SIZE), ("right_leg", _LEG_SIZE), ("torso_com", 3),
+                      ("torso_mass", 1), ("m_b", 1), ("total_mass", 1), ("gravity", 3))
+_, _, _TORSO_COM, _TORSO_MASS, _M_B, _TOTAL_MASS, _G, _N_GEOMETRY = GEOMETRY.offsets()
+
+
+@njit(cache=True)
+def leg_views(legs):
+    """Named views of a :data:`LEGS` vector, for the kernels that read it:
+    (R_WB, axle, axle_jacobian, axle_bias, m_b_com, m_b_jacobian, m_b_bias,
+    gravity, com, com_velocity, shank_spin)."""
+    return (legs[R_WB:AXLE].reshape(3, 3), legs[AXLE:AXLE_J].reshape(2, 3),
+            legs[AXLE_J:AXLE_B].reshape(2, 3, 4), legs[AXLE_B:MB_COM].reshape(2, 3),
+            legs[MB_COM:MB_J], legs[MB_J:MB_B].reshape(3, 4), legs[MB_B:GRAVITY],
+            legs[GRAVITY:COM], legs[COM:COM_V], legs[COM_V:SPIN], legs[SPIN:N_OUT])
+
+
+@njit(cache=True)
+def heading(R_WB):
+    """The torso's heading (yaw) psi of its rotation R_WB [rad], in (-pi, pi]."""
+    return math.atan2(R_WB[1, 0], R_WB[0, 0])
 
 
 @njit(void(VECTOR, INDICES, VECTOR, OUT_VECTOR), cache=True)
 def leg_kinematics_kernel(x, rows, geometry, out):
-    """LegState at the plant state ``x`` into ``out`` (layout ``_LAYOUT``).
+    """LegState at the plant state ``x`` into ``out`` (layout :data:`LEGS`).
 
     rows: the state rows of the base quaternion, of the base's angular
     velocity, of the leg joint angles (4) and of their rates (4);
-    geometry: the zero-pose geometry (layout above). Compiled (numba).
+    geometry: the zero-pose geometry (:data:`GEOMETRY`). Compiled (numba).
     """
     qb = rows[0]
     w, qx, qy, qz = x[qb], x[qb + 1], x[qb + 2], x[qb + 3]
@@ -168,17 +187,17 @@ def leg_kinematics_kernel(x, rows, geometry, out):
         ws = wh + wk
         ch, sh = math.cos(qh), math.sin(qh)
         cs, ss = math.cos(qh + qk), math.sin(qh + qk)
-        hx, hz = geometry[g], geometry[g + 2]
-        k0x, k0z = geometry[g + 3], geometry[g + 5]
+        hx, hz = geometry[g + _HIP], geometry[g + _HIP + 2]
+        k0x, k0z = geometry[g + _KNEE], geometry[g + _KNEE + 2]
         # Thigh points: H + R_y(qh) (P0 - H); the knee is one.
         dx, dz = k0x - hx, k0z - hz
         kx, kz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
-        dx, dz = geometry[g + 9] - hx, geometry[g + 11] - hz
+        dx, dz = geometry[g + _THIGH_COM] - hx, geometry[g + _THIGH_COM + 2] - hz
         tx, tz = hx + ch * dx + sh * dz, hz - sh * dx + ch * dz
         # Shank points: K + R_y(qh + qk) (P0 - K0).
-        dx, dz = geometry[g + 6] - k0x, geometry[g + 8] - k0z
+        dx, dz = geometry[g + _AXLE0] - k0x, geometry[g + _AXLE0 + 2] - k0z
         ax, az = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
-        dx, dz = geometry[g + 12] - k0x, geometry[g + 14] - k0z
+        dx, dz = geometry[g + _SHANK_COM] - k0x, geometry[g + _SHANK_COM + 2] - k0z
         sx, sz = kx + cs * dx + ss * dz, kz - ss * dx + cs * dz
         # Velocities in T: y x r = (r_z, 0, -r_x) per joint rate (rows x, y, z).
         j = AXLE_J + 12 * side
@@ -191,11 +210,11 @@ def leg_kinematics_kernel(x, rows, geometry, out):
         out[b + 1] = 0.0
         out[b + 2] = -wh2 * (kz - hz) - ws2 * (az - kz)
         out[AXLE + 3 * side], out[AXLE + 3 * side + 1], out[AXLE + 3 * side + 2] = (
-            ax, geometry[g + 7], az)
+            ax, geometry[g + _AXLE0 + 1], az)
         # The thigh's CoM in the m_b sums.
-        m = geometry[g + 15]
+        m = geometry[g + _M_THIGH]
         mb_x += m * tx
-        mb_y += m * geometry[g + 10]
+        mb_y += m * geometry[g + _THIGH_COM + 1]
         mb_z += m * tz
         out[MB_J + col_h] += m * (tz - hz)
         out[MB_J + 8 + col_h] += m * (hx - tx)
@@ -203,14 +222,15 @@ def leg_kinematics_kernel(x, rows, geometry, out):
         mbb_z -= m * wh2 * (tz - hz)
         # Gravity on the joints: sum over the bodies below each joint of
         # m g_T . (y x (p - joint point)), y x r = (r_z, 0, -r_x).
-        ms, mw = geometry[g + 16], geometry[g + 17]
+        ms, mw = geometry[g + _M_SHANK], geometry[g + _M_WHEEL]
         knee_mx, knee_mz, m_knee = ms * sx + mw * ax, ms * sz + mw * az, ms + mw
         out[GRAVITY + col_h] = (gx * (m * tz + knee_mz - (m + m_knee) * hz)
                                 - gz * (m * tx + knee_mx - (m + m_knee) * hx))
         out[GRAVITY + col_k] = gx * (knee_mz - m_knee * kz) - gz * (knee_mx - m_knee * kx)
         # Whole-robot sums.
         sum_x += m * tx + knee_mx
-        sum_y += m * geometry[g + 10] + ms * geometry[g + 13] + mw * geometry[g + 7]
+        sum_y += (m * geometry[g + _THIGH_COM + 1] + ms * geometry[g + _SHANK_COM + 1]
+                  + mw * geometry[g + _AXLE0 + 1])
         sum_z += m * tz + knee_mz
         sum_vx += (m * wh * (tz - hz) + ms * (wh * (sz - hz) + wk * (sz - kz))
                    + mw * (wh * (az - hz) + wk * (az - kz)))
@@ -362,5 +382,4 @@ class LegKinematics:
         positions and velocities), from the compiled kernel."""
         out = np.empty(N_OUT)
         leg_kinematics_kernel(np.asarray(plant_state, dtype=float), self.rows, self.geometry, out)
-        return LegState(**{name: out[start:start + math.prod(shape)].reshape(shape)
-                           for name, start, shape in _LAYOUT})
+        return LegState(**{name: LEGS.view(out, name) for name in LEGS.names})

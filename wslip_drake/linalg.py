@@ -79,3 +79,14 @@ def dot(a, b):
     for i in range(a.shape[0]):
         acc += a[i] * b[i]
     return acc
+
+
+@njit(cache=True)
+def block(v, at, rows, cols):
+    """v[at:at + rows cols] as a (rows, cols) matrix, row-major (a copy: v may
+    be strided or read-only, which numba cannot reshape)."""
+    M = np.empty((rows, cols))
+    for i in range(rows):
+        for j in range(cols):
+            M[i, j] = v[at + cols * i + j]
+    return M

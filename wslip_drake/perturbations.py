@@ -28,13 +28,16 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
+from pydrake.math import RotationMatrix
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, LeafSystem, OutputPort
 from pydrake.systems.primitives import DiscreteTimeDelay
 
 from wslip_drake.config_loader import ConfigError, bounded
+from wslip_drake.leg_kinematics import heading
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -365,8 +368,8 @@ class TorsoPush(LeafSystem):
         if not self._active(context.get_time()):
             output.set_value([])
             return
-        w, x, y, z = self._plant_state.Eval(context)[self._q_torso:self._q_torso + 4]
-        psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        q = self._plant_state.Eval(context)[self._q_torso:self._q_torso + 4]
+        psi = heading(RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix())
         push = ExternallyAppliedSpatialForce()
         push.body_index = self._body_index
         push.p_BoBq_B = self._p_BoBcm

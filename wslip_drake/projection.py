@@ -11,7 +11,7 @@ the torso's heading (its x axis projected on the ground, yaw psi), z up.
 
 Then x = p_W . h_x ("travel along the heading": for straight motion it is the
 distance travelled), z = height of W above the terrain (0.08 m standing on
-flat ground; terrain_height when a terrain is given, flat otherwise),
+flat ground; the terrain's height when a terrain is given, flat otherwise),
 L = |l|, theta = atan2(l_x, l_z) (positive when C is ahead of the axle).
 
 Rates: Ldot and thetadot are the time derivatives of L and theta. Because H
@@ -37,30 +37,24 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, Valu
 from wslip_drake.compiled import INDICES, MATRIX, OUT_VECTOR, VECTOR
 from wslip_drake.config_loader import bounded
 from wslip_drake.leg_kinematics import (
-    AXLE,
-    AXLE_J,
-    COM,
-    COM_V,
-    MB_COM,
-    MB_J,
     N_OUT,
     LegKinematics,
+    heading,
     leg_kinematics_kernel,
+    leg_views,
 )
+from wslip_drake.linalg import matvec
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
     LEG_JOINT_NAMES,
     WHEEL_JOINT_NAMES,
     StationConfig,
-    TerrainConfig,
     add_nezha,
     nezha_instance,
     standing_positions,
-    terrain_height,
-    terrain_segments,
-    terrain_slope,
 )
+from wslip_drake.terrain import TerrainConfig, profile_height, profile_slope, segments_array
 
 #: W-SLIP state in the heading frame; see the module docstring.
 WslipState = namedview(
@@ -101,45 +95,22 @@ assert [(s.start, s.stop) for s in _SLICES.values()] == [
 
 
 @njit(cache=True)
-def _height(segments, x: float) -> float:
-    """station.terrain_height on the profile's ``terrain_segments`` (n, 4)."""
-    for i in range(segments.shape[0]):
-        x0, x1, z0, z1 = segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3]
-        if x < x1:
-            if x1 == x0:
-                return z0
-            return z0 + (z1 - z0) * (max(x, x0) - x0) / (x1 - x0)
-    return segments[segments.shape[0] - 1, 3]
-
-
-@njit(cache=True)
-def _slope(segments, x: float) -> float:
-    """station.terrain_slope on the profile's ``terrain_segments`` (n, 4)."""
-    for i in range(segments.shape[0]):
-        x0, x1, z0, z1 = segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3]
-        if x < x1:
-            return (z1 - z0) / (x1 - x0)
-    return 0.0
-
-
-@njit(cache=True)
-def _world_point(legs, p, J, x, rows):
-    """A point of the legs (at legs[p:p+3] in T, its Jacobian at legs[J:J+12])
-    in world: position, velocity, and its velocity relative to T (x, z)."""
-    q0, q1, q2, q3 = x[rows[2]], x[rows[3]], x[rows[4]], x[rows[5]]
+def _world_point(R, p_T, J_p, x, rows):
+    """A point of the legs at p_T in T, with its Jacobian J_p (3 x 4) on the
+    leg joint rates, in world: position, velocity, and its velocity relative
+    to T (x, z)."""
     qb, vb = rows[0], rows[1]
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = legs[0:9]
+    qdot = np.empty(4)
+    for j in range(4):
+        qdot[j] = x[rows[2 + j]]
     wx, wy, wz, vx, vy, vz = x[vb:vb + 6]
-    ux = legs[J] * q0 + legs[J + 1] * q1 + legs[J + 2] * q2 + legs[J + 3] * q3
-    uy = legs[J + 4] * q0 + legs[J + 5] * q1 + legs[J + 6] * q2 + legs[J + 7] * q3
-    uz = legs[J + 8] * q0 + legs[J + 9] * q1 + legs[J + 10] * q2 + legs[J + 11] * q3
-    rx = r00 * legs[p] + r01 * legs[p + 1] + r02 * legs[p + 2]
-    ry = r10 * legs[p] + r11 * legs[p + 1] + r12 * legs[p + 2]
-    rz = r20 * legs[p] + r21 * legs[p + 1] + r22 * legs[p + 2]
-    return (x[qb + 4] + rx, x[qb + 5] + ry, x[qb + 6] + rz,
-            vx + wy * rz - wz * ry + r00 * ux + r01 * uy + r02 * uz,
-            vy + wz * rx - wx * rz + r10 * ux + r11 * uy + r12 * uz,
-            vz + wx * ry - wy * rx + r20 * ux + r21 * uy + r22 * uz, ux, uz)
+    u = matvec(J_p, qdot)  # the velocity relative to T, in T
+    r = matvec(R, p_T)
+    Ru = matvec(R, u)
+    return (x[qb + 4] + r[0], x[qb + 5] + r[1], x[qb + 6] + r[2],
+            vx + wy * r[2] - wz * r[1] + Ru[0],
+            vy + wz * r[0] - wx * r[2] + Ru[1],
+            vz + wx * r[1] - wy * r[0] + Ru[2], u[0], u[2])
 
 
 @njit(void(VECTOR, INDICES, VECTOR, INDICES, VECTOR, MATRIX, OUT_VECTOR, OUT_VECTOR),
@@ -157,14 +128,15 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
     v_WB + w x r + R u_T. Compiled (numba).
     """
     leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
-    r00, r10, r20 = legs[0], legs[3], legs[6]
+    R, axle, axle_J, _, mb, mb_J, _, _, com, com_velocity, _ = leg_views(legs)
+    r00, r10, r20 = R[0, 0], R[1, 0], R[2, 0]
     qb, vb = rows[0], rows[1]
     wx, wy, wz = x[vb], x[vb + 1], x[vb + 2]
-    plx, ply, plz, vlx, vly, vlz, ulx, ulz = _world_point(legs, AXLE, AXLE_J, x, rows)
-    prx, pry, prz, vrx, vry, vrz, urx, urz = _world_point(legs, AXLE + 3, AXLE_J + 12, x, rows)
-    pCx, pCy, pCz, vCx, vCy, vCz, _, _ = _world_point(legs, MB_COM, MB_J, x, rows)
+    plx, ply, plz, vlx, vly, vlz, ulx, ulz = _world_point(R, axle[0], axle_J[0], x, rows)
+    prx, pry, prz, vrx, vry, vrz, urx, urz = _world_point(R, axle[1], axle_J[1], x, rows)
+    pCx, pCy, pCz, vCx, vCy, vCz, _, _ = _world_point(R, mb, mb_J, x, rows)
     # Heading frame H from the torso's yaw.
-    psi = math.atan2(r10, r00)
+    psi = heading(R)
     # d/dt R = [w]x R, its (0, 0) and (1, 0) entries.
     rdot00 = -wz * r10 + wy * r20
     rdot10 = wz * r00 - wx * r20
@@ -177,8 +149,9 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
         height_l, height_r = plz, prz
         ground_z = ground_slope = 0.0
     else:
-        height_l, height_r = plz - _height(segments, plx), prz - _height(segments, prx)
-        ground_z, ground_slope = _height(segments, pWx), _slope(segments, pWx)
+        height_l = plz - profile_height(segments, plx)
+        height_r = prz - profile_height(segments, prx)
+        ground_z, ground_slope = profile_height(segments, pWx), profile_slope(segments, pWx)
     # Yaw rate of the axle line (left axle minus right axle, on the ground
     # plane): the T-WIP's psidot. The torso's own yaw rate differs from it
     # transiently when a differential wheel torque scissors the legs, and
@@ -202,17 +175,15 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
     out[6], out[7] = (lx * ldx + ly * ldy + lz * ldz) / L, thetadot
     out[8], out[9], out[10], out[11] = theta, thetadot, xdot, axle_yaw_rate
     # The whole robot's CoM in world.
-    cx, cy, cz = legs[COM], legs[COM + 1], legs[COM + 2]
-    out[12] = x[qb + 4] + legs[0] * cx + legs[1] * cy + legs[2] * cz
-    out[13] = x[qb + 5] + legs[3] * cx + legs[4] * cy + legs[5] * cz
-    out[14] = x[qb + 6] + legs[6] * cx + legs[7] * cy + legs[8] * cz
-    out[15], out[16], out[17] = legs[COM_V], legs[COM_V + 1], legs[COM_V + 2]
+    r_com = matvec(R, com)
+    out[12], out[13], out[14] = x[qb + 4] + r_com[0], x[qb + 5] + r_com[1], x[qb + 6] + r_com[2]
+    out[15], out[16], out[17] = com_velocity[0], com_velocity[1], com_velocity[2]
     # Hip axis (T's y axis through the hip joint) to wheel axle in T's x-z
     # plane (the thigh's: it turns about y), and its rate (the axle's
     # velocity relative to T, x and z).
     for i in range(2):
-        p0 = legs[AXLE + 3 * i] - hips[2 * i]
-        p2 = legs[AXLE + 3 * i + 2] - hips[2 * i + 1]
+        p0 = axle[i, 0] - hips[2 * i]
+        p2 = axle[i, 2] - hips[2 * i + 1]
         d = math.hypot(p0, p2)
         out[18 + i] = d
         if i == 0:
@@ -281,7 +252,7 @@ class StateProjection(LeafSystem):
         # The ground profile (a function of the terrain config alone): (n, 4)
         # rows (x0, x1, z0, z1), none for the flat ground.
         self._segments = (np.zeros((0, 4)) if terrain is None
-                          else np.array(terrain_segments(terrain), dtype=float).reshape(-1, 4))
+                          else segments_array(terrain).reshape(-1, 4))
         # Rows of the wheel joint rates in plant_state (q, v of the instance).
         v_index = plant.GetVelocitiesFromArray(
             self._instance, np.arange(plant.num_velocities(), dtype=float))
@@ -341,11 +312,6 @@ class StateProjection(LeafSystem):
 
     def get_wheel_rates_output_port(self):
         return self._outputs["wheel_rates"]
-
-    def _ground(self, x: float) -> tuple[float, float]:
-        if self._terrain is None:
-            return 0.0, 0.0
-        return terrain_height(self._terrain, x), terrain_slope(self._terrain, x)
 
     def _calc_all(self, context, value) -> None:
         out = np.empty(_N_ALL)

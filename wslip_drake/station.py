@@ -42,7 +42,7 @@ Terrain (``TerrainConfig.kind``), a profile z = h(x) that is the same for all y:
   is at z = -gap_depth.
 
 Every terrain box reaches down to z = -TERRAIN_BOTTOM and spans
-|x|, |y| <= TERRAIN_EXTENT. :func:`terrain_height` gives h(x) in pure Python.
+|x|, |y| <= TERRAIN_EXTENT. The profile itself: :mod:`wslip_drake.terrain`.
 """
 
 # No ``from __future__ import annotations`` here: pydrake's yaml_load_typed
@@ -73,6 +73,12 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.config_loader import validate as validate_config
+from wslip_drake.terrain import (
+    TERRAIN_BOTTOM,
+    TERRAIN_EXTENT,
+    TerrainConfig,
+    terrain_segments,
+)
 
 # ---------------------------------------------------------------------------
 # Robot constants (models/README.md explains every number).
@@ -121,11 +127,6 @@ STANDING_JOINT_ANGLES = {
     "right_knee": STANDING_KNEE_ANGLE,
 }
 
-# Terrain extent: boxes span |x|, |y| <= TERRAIN_EXTENT and reach down to
-# z = -TERRAIN_BOTTOM.
-TERRAIN_EXTENT = 50.0
-TERRAIN_BOTTOM = 20.0
-TERRAIN_KINDS = ("flat", "slope", "step", "gap")
 CONTACT_APPROXIMATIONS = ("lagged", "similar", "sap", "tamsi")
 _TERRAIN_COLOR = np.array([0.55, 0.60, 0.50, 1.0])
 _TERRAIN_ALT_COLOR = np.array([0.65, 0.55, 0.45, 1.0])
@@ -150,41 +151,6 @@ def models_dir() -> str:
 
 # ---------------------------------------------------------------------------
 # Configuration.
-
-
-@dataclass
-class TerrainConfig:
-    """The ground profile z = h(x); see the module docstring."""
-
-    # One of "flat", "slope", "step", "gap".
-    kind: str = "flat"
-    # Slope angle [deg], positive uphill along +x (kind "slope").
-    slope_deg: float = bounded(5.0, -30.0, 30.0)
-    # World x [m] where the slope, step or gap begins.
-    start_x: float = bounded(1.0, -20.0, 20.0)
-    # Step height [m] (kind "step"); negative for a trench.
-    step_height: float = bounded(0.1, -0.5, 0.5)
-    # Step length along x [m] (kind "step"); the ground is back at z = 0 after it.
-    step_length: float = bounded(20.0, 0.0, 25.0, lo_open=True)
-    # Gap width along x [m] (kind "gap").
-    gap_width: float = bounded(0.3, 0.0, 5.0, lo_open=True)
-    # Depth of the gap's floor below the ground [m] (kind "gap").
-    gap_depth: float = bounded(2.0, 0.2, 10.0)
-    # Coulomb friction coefficient of the terrain (the robot's is 1.0; Drake
-    # combines the two as 2 mu1 mu2 / (mu1 + mu2)).
-    friction: float = bounded(1.0, 0.0, 5.0, lo_open=True)
-
-    def validate(self, path: str = "") -> None:
-        """Cross-field checks; errors name ``path.field``."""
-        prefix = f"{path}." if path else ""
-        if self.kind not in TERRAIN_KINDS:
-            raise ConfigError(
-                f"{prefix}kind: {self.kind!r} is not one of {', '.join(TERRAIN_KINDS)}"
-            )
-        if self.kind == "slope" and self.slope_deg == 0.0:
-            raise ConfigError(f"{prefix}slope_deg: a slope needs a nonzero angle (or kind: flat)")
-        if self.kind == "step" and self.step_height == 0.0:
-            raise ConfigError(f"{prefix}step_height: a step needs a nonzero height (or kind: flat)")
 
 
 @dataclass
@@ -240,63 +206,6 @@ class StationConfig:
                     f"[{t.start_x:g}, {t.start_x + t.gap_width:g}) m "
                     f"({prefix}terrain.start_x, {prefix}terrain.gap_width)"
                 )
-
-
-# ---------------------------------------------------------------------------
-# Terrain profile (pure Python).
-
-
-def _terrain_of(config) -> TerrainConfig:
-    return config.terrain if isinstance(config, StationConfig) else config
-
-
-def terrain_segments(config) -> list[tuple[float, float, float, float]]:
-    """The ground profile as straight segments (x0, x1, z0, z1), ordered in x.
-
-    Consecutive segments share their x ends; a jump in z between them is a
-    vertical wall. ``config`` is a TerrainConfig or a StationConfig.
-    """
-    t = _terrain_of(config)
-    far = TERRAIN_EXTENT
-    s = t.start_x
-    if t.kind == "flat":
-        return [(-far, far, 0.0, 0.0)]
-    if t.kind == "slope":
-        x_end = far
-        return [(-far, s, 0.0, 0.0),
-                (s, x_end, 0.0, (x_end - s) * math.tan(math.radians(t.slope_deg)))]
-    if t.kind == "step":
-        e = s + t.step_length
-        h = t.step_height
-        return [(-far, s, 0.0, 0.0), (s, e, h, h), (e, far, 0.0, 0.0)]
-    if t.kind == "gap":
-        e = s + t.gap_width
-        d = -t.gap_depth
-        return [(-far, s, 0.0, 0.0), (s, e, d, d), (e, far, 0.0, 0.0)]
-    raise ConfigError(f"terrain.kind: {t.kind!r} is not one of {', '.join(TERRAIN_KINDS)}")
-
-
-def terrain_height(config, x: float) -> float:
-    """Ground height h(x) [m] at world x (same for all y).
-
-    ``config`` is a TerrainConfig or a StationConfig. At a step or gap edge
-    the segment to the right (larger x) counts. Inside a gap this is the
-    gap's floor, -gap_depth.
-    """
-    for x0, x1, z0, z1 in terrain_segments(config):
-        if x < x1:
-            if x1 == x0:
-                return z0
-            return z0 + (z1 - z0) * (max(x, x0) - x0) / (x1 - x0)
-    return terrain_segments(config)[-1][3]
-
-
-def terrain_slope(config, x: float) -> float:
-    """dh/dx at world x (0 on flat parts, tan(slope) on a slope)."""
-    for x0, x1, z0, z1 in terrain_segments(config):
-        if x < x1:
-            return (z1 - z0) / (x1 - x0)
-    return 0.0
 
 
 def sphere_rest_height(config, x: float, radius: float = WHEEL_RADIUS) -> float:
@@ -363,7 +272,7 @@ def _terrain_properties(friction: float) -> ProximityProperties:
 
 def add_terrain(plant, config) -> None:
     """Registers the terrain of ``config`` (Terrain- or StationConfig) on the world body."""
-    t = _terrain_of(config)
+    t = getattr(config, "terrain", config)
     world = plant.world_body()
     props = _terrain_properties(t.friction)
     pieces = []  # (name, X_WG, shape, color)

@@ -42,13 +42,13 @@ from wslip_drake.projection import WheelLoadEstimator, standing_leg_length
 from wslip_drake.robot_wslip import robot_wslip_params
 from wslip_drake.safety import SafetyMonitor
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
-from wslip_drake.station import terrain_height
 from wslip_drake.switching import (
     PhaseSwitcher,
     PhaseSwitcherConfig,
     ReferenceSelector,
     StanceTargetSelector,
 )
+from wslip_drake.terrain import terrain_height
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
 from wslip_drake.wslip.flight_planner import FlightPlannerSystem
 from wslip_drake.wslip.model import WslipParams

@@ -15,8 +15,9 @@ import numpy as np
 from wslip_drake.config import JumpConfig
 from wslip_drake.logging import LOG_PERIOD
 from wslip_drake.safety import EstimateFault
-from wslip_drake.station import WHEEL_RADIUS, terrain_height
+from wslip_drake.station import WHEEL_RADIUS
 from wslip_drake.switching import FAULT_ORDER, Fault, Phase
+from wslip_drake.terrain import terrain_height
 
 #: Wheel clearance the success rule asks for [m] and for how long [s].
 CLEARANCE, MIN_AIRTIME = 0.02, 0.05

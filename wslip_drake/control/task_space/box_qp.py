@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from wslip_drake.compiled import BOOL, FLOAT, INT, MATRIX, OUT_MATRIX, OUT_VECTOR, VECTOR
-from wslip_drake.linalg import lu_solve_in_place
+from wslip_drake.linalg import lu_solve_in_place, matmul, matvec
 
 #: QP exit flags (qp_status): >= 1 is a solution, < 1 a failure.
 QP_OK = 1
@@ -114,18 +114,17 @@ def box_qp_kernel(H, f, limit, tau):
 def qp_cost_kernel(A, c, weights, regularization, H, f):
     """H = A^T Q A + eps I and f = -(Q A)^T c (Q = diag(weights)); returns
     whether every entry is finite."""
+    QA = np.empty((4, 4))
+    for k in range(4):
+        QA[k, :] = weights[k] * A[k, :]
+    H[:, :] = matmul(A.T, QA)
+    for i in range(4):
+        H[i, i] += regularization
+    f[:] = -matvec(QA.T, c)
     finite = True
     for i in range(4):
-        s = 0.0
-        for k in range(4):
-            s -= weights[k] * A[k, i] * c[k]
-        f[i] = s
-        finite = finite and math.isfinite(s)
+        finite = finite and math.isfinite(f[i])
         for j in range(4):
-            s = 0.0
-            for k in range(4):
-                s += A[k, i] * weights[k] * A[k, j]
-            H[i, j] = s + (regularization if i == j else 0.0)
             finite = finite and math.isfinite(H[i, j])
     return finite
 

@@ -34,6 +34,7 @@ import numpy as np
 from pydrake.math import RigidTransform
 
 from wslip_drake.control.twip import leg_joint_angles
+from wslip_drake.leg_kinematics import heading
 from wslip_drake.station import (
     BASE_BODY,
     LEG_JOINT_NAMES,
@@ -164,7 +165,7 @@ class FlightWheelTilt:
         if t >= t_hold:
             return np.zeros(2)
         R_WB = plant.EvalBodyPoseInWorld(ctx, self._torso).rotation().matrix()
-        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
+        psi = heading(np.ascontiguousarray(R_WB))
         y_h = np.array([-math.sin(psi), math.cos(psi), 0.0])  # heading frame's y
         H = float(plant.CalcSpatialMomentumInWorldAboutPoint(
             ctx, [self._instance], p_com).rotational() @ y_h)

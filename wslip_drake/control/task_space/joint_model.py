@@ -69,16 +69,8 @@ import numpy as np
 from numba import njit
 
 from wslip_drake.compiled import FlatLayout
-from wslip_drake.leg_kinematics import (
-    AXLE,
-    AXLE_B,
-    AXLE_J,
-    GRAVITY,
-    MB_B,
-    MB_COM,
-    MB_J,
-)
-from wslip_drake.linalg import lu_solve_in_place
+from wslip_drake.leg_kinematics import heading, leg_views
+from wslip_drake.linalg import lu_solve_in_place, matmul, matvec
 
 #: The task vector p of eq. (stancecontrolPD), in order.
 TASK_NAMES = ("leg_length", "torso_pitch", "axle_dx", "axle_dz")
@@ -120,23 +112,17 @@ PARAMS = FlatLayout(("kp", 4), ("kd", 4), ("q_weights", 4), ("eps", 1), ("torso_
 def task_kinematics_kernel(x, legs, ints, out):
     """TaskKinematics (out[_K_VALUE:_K_BIAS + 4]) at the plant state x, from
     the leg kinematics ``legs`` there (points in T: base motion drops out)."""
+    R, axle, axle_J, axle_b, mb, mb_J, mb_b, _, _, _, _ = leg_views(legs)
     nq = ints[_I_NQ]
     v = np.empty(4)
     for j in range(4):
         v[j] = x[nq + ints[_I_V_IDX + j]]
     # Leg vector l in T (the m_b CoM C minus the axle midpoint), its Jacobian
-    # rows Jl (3 x 4), rate and acceleration bias.
-    Jl = np.empty((3, 4))
-    l_, ld, al = np.empty(3), np.empty(3), np.empty(3)
-    for i in range(3):
-        l_[i] = legs[MB_COM + i] - 0.5 * (legs[AXLE + i] + legs[AXLE + 3 + i])
-        al[i] = legs[MB_B + i] - 0.5 * (legs[AXLE_B + i] + legs[AXLE_B + 3 + i])
-        s = 0.0
-        for j in range(4):
-            Jl[i, j] = legs[MB_J + 4 * i + j] - 0.5 * (
-                legs[AXLE_J + 4 * i + j] + legs[AXLE_J + 12 + 4 * i + j])
-            s += Jl[i, j] * v[j]
-        ld[i] = s
+    # Jl (3 x 4), rate and acceleration bias.
+    l_ = mb - 0.5 * (axle[0] + axle[1])
+    Jl = mb_J - 0.5 * (axle_J[0] + axle_J[1])
+    al = mb_b - 0.5 * (axle_b[0] + axle_b[1])
+    ld = matvec(Jl, v)
     lx, ly, lz = l_[0], l_[1], l_[2]
     ldx, ldy, ldz = ld[0], ld[1], ld[2]
     L = math.sqrt(lx * lx + ly * ly + lz * lz)
@@ -145,18 +131,14 @@ def task_kinematics_kernel(x, legs, ints, out):
     # gamma = atan2(l_x, l_z); phi = theta - gamma with theta exogenous.
     rho2 = lx * lx + lz * lz
     gdot = (lz * ldx - lx * ldz) / rho2
-    rate_L = rate_dx = rate_dz = 0.0
+    # J_t rows: L, phi (-dgamma/dq_c), and the left-minus-right axle x and z in T.
+    jac = out[_K_JAC:_K_BIAS].reshape(4, 4)
     for j in range(4):
-        row_L = ux * Jl[0, j] + uy * Jl[1, j] + uz * Jl[2, j]
-        row_dx = legs[AXLE_J + j] - legs[AXLE_J + 12 + j]  # left minus right axle, x
-        row_dz = legs[AXLE_J + 8 + j] - legs[AXLE_J + 20 + j]  # and z, in T
-        out[_K_JAC + j] = row_L
-        out[_K_JAC + 4 + j] = (lx * Jl[2, j] - lz * Jl[0, j]) / rho2
-        out[_K_JAC + 8 + j] = row_dx
-        out[_K_JAC + 12 + j] = row_dz
-        rate_L += row_L * v[j]
-        rate_dx += row_dx * v[j]
-        rate_dz += row_dz * v[j]
+        jac[0, j] = ux * Jl[0, j] + uy * Jl[1, j] + uz * Jl[2, j]
+        jac[1, j] = (lx * Jl[2, j] - lz * Jl[0, j]) / rho2
+        jac[2, j] = axle_J[0, 0, j] - axle_J[1, 0, j]
+        jac[3, j] = axle_J[0, 2, j] - axle_J[1, 2, j]
+    rate = matvec(jac, v)
     # L = |l|: Ldd = u . ldd + (|ldot|^2 - Ldot^2) / L.
     b_L = (ux * al[0] + uy * al[1] + uz * al[2]
            + (ldx * ldx + ldy * ldy + ldz * ldz - Ldot * Ldot) / L)
@@ -164,20 +146,19 @@ def task_kinematics_kernel(x, legs, ints, out):
     # Torso pitch phi about the heading frame's y axis, and its rate: with
     # R_HW = [[c, s, 0], [-s, c, 0], [0, 0, 1]], R_HB = R_HW R_WB's (0, 2)
     # and (2, 2) entries, and the y row of R_HW w_WB.
-    r00, r02, r10, r12, r22 = legs[0], legs[2], legs[3], legs[5], legs[8]
-    psi = math.atan2(r10, r00)
+    psi = heading(R)
     c, s = math.cos(psi), math.sin(psi)
-    phi = math.atan2(c * r02 + s * r12, r22)
+    phi = math.atan2(c * R[0, 2] + s * R[1, 2], R[2, 2])
     w_row = nq + ints[_I_W_COL]
     phidot = -s * x[w_row] + c * x[w_row + 1]
     out[_K_VALUE], out[_K_VALUE + 1] = L, phi
-    out[_K_VALUE + 2] = legs[AXLE] - legs[AXLE + 3]
-    out[_K_VALUE + 3] = legs[AXLE + 2] - legs[AXLE + 5]
+    out[_K_VALUE + 2] = axle[0, 0] - axle[1, 0]
+    out[_K_VALUE + 3] = axle[0, 2] - axle[1, 2]
     out[_K_RATE], out[_K_RATE + 1], out[_K_RATE + 2], out[_K_RATE + 3] = (
-        rate_L, phidot, rate_dx, rate_dz)
+        rate[0], phidot, rate[2], rate[3])
     out[_K_BIAS], out[_K_BIAS + 1] = b_L, -b_g
-    out[_K_BIAS + 2] = legs[AXLE_B] - legs[AXLE_B + 3]
-    out[_K_BIAS + 3] = legs[AXLE_B + 2] - legs[AXLE_B + 5]
+    out[_K_BIAS + 2] = axle_b[0, 0] - axle_b[1, 0]
+    out[_K_BIAS + 3] = axle_b[0, 2] - axle_b[1, 2]
 
 
 @njit(cache=True)
@@ -186,10 +167,12 @@ def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
     with weights w_k (row-major 4 x 4)."""
     h, h_ = 0.5 * (hip_common + hip_opposed), 0.5 * (hip_common - hip_opposed)
     k, k_ = 0.5 * (knee_common + knee_opposed), 0.5 * (knee_common - knee_opposed)
-    for i in range(16):
-        out[at + i] = 0.0
-    out[at], out[at + 2], out[at + 8], out[at + 10] = h, h_, h_, h
-    out[at + 5], out[at + 7], out[at + 13], out[at + 15] = k, k_, k_, k
+    H = out[at:at + 16].reshape(4, 4)
+    H[:, :] = 0.0
+    H[0, 0] = H[2, 2] = h  # (left, right) hips: joints 0 and 2
+    H[0, 2] = H[2, 0] = h_
+    H[1, 1] = H[3, 3] = k  # knees: joints 1 and 3
+    H[1, 3] = H[3, 1] = k_
 
 
 @njit(cache=True)
@@ -209,38 +192,27 @@ def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_f
         # J_p qdot_c, so J' = (-[p]x, I, J_p); A is the same (Tb leaves the
         # joints alone). A = the joint rows of X in
         # [[M', J'^T], [J', 0]] [X; .] = [S^T; 0].
+        R, axle, axle_J, _, _, _, _, _, _, _, _ = leg_views(legs)
         w, b = ints[_I_W_COL], ints[_I_VB_COL]
         for i in range(3):
             for j in range(3):
-                Tb[w + i, w + j] = legs[3 * i + j]
-                Tb[b + i, b + j] = legs[3 * i + j]
-        lx, ly, lz = legs[AXLE], legs[AXLE + 1], legs[AXLE + 2]
-        rx, ry, rz = legs[AXLE + 3], legs[AXLE + 4], legs[AXLE + 5]
+                Tb[w + i, w + j] = R[i, j]
+                Tb[b + i, b + j] = R[i, j]
+        lx, ly, lz = axle[0, 0], axle[0, 1], axle[0, 2]
+        rx, ry, rz = axle[1, 0], axle[1, 1], axle[1, 2]
         # -[p]x rows: (0, z, -y), (-z, 0, x), (y, -x, 0); the right axle's x, z.
         J[0, w + 1], J[0, w + 2] = lz, -ly
         J[1, w], J[1, w + 2] = -lz, lx
         J[2, w], J[2, w + 1] = ly, -lx
         J[3, w + 1], J[3, w + 2] = rz, -ry
         J[4, w], J[4, w + 1] = ry, -rx
-        c0, c1, c2, c3 = v_idx[0], v_idx[1], v_idx[2], v_idx[3]
-        J[0, c0], J[0, c1] = legs[AXLE_J], legs[AXLE_J + 1]  # left axle, x row
-        J[2, c0], J[2, c1] = legs[AXLE_J + 8], legs[AXLE_J + 9]  # z row
-        J[3, c2], J[3, c3] = legs[AXLE_J + 14], legs[AXLE_J + 15]  # right axle, x
-        J[4, c2], J[4, c3] = legs[AXLE_J + 22], legs[AXLE_J + 23]  # z
-        # M' = Tb^T M Tb (Tb^T (M Tb)).
-        MT = np.zeros((n, n))
-        for i in range(n):
-            for k in range(n):
-                m_ik = M[i, k]
-                if m_ik != 0.0:
-                    for j in range(n):
-                        MT[i, j] += m_ik * Tb[k, j]
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += Tb[k, i] * MT[k, j]
-                kkt[i, j] = acc
+        # J_p: each axle's x and z rows (J rows 0, 2 left; 3, 4 right) on its
+        # own leg's hip and knee columns.
+        for k in range(2):
+            J[0, v_idx[k]], J[2, v_idx[k]] = axle_J[0, 0, k], axle_J[0, 2, k]
+            J[3, v_idx[2 + k]], J[4, v_idx[2 + k]] = axle_J[1, 0, 2 + k], axle_J[1, 2, 2 + k]
+        # M' = Tb^T M Tb.
+        kkt[:n, :n] = matmul(Tb.T, matmul(M, Tb))
         kkt[n:, :n] = J
         kkt[:n, n:] = J.T
         kkt[n:, n:] = 0.0  # (the solve below overwrites kkt)
@@ -284,17 +256,18 @@ def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_f
         # The statics of each leg below its joints, loaded by the ground
         # (F = (0, 0, m g / 2) at each axle: J_a^T F, with the axles' world
         # z rows R_WB[2] J_p).
-        r20, r22 = legs[6], legs[8]
+        R, _, axle_J, _, _, _, _, gravity, _, _, _ = leg_views(legs)
         f = params[_P_HALF_WEIGHT]
         for j in range(4):
-            a = AXLE_J + (0 if j < 2 else 12) + j  # the axle's x-row entry
-            out[g + j] = -(legs[GRAVITY + j] + f * (r20 * legs[a] + r22 * legs[a + 8]))
+            side = j // 2  # the leg of joint j; its axle's world z row is R_WB[2] J_p
+            z_row = R[2, 0] * axle_J[side, 0, j] + R[2, 2] * axle_J[side, 2, j]
+            out[g + j] = -(gravity[j] + f * z_row)
         # The hips' common part from the statics of the torso above them:
         # both hips share its gravity moment about their common axis. (The
         # leg-side value differs from it by the whole robot's moment
         # imbalance while the wheels balance it dynamically.)
         tc = _P_TORSO_COM
-        r_x = legs[0] * params[tc] + legs[1] * params[tc + 1] + legs[2] * params[tc + 2]
+        r_x = R[0, 0] * params[tc] + R[0, 1] * params[tc + 1] + R[0, 2] * params[tc + 2]
         common = 0.5 * params[_P_TORSO_MASS] * params[_P_G] * r_x
         hl, hr = g + ints[_I_HIPS], g + ints[_I_HIPS + 1]
         half_difference = 0.5 * (out[hl] - out[hr])

@@ -34,7 +34,10 @@ from wslip_drake.control.task_space.joint_model import (
     _K_RATE,
     _K_VALUE,
     _M_G,
+    _M_H,
     _M_HINV,
+    _M_MODE,
+    _N_MODEL,
     _P_EPS,
     _P_KD,
     _P_KP,
@@ -44,7 +47,8 @@ from wslip_drake.control.task_space.joint_model import (
     joint_model_kernel,
     task_kinematics_kernel,
 )
-from wslip_drake.leg_kinematics import COM_V, SPIN, leg_kinematics_kernel
+from wslip_drake.leg_kinematics import heading, leg_kinematics_kernel, leg_views
+from wslip_drake.linalg import block, matmul, matvec
 
 #: The tick's flat output: the task kinematics and joint model, then the QP
 #: A (4 x 4), c (4), rdd (4) and its cost H = A^T Q A + eps I (4 x 4), f =
@@ -68,53 +72,42 @@ def task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, le
     scratch for the leg kinematics."""
     leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
     task_kinematics_kernel(x, legs, ints, out)
+    R, _, _, _, _, _, _, _, _, com_velocity, shank_spin = leg_views(legs)
     # The flight wheel joint-rate command: a wheel meets the ground at its
     # speed when its spin about its axle in world is omega* = c_xdot / r; the
     # joint rate is that minus the shank's spin about the same axis.
-    psi = math.atan2(legs[3], legs[0])
-    omega = (legs[COM_V] * math.cos(psi) + legs[COM_V + 1] * math.sin(psi)) / params[_P_RADIUS]
-    out[_W_COMMAND], out[_W_COMMAND + 1] = omega - legs[SPIN], omega - legs[SPIN + 1]
+    psi = heading(R)
+    omega = ((com_velocity[0] * math.cos(psi) + com_velocity[1] * math.sin(psi))
+             / params[_P_RADIUS])
+    out[_W_COMMAND], out[_W_COMMAND + 1] = omega - shank_spin[0], omega - shank_spin[1]
     joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out)
-    p, pdot = np.empty(4), np.empty(4)
+    jac, bias = out[_K_JAC:_K_BIAS].reshape(4, 4), out[_K_BIAS:_M_H]
+    Hinv, G = out[_M_HINV:_M_MODE].reshape(4, 4), out[_M_G:_N_MODEL]
+    # The task vector p, measured: L and Ldot from the W-SLIP state.
+    p, pdot = out[_K_VALUE:_K_RATE].copy(), out[_K_RATE:_K_JAC].copy()
+    p[0], pdot[0] = wslip[2], wslip[6]
     p_ref, pdot_ref, pdd_ref = np.zeros(4), np.zeros(4), np.zeros(4)
-    for i in range(4):
-        p[i], pdot[i] = out[_K_VALUE + i], out[_K_RATE + i]
-    p[0], pdot[0] = wslip[2], wslip[6]  # measured L, Ldot (W-SLIP state)
     p_ref[0], pdot_ref[0], pdd_ref[0] = reference[0], reference[1], reference[2]
     if tilt_task:
         # In flight no wheel torque can tilt the robot: the hips swing the
         # legs instead. The second task becomes the leg tilt theta = phi +
         # gamma(q_c) with the torso pitch phi exogenous (free), tracking the
         # reference's tilt (the landing angle), so its row is +dgamma/dq_c.
-        for j in range(4):
-            out[_K_JAC + 4 + j] = -out[_K_JAC + 4 + j]
-        out[_K_BIAS + 1] = -out[_K_BIAS + 1]
+        jac[1, :] = -jac[1, :]
+        bias[1] = -bias[1]
         p[1], pdot[1] = wslip[3], wslip[7]
         p_ref[1], pdot_ref[1] = reference[3], reference[4]
-    jac = out[_K_JAC:_K_JAC + 16].reshape(4, 4)
-    Hinv = out[_M_HINV:_M_HINV + 16].reshape(4, 4)
-    # Eq. (stancecontrolPD); then qdd = H^-1 (tau - G) + D gives
-    # J qdd + b - rdd = A tau - c.
-    e = np.empty(4)
-    for i in range(4):
-        out[_Q_RDD + i] = (pdd_ref[i] + params[_P_KP + i] * (p_ref[i] - p[i])
-                           + params[_P_KD + i] * (pdot_ref[i] - pdot[i]))
-        s = 0.0
-        for k in range(4):
-            s += Hinv[i, k] * out[_M_G + k]
-        e[i] = D[i] - s
-    A = out[_Q_A:_Q_A + 16].reshape(4, 4)
-    for i in range(4):
-        s = 0.0
-        for k in range(4):
-            s += jac[i, k] * e[k]
-            A[i, k] = 0.0
-            for m in range(4):
-                A[i, k] += jac[i, m] * Hinv[m, k]
-        out[_Q_C + i] = out[_Q_RDD + i] - out[_K_BIAS + i] - s
-    return qp_cost_kernel(A, out[_Q_C:_Q_C + 4], params[_P_W:_P_W + 4], params[_P_EPS],
-                           out[_Q_H:_Q_H + 16].reshape(4, 4), out[_Q_F:_Q_F + 4])
-
+    # rdd = pdd* + K_P (p* - p) + K_D (pdot* - pdot), eq. (stancecontrolPD).
+    rdd = out[_Q_RDD:_Q_H]
+    rdd[:] = (pdd_ref + params[_P_KP:_P_KD] * (p_ref - p)
+              + params[_P_KD:_P_W] * (pdot_ref - pdot))
+    # qdd = H^-1 (tau - G) + D gives J qdd + b - rdd = A tau - c with
+    # A = J H^-1 and c = rdd - b - J (D - H^-1 G).
+    A = out[_Q_A:_Q_C].reshape(4, 4)
+    A[:, :] = matmul(jac, Hinv)
+    out[_Q_C:_Q_RDD] = rdd - bias - matvec(jac, D - matvec(Hinv, G))
+    return qp_cost_kernel(A, out[_Q_C:_Q_RDD], params[_P_W:_P_EPS], params[_P_EPS],
+                          out[_Q_H:_Q_F].reshape(4, 4), out[_Q_F:_W_COMMAND])
 
 
 @njit(INT(VECTOR, BOOL, FLOAT, OUT_VECTOR, OUT_VECTOR), cache=True)
@@ -125,20 +118,12 @@ def joint_torque_kernel(out, finite, limit, tau, model_rate):
     QP_NO_SOLUTION), with tau and model_rate unset. Compiled (numba)."""
     if not finite:
         return QP_NOT_FINITE
-    H = np.empty((4, 4))
-    for i in range(4):
-        for j in range(4):
-            H[i, j] = out[_Q_H + 4 * i + j]
-    flag = box_qp_kernel(H, out[_Q_F:_Q_F + 4], limit, tau)
+    flag = box_qp_kernel(block(out, _Q_H, 4, 4), out[_Q_F:_W_COMMAND], limit, tau)
     if flag != QP_OK:
         return flag
     if not math.isfinite(tau[0] + tau[1] + tau[2] + tau[3]):
         return QP_NOT_FINITE
-    for i in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += out[_M_HINV + 4 * i + j] * (tau[j] - out[_M_G + j])
-        model_rate[i] = acc
+    model_rate[:] = matvec(block(out, _M_HINV, 4, 4), tau - out[_M_G:_N_MODEL])
     return QP_OK
 
 
@@ -151,11 +136,7 @@ def disturbance_share_kernel(share, D_c, out):
         if not math.isfinite(D_c[j]):
             out[:] = 0.0
             return
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += share[i, j] * D_c[j]
-        out[i] = acc
+    out[:] = matvec(share, D_c)
 
 
 @njit(void(VECTOR, VECTOR, VECTOR, OUT_VECTOR), cache=True)

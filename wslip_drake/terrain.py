@@ -1,0 +1,135 @@
+"""The terrain: a ground profile z = h(x), the same for all y (kinds flat,
+slope, step and gap; :class:`TerrainConfig`), as straight segments
+(:func:`terrain_segments`). One formula for its height and slope
+(:func:`profile_height`, :func:`profile_slope`, compiled), which the
+compiled state projection calls on the segments and Python code through
+:func:`terrain_height` and :func:`terrain_slope`. The station builds the
+matching collision geometry (``station.add_terrain``).
+"""
+
+# No ``from __future__ import annotations`` here: pydrake's yaml_load_typed
+# reads the config dataclasses' field types, which must not be strings.
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from wslip_drake.compiled import FLOAT, MATRIX
+from wslip_drake.config_loader import ConfigError, bounded
+
+#: Terrain extent: the boxes span |x|, |y| <= TERRAIN_EXTENT and reach down
+#: to z = -TERRAIN_BOTTOM.
+TERRAIN_EXTENT = 50.0
+TERRAIN_BOTTOM = 20.0
+TERRAIN_KINDS = ("flat", "slope", "step", "gap")
+
+
+@njit(FLOAT(MATRIX, FLOAT), cache=True)
+def profile_height(segments, x):
+    """h(x) on the profile's segments (n, 4) of (x0, x1, z0, z1): at a step or
+    gap edge the segment to the right (larger x) counts. Compiled (numba)."""
+    for i in range(segments.shape[0]):
+        x0, x1, z0, z1 = segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3]
+        if x < x1:
+            if x1 == x0:
+                return z0
+            return z0 + (z1 - z0) * (max(x, x0) - x0) / (x1 - x0)
+    return segments[segments.shape[0] - 1, 3]
+
+
+@njit(FLOAT(MATRIX, FLOAT), cache=True)
+def profile_slope(segments, x):
+    """dh/dx on the profile's segments (n, 4). Compiled (numba)."""
+    for i in range(segments.shape[0]):
+        x0, x1, z0, z1 = segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3]
+        if x < x1:
+            return (z1 - z0) / (x1 - x0)
+    return 0.0
+
+
+@dataclass
+class TerrainConfig:
+    """The ground profile z = h(x); see the module docstring."""
+
+    # One of "flat", "slope", "step", "gap".
+    kind: str = "flat"
+    # Slope angle [deg], positive uphill along +x (kind "slope").
+    slope_deg: float = bounded(5.0, -30.0, 30.0)
+    # World x [m] where the slope, step or gap begins.
+    start_x: float = bounded(1.0, -20.0, 20.0)
+    # Step height [m] (kind "step"); negative for a trench.
+    step_height: float = bounded(0.1, -0.5, 0.5)
+    # Step length along x [m] (kind "step"); the ground is back at z = 0 after it.
+    step_length: float = bounded(20.0, 0.0, 25.0, lo_open=True)
+    # Gap width along x [m] (kind "gap").
+    gap_width: float = bounded(0.3, 0.0, 5.0, lo_open=True)
+    # Depth of the gap's floor below the ground [m] (kind "gap").
+    gap_depth: float = bounded(2.0, 0.2, 10.0)
+    # Coulomb friction coefficient of the terrain (the robot's is 1.0; Drake
+    # combines the two as 2 mu1 mu2 / (mu1 + mu2)).
+    friction: float = bounded(1.0, 0.0, 5.0, lo_open=True)
+
+    def validate(self, path: str = "") -> None:
+        """Cross-field checks; errors name ``path.field``."""
+        prefix = f"{path}." if path else ""
+        if self.kind not in TERRAIN_KINDS:
+            raise ConfigError(
+                f"{prefix}kind: {self.kind!r} is not one of {', '.join(TERRAIN_KINDS)}"
+            )
+        if self.kind == "slope" and self.slope_deg == 0.0:
+            raise ConfigError(f"{prefix}slope_deg: a slope needs a nonzero angle (or kind: flat)")
+        if self.kind == "step" and self.step_height == 0.0:
+            raise ConfigError(f"{prefix}step_height: a step needs a nonzero height (or kind: flat)")
+
+
+
+def _terrain_of(config) -> TerrainConfig:
+    return getattr(config, "terrain", config)  # a StationConfig's, or the TerrainConfig
+
+
+def terrain_segments(config) -> list[tuple[float, float, float, float]]:
+    """The ground profile as straight segments (x0, x1, z0, z1), ordered in x.
+
+    Consecutive segments share their x ends; a jump in z between them is a
+    vertical wall. ``config`` is a TerrainConfig or a StationConfig.
+    """
+    t = _terrain_of(config)
+    far = TERRAIN_EXTENT
+    s = t.start_x
+    if t.kind == "flat":
+        return [(-far, far, 0.0, 0.0)]
+    if t.kind == "slope":
+        x_end = far
+        return [(-far, s, 0.0, 0.0),
+                (s, x_end, 0.0, (x_end - s) * math.tan(math.radians(t.slope_deg)))]
+    if t.kind == "step":
+        e = s + t.step_length
+        h = t.step_height
+        return [(-far, s, 0.0, 0.0), (s, e, h, h), (e, far, 0.0, 0.0)]
+    if t.kind == "gap":
+        e = s + t.gap_width
+        d = -t.gap_depth
+        return [(-far, s, 0.0, 0.0), (s, e, d, d), (e, far, 0.0, 0.0)]
+    raise ConfigError(f"terrain.kind: {t.kind!r} is not one of {', '.join(TERRAIN_KINDS)}")
+
+
+def terrain_height(config, x: float) -> float:
+    """Ground height h(x) [m] at world x (same for all y).
+
+    ``config`` is a TerrainConfig or a StationConfig. At a step or gap edge
+    the segment to the right (larger x) counts. Inside a gap this is the
+    gap's floor, -gap_depth.
+    """
+    return profile_height(segments_array(config), float(x))
+
+
+def terrain_slope(config, x: float) -> float:
+    """dh/dx at world x (0 on flat parts, tan(slope) on a slope)."""
+    return profile_slope(segments_array(config), float(x))
+
+
+def segments_array(config) -> np.ndarray:
+    """:func:`terrain_segments` as an (n, 4) array."""
+    return np.array(terrain_segments(config), dtype=float)
