@@ -1,6 +1,6 @@
 """Controller-stack timing: one 500 Hz tick, and the closed loop's real-time factor.
 
-1. A drive simulation (``wslip_drake.drive``, the default schedule: balance,
+1. A drive simulation (``wslip_drake.scenarios.drive``, the default schedule: balance,
    1 m/s, 1 rad/s turn, 0.1 m squat; ``--duration`` s, default 10) gives its
    real-time factor (simulated / wall time of ``AdvanceTo``, after
    ``Initialize``, which holds the TV-LQR's first gain sweep) and the plant

@@ -46,6 +46,7 @@ def test_table_covers_the_required_cases():
         assert needle in kinds, needle
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case, command, message", ROWS, ids=[r[0] for r in ROWS])
 def test_readme_bad_input(tmp_path, case, command, message):
     argv = shlex.split(command)

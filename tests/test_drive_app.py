@@ -4,6 +4,9 @@ import pytest
 from conftest import assert_usage_error
 from matplotlib.image import imread
 
+# Runs the app (or bench, or a build) as a process: the full suite only.
+pytestmark = pytest.mark.slow
+
 
 def test_short_drive_with_a_push_writes_recording_and_plot(app_runner, tmp_path):
     out = tmp_path / "run"

@@ -12,6 +12,9 @@ import pytest
 
 from wslip_drake.scenarios.apex_fit import fit_line
 
+# Runs the app (or bench, or a build) as a process: the full suite only.
+pytestmark = pytest.mark.slow
+
 # How far the configured correction may be from the jumps it is fitted on.
 TOLERANCE_M = 0.005
 

@@ -19,6 +19,9 @@ from wslip_drake.station import (
     add_terrain,
 )
 
+# Runs the app (or bench, or a build) as a process: the full suite only.
+pytestmark = pytest.mark.slow
+
 APEX, SPEED = 0.9, 0.0
 
 

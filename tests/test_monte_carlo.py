@@ -91,6 +91,7 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_same_seed_same_rows_different_seed_different_rows(tmp_path):
     """Two runs with the same seed give byte-identical CSVs; another seed does not.
     The condition perturbs everything at once (mass, CoM, friction, noise,

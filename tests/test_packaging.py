@@ -5,9 +5,13 @@ import subprocess
 import sys
 import zipfile
 
+import pytest
 from conftest import REPO
 
 from wslip_drake.station import NEZHA_URL, models_dir
+
+# Runs the app (or bench, or a build) as a process: the full suite only.
+pytestmark = pytest.mark.slow
 
 
 def test_checkout_resolves_package_url():

@@ -2,9 +2,8 @@
 
 References: Drake's LinearQuadraticRegulator on the T-WIP linearisation (the
 balance gain the TV-LQR must use between touchdown and its next gain tick),
-and the simulator's ground truth judged by summarize_jump (one 3-D jump that
-fell before the fix: torso mass x1.2; one that fell on low wheel friction
-after a tilted touchdown).
+and the simulator's ground truth judged by summarize_jump (one 3-D jump with
+the torso mass x1.2; one on low wheel friction after a tilted touchdown).
 """
 
 import numpy as np

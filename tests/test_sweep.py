@@ -222,6 +222,7 @@ def dask_cluster():
         yield cluster
 
 
+@pytest.mark.slow
 def test_dask_gives_the_process_pools_rows(tmp_path, dask_cluster, hooks):
     with open_executor("process", 2) as ex:
         local = run(tmp_path, "process.csv", ex)
@@ -278,6 +279,7 @@ def assert_same_roa(out, reference):
         np.testing.assert_array_equal(a[name], b[name])
 
 
+@pytest.mark.slow
 def test_roa_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, roa_reference):
     out = tmp_path / "roa"
     cmd = [sys.executable, str(REPO / "apps" / "roa.py"), *ROA_GRID, "--workers", "2",
@@ -311,6 +313,7 @@ def test_roa_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, roa_refere
     assert_same_roa(out, roa_reference)
 
 
+@pytest.mark.slow
 def test_roa_on_a_dask_cluster_equals_the_process_pool(tmp_path, dask_cluster, roa_reference):
     out = tmp_path / "roa"
     proc = roa("--executor", "dask", "--scheduler", dask_cluster.scheduler_address,

@@ -19,7 +19,7 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantValueSource,
     ConstantVectorSource,
@@ -684,27 +684,3 @@ def test_flight_mode_tracks_leg_length_and_spins_wheels_up():
         spin = loop.plant.EvalBodySpatialVelocityInWorld(pctx, wheel).rotational() @ axis
         assert spin == pytest.approx(c_dot[0] / WHEEL_RADIUS, rel=0.05)
     np.testing.assert_array_equal(loop.status(), [1.0, 0.0])
-
-
-def test_tick_time(plant):
-    """Not a requirement: prints the controller's cost per 500 Hz tick."""
-    import time
-
-    tsc = TaskSpaceController(plant)
-    x = plant.GetPositionsAndVelocities(plant.CreateDefaultContext())
-    ctx = _fixed_context(plant, tsc, x)
-    sim = Simulator(tsc, ctx)
-    sim.AdvanceTo(0.0)
-    start = time.perf_counter()
-    n = 0
-
-    def monitor(_):
-        nonlocal n
-        n += 1
-        return EventStatus.Succeeded()
-
-    sim.set_monitor(monitor)
-    sim.AdvanceTo(1.0)
-    per_tick = (time.perf_counter() - start) / max(n, 1)
-    print(f"tick time {per_tick * 1e6:.0f} us")
-    assert per_tick < 0.01

@@ -7,6 +7,9 @@ from matplotlib.image import imread
 
 from wslip_drake.visualization import screenshot_html
 
+# Runs the app (or bench, or a build) as a process: the full suite only.
+pytestmark = pytest.mark.slow
+
 
 def _robot_pixels(png):
     """Count pixels of the torso's blue and the shanks' orange in a screenshot."""

@@ -80,10 +80,6 @@ def check_range(
         raise ConfigError(f"{name}: {v:g} is outside the allowed range {rng}")
 
 
-def _type_name(tp) -> str:
-    return getattr(tp, "__name__", str(tp))
-
-
 def _strip_optional(tp):
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):

@@ -382,12 +382,6 @@ def standing_positions(plant, config: StationConfig | None = None) -> np.ndarray
     return plant.GetPositions(context)
 
 
-def set_standing_state(plant, plant_context, config: StationConfig | None = None) -> None:
-    """Sets ``plant_context`` to :func:`standing_positions` with zero velocities."""
-    plant.SetPositions(plant_context, standing_positions(plant, config))
-    plant.SetVelocities(plant_context, np.zeros(plant.num_velocities()))
-
-
 def make_nezha_station(config: StationConfig | None = None, *, meshcat=None,
                        wheel_friction: float | None = None) -> Diagram:
     """Builds the station Diagram (see the module docstring for its ports).

@@ -224,11 +224,6 @@ def angular_momentum(p: WslipParams, L, thd):
     return leg_inertia(p, L) * thd
 
 
-def apex_time(p: WslipParams, czd0: float) -> float:
-    """T_top = c_z dot(0) / g."""
-    return czd0 / p.g
-
-
 def apex_height(p: WslipParams, cz0: float, czd0: float) -> float:
     """Ballistic apex of the CoM (same reference as cz0)."""
     return cz0 + czd0**2 / (2 * p.g)

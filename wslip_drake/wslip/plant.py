@@ -167,13 +167,6 @@ def touchdown_reset(s) -> np.ndarray:
     return out
 
 
-def base_velocity(s) -> np.ndarray:
-    """Velocity of the point-mass base, v_axle + d/dt (L sin th, L cos th)."""
-    L, th, Ld, thd = s[2], s[3], s[6], s[7]
-    sn, cs = math.sin(th), math.cos(th)
-    return np.array([s[4] + Ld * sn + L * thd * cs, s[5] + Ld * cs - L * thd * sn])
-
-
 class WslipPlant(LeafSystem):
     """Hybrid (stance/flight) W-SLIP plant.
 

@@ -82,9 +82,7 @@ from wslip_drake.control.references import (
     constant_reference,
 )
 from wslip_drake.control.task_space.box_qp import (
-    QP_NOT_FINITE,
     QP_OK,
-    box_qp_kernel,
     qp_cost_kernel,
 )
 from wslip_drake.control.task_space.config import TaskSpaceConfig
@@ -294,10 +292,6 @@ class TaskSpaceController(LeafSystem):
                                  self._half_weight, WHEEL_RADIUS])
         assert len(self._ints) == _N_INTS and len(self._params) == _N_PARAMS
 
-        # The QP's cost (SolveQp's scratch; the kernel writes it each tick).
-        self._qp_H = np.eye(4)
-        self._qp_f = np.zeros(4)
-
         # Ports.
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
@@ -464,27 +458,24 @@ class TaskSpaceController(LeafSystem):
         return out, finite, D
 
     def SolveQp(self, qp: TaskSpaceQp) -> tuple[np.ndarray, int, bool]:
-        """Solves ``qp`` (``box_qp_kernel``).
+        """Solves ``qp`` as a tick does (``tick.joint_torque_kernel``).
 
         Returns (tau_c, exit flag, ok); when not ok, tau_c is the clipped
         unconstrained solution (G_c, or zero, if the data is not finite).
         """
+        out = np.zeros(_N_TICK)
+        H, f = TICK.view(out, "qp_H"), TICK.view(out, "qp_f")
         finite = qp_cost_kernel(np.ascontiguousarray(qp.A, dtype=float),
-                                 np.ascontiguousarray(qp.c, dtype=float),
-                                 np.ascontiguousarray(qp.weights, dtype=float),
-                                 float(qp.regularization), self._qp_H, self._qp_f)
-        return self._solve(self._qp_H, self._qp_f, finite, qp.limit, qp.model.gravity)
-
-    def _solve(self, H, f, finite: bool, limit: float, gravity) -> tuple[np.ndarray, int, bool]:
-        """The QP of the cost (H, f) with the bounds +-limit (see SolveQp)."""
-        flag, tau = QP_NOT_FINITE, np.empty(4)
-        if finite:
-            flag = box_qp_kernel(H, f, limit, tau)
-            if not math.isfinite(tau.sum()):
-                flag = QP_NOT_FINITE
+                                np.ascontiguousarray(qp.c, dtype=float),
+                                np.ascontiguousarray(qp.weights, dtype=float),
+                                float(qp.regularization), H, f)
+        TICK.view(out, "inertia_inverse")[:] = qp.model.inertia_inverse
+        TICK.view(out, "gravity")[:] = qp.model.gravity
+        tau = np.empty(4)
+        flag = joint_torque_kernel(out, finite, qp.limit, tau, np.empty(4))
         ok = flag >= QP_OK
         if not ok:
-            tau = self._fallback(H, f, finite, limit, gravity)
+            tau = self._fallback(H, f, finite, qp.limit, qp.model.gravity)
         return tau, int(flag), bool(ok)
 
     @staticmethod

@@ -22,7 +22,7 @@ end (the planned touchdown) or, if sooner, when the CoM's ballistic fall
 brings the axle to the terrain (the W-SLIP's flight plan lands late: its CoM
 sits lower in the robot than the whole-body CoM). The extra joint rate is
 clipped so that no wheel joint exceeds ``flight_wheel_max_rate``. Measured
-(tests/test_jump_cases.py): a free drift of 8.0 deg predicted within 0.2
+(tests/test_jump.py): a free drift of 8.0 deg predicted within 0.2
 deg; with the law a 5 deg drift ends at 0.05 deg.
 
 """

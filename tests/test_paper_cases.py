@@ -1,5 +1,5 @@
-"""apps/reproduce_paper.py: a case the planners refuse becomes a table row
-saying why, not a crash of the whole run (the uncorrected 1.4 m jump asks the
+"""The paper cases (apps/reproduce_paper.py): a case the planners refuse
+becomes a table row saying why, not a crash of the whole run (the uncorrected 1.4 m jump asks the
 template for more than the leg-force energy bound allows)."""
 
 import math

@@ -1,7 +1,7 @@
 """The pieces that make the paper's jumps land: the flight tilt by the wheels
 (task_space), the landing plan's success check (ReferenceSelector), the
 take-off cap at the planner's reach (jump diagram), and one paper case end
-to end (1.2 m at 1.0 m/s, which fell before the flight tilt law)."""
+to end (1.2 m at 1.0 m/s, which needs the flight tilt law)."""
 
 import math
 

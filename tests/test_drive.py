@@ -2,7 +2,7 @@
 
 Each scenario is one closed-loop run of the full stack (projection, TV-LQR,
 both super-twisting observers, task-space QP) through
-``wslip_drake.drive.simulate_drive``, shared between its assertions by a
+``wslip_drake.scenarios.drive.simulate_drive``, shared between its assertions by a
 module-scoped fixture. Measurements come from the plant's own state where
 they can (torso position and yaw, whole-robot CoM), so they do not depend on
 the projection the controllers use; tilt and leg length are the W-SLIP
