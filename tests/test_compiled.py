@@ -83,6 +83,7 @@ def test_flat_layout_offsets_and_views():
     assert layout.offsets("flag") == (10, 11)
     flat = np.arange(layout.size, dtype=float)
     np.testing.assert_array_equal(layout.view(flat, "jacobian"), [[4, 5, 6], [7, 8, 9]])
+    assert flat[layout.slice("jacobian")].tolist() == [4, 5, 6, 7, 8, 9]
     layout.view(flat, "value")[:] = -1.0  # a view, not a copy
     assert flat[:4].tolist() == [-1.0] * 4
     with pytest.raises(KeyError):

@@ -166,3 +166,17 @@ def test_paper_jump_1_2_m_at_1_m_s():
     assert summary["success"], summary["failure_reasons"]
     assert summary["achieved_com_apex_m"] == pytest.approx(1.2, rel=0.05)
     assert summary["max_abs_tilt_deg"] < 15.0  # it lands upright (it fell at 13.6 deg)
+
+
+def test_the_package_exports_its_entry_points():
+    import wslip_drake
+    from wslip_drake import JumpConfig as Config
+    from wslip_drake import make_jump_diagram as make
+    from wslip_drake import simulate_jump as simulate
+    from wslip_drake.config import JumpConfig
+    from wslip_drake.scenarios.jump import make_jump_diagram, simulate_jump
+
+    assert (Config, make, simulate) == (JumpConfig, make_jump_diagram, simulate_jump)
+    assert set(wslip_drake.__all__) == {"JumpConfig", "make_jump_diagram", "simulate_jump"}
+    with pytest.raises(AttributeError):
+        wslip_drake.no_such_name  # noqa: B018

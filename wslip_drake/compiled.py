@@ -93,6 +93,11 @@ class FlatLayout:
     def shape(self, name: str) -> tuple[int, ...]:
         return self._shape[name]
 
+    def slice(self, name: str) -> slice:
+        """Block ``name``'s entries of the flat vector."""
+        at = self._offset[name]
+        return slice(at, at + math.prod(self._shape[name]))
+
     def view(self, array: np.ndarray, name: str) -> np.ndarray:
         """Block ``name`` of the flat ``array``, shaped (a view)."""
         at, shape = self._offset[name], self._shape[name]

@@ -34,7 +34,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
-from wslip_drake.compiled import INDICES, MATRIX, OUT_VECTOR, VECTOR
+from wslip_drake.compiled import INDICES, MATRIX, OUT_VECTOR, VECTOR, FlatLayout
 from wslip_drake.config_loader import bounded
 from wslip_drake.leg_kinematics import (
     N_OUT,
@@ -67,8 +67,8 @@ TwipState = namedview("TwipState", ["tilt", "tilt_rate", "forward_speed", "yaw_r
 #: Whole-body CoM position and velocity in world.
 ComState = namedview("ComState", ["x", "y", "z", "xdot", "ydot", "zdot"])
 
-# Layout of the cached vector of all outputs.
-_OUTPUTS = (
+#: The cached vector of all outputs, one block per output port.
+OUTPUTS = FlatLayout(
     ("wslip_state", len(WslipState.get_fields())),
     ("twip_state", len(TwipState.get_fields())),
     ("com_state", len(ComState.get_fields())),
@@ -78,20 +78,8 @@ _OUTPUTS = (
     ("wheel_heights", 2),
     ("wheel_rates", 2),
 )
-
-
-def _slices():
-    out, start = {}, 0
-    for name, size in _OUTPUTS:
-        out[name] = slice(start, start + size)
-        start += size
-    return out, start
-
-
-_SLICES, _N_ALL = _slices()
-# _calc_all writes this layout by index.
-assert [(s.start, s.stop) for s in _SLICES.values()] == [
-    (0, 8), (8, 12), (12, 18), (18, 20), (20, 22), (22, 23), (23, 25), (25, 27)]
+(_WSLIP, _TWIP, _COM, _LEG_LENGTHS, _LEG_RATES, _HEADING, _WHEEL_HEIGHTS, _WHEEL_RATES,
+ _N_ALL) = OUTPUTS.offsets()
 
 
 @njit(cache=True)
@@ -116,7 +104,7 @@ def _world_point(R, p_T, J_p, x, rows):
 @njit(void(VECTOR, INDICES, VECTOR, INDICES, VECTOR, MATRIX, OUT_VECTOR, OUT_VECTOR),
       cache=True)
 def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, out):
-    """All outputs (layout ``_SLICES``) at the plant state ``x``; the module
+    """All outputs (:data:`OUTPUTS`) at the plant state ``x``; the module
     doc's formulas. ``legs``: scratch for the leg kinematics (N_OUT); rows:
     the state rows of the base pose and velocity, of the leg joint rates (4)
     and of the wheel joint rates (2); hips: the hip points' (x, z) in T,
@@ -170,14 +158,17 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
     theta = math.atan2(lx, lz)
     thetadot = (lz * ldx - lx * ldz) / rho2
     xdot = vWx * c + vWy * s
-    out[0], out[1], out[2], out[3] = pWx * c + pWy * s, pWz - ground_z, L, theta
-    out[4], out[5] = xdot, vWz - ground_slope * vWx
-    out[6], out[7] = (lx * ldx + ly * ldy + lz * ldz) / L, thetadot
-    out[8], out[9], out[10], out[11] = theta, thetadot, xdot, axle_yaw_rate
+    w = _WSLIP  # (x, z, L, theta, xdot, zdot, Ldot, thetadot)
+    out[w], out[w + 1], out[w + 2], out[w + 3] = pWx * c + pWy * s, pWz - ground_z, L, theta
+    out[w + 4], out[w + 5] = xdot, vWz - ground_slope * vWx
+    out[w + 6], out[w + 7] = (lx * ldx + ly * ldy + lz * ldz) / L, thetadot
+    out[_TWIP], out[_TWIP + 1], out[_TWIP + 2], out[_TWIP + 3] = (
+        theta, thetadot, xdot, axle_yaw_rate)
     # The whole robot's CoM in world.
     r_com = matvec(R, com)
-    out[12], out[13], out[14] = x[qb + 4] + r_com[0], x[qb + 5] + r_com[1], x[qb + 6] + r_com[2]
-    out[15], out[16], out[17] = com_velocity[0], com_velocity[1], com_velocity[2]
+    for i in range(3):
+        out[_COM + i] = x[qb + 4 + i] + r_com[i]
+        out[_COM + 3 + i] = com_velocity[i]
     # Hip axis (T's y axis through the hip joint) to wheel axle in T's x-z
     # plane (the thigh's: it turns about y), and its rate (the axle's
     # velocity relative to T, x and z).
@@ -185,14 +176,14 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
         p0 = axle[i, 0] - hips[2 * i]
         p2 = axle[i, 2] - hips[2 * i + 1]
         d = math.hypot(p0, p2)
-        out[18 + i] = d
+        out[_LEG_LENGTHS + i] = d
         if i == 0:
-            out[20] = (p0 * ulx + p2 * ulz) / d
+            out[_LEG_RATES] = (p0 * ulx + p2 * ulz) / d
         else:
-            out[21] = (p0 * urx + p2 * urz) / d
-    out[22] = psi
-    out[23], out[24] = height_l, height_r
-    out[25], out[26] = x[rows[6]], x[rows[7]]
+            out[_LEG_RATES + 1] = (p0 * urx + p2 * urz) / d
+    out[_HEADING] = psi
+    out[_WHEEL_HEIGHTS], out[_WHEEL_HEIGHTS + 1] = height_l, height_r
+    out[_WHEEL_RATES], out[_WHEEL_RATES + 1] = x[rows[6]], x[rows[7]]
 
 
 class StateProjection(LeafSystem):
@@ -275,14 +266,16 @@ class StateProjection(LeafSystem):
             ticket,
         )
         self._outputs = {}
-        for name, size in _OUTPUTS:
+        for name in OUTPUTS.names:
             self._outputs[name] = self.DeclareVectorOutputPort(
-                name, size, self._make_output_calc(_SLICES[name]), prerequisites_of_calc=ticket
-            )
+                name, OUTPUTS.shape(name)[0], self._make_output_calc(name),
+                prerequisites_of_calc=ticket)
 
-    def _make_output_calc(self, s: slice):
+    def _make_output_calc(self, name: str):
+        part = OUTPUTS.slice(name)
+
         def calc(context, output):
-            output.SetFromVector(self._cache.Eval(context)[s])
+            output.SetFromVector(self._cache.Eval(context)[part])
         return calc
 
     # Port getters.
