@@ -118,7 +118,7 @@ GEOMETRY = FlatLayout(("left_leg", _LEG_SIZE), ("right_leg", _LEG_SIZE), ("torso
 _, _, _TORSO_COM, _TORSO_MASS, _M_B, _TOTAL_MASS, _G, _N_GEOMETRY = GEOMETRY.offsets()
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def leg_views(legs):
     """Named views of a :data:`LEGS` vector, for the kernels that read it:
     (R_WB, axle, axle_jacobian, axle_bias, m_b_com, m_b_jacobian, m_b_bias,
@@ -129,7 +129,7 @@ def leg_views(legs):
             legs[GRAVITY:COM], legs[COM:COM_V], legs[COM_V:SPIN], legs[SPIN:N_OUT])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def heading(R_WB):
     """The torso's heading (yaw) psi of its rotation R_WB [rad], in (-pi, pi]."""
     return math.atan2(R_WB[1, 0], R_WB[0, 0])

@@ -50,13 +50,15 @@ def lu_solve_in_place(a, b):
 
 @njit(cache=True)
 def matmul(X, Y):
-    """X Y for small matrices (loops: no BLAS call per product)."""
+    """X Y for small matrices (loops: no BLAS call per product); zero entries
+    of X are skipped (the kernels' products are with sparse frame changes)."""
     Z = np.zeros((X.shape[0], Y.shape[1]))
     for i in range(X.shape[0]):
         for k in range(X.shape[1]):
             x = X[i, k]
-            for j in range(Y.shape[1]):
-                Z[i, j] += x * Y[k, j]
+            if x != 0.0:
+                for j in range(Y.shape[1]):
+                    Z[i, j] += x * Y[k, j]
     return Z
 
 

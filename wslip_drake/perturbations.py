@@ -63,10 +63,8 @@ class PerturbationConfig:
     torso_mass_scale: float = bounded(1.0, 0.5, 2.0)
     # Simulated torso CoM shift forward along the torso's x axis [m].
     torso_com_offset_x: float = bounded(0.0, -0.05, 0.05)
-    # The effective wheel-ground Coulomb coefficient (static = dynamic): the
-    # wheels' material is chosen so that Drake's 2 mu1 mu2 / (mu1 + mu2) with
-    # station.terrain.friction equals it; reachable below 2 x terrain.friction.
-    # The robot's other links keep their URDF material (1.0).
+    # The effective wheel-ground Coulomb coefficient (static = dynamic), set through the
+    # wheels' material; below 2 x station.terrain.friction (docs/design.md).
     wheel_friction: float = bounded(1.0, 0.0, 2.0, lo_open=True)
     # Gaussian sigma of the sensed tilt noise (T-WIP tilt = W-SLIP theta) [deg].
     # Upper bound 5 deg: far beyond what the controllers hold (a choice).
@@ -88,8 +86,7 @@ class PerturbationConfig:
     # Push duration [s]. Default 0.1 s (a short shove, like the drive's 0.2 s).
     push_duration: float = bounded(0.1, 0.0, 2.0, lo_open=True)
     # Start of a sensor fault [s]: the sensed tilt and tilt rate are NaN over
-    # [sensor_fault_time, sensor_fault_time + sensor_fault_duration).
-    # Negative: no fault.
+    # [sensor_fault_time, sensor_fault_time + sensor_fault_duration); negative: no fault.
     sensor_fault_time: float = bounded(-1.0, -1.0, 60.0)
     # Duration of the sensor fault [s].
     sensor_fault_duration: float = bounded(0.1, 0.0, 10.0, lo_open=True)

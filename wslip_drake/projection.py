@@ -43,7 +43,6 @@ from wslip_drake.leg_kinematics import (
     leg_kinematics_kernel,
     leg_views,
 )
-from wslip_drake.linalg import matvec
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -86,19 +85,27 @@ OUTPUTS = FlatLayout(
 def _world_point(R, p_T, J_p, x, rows):
     """A point of the legs at p_T in T, with its Jacobian J_p (3 x 4) on the
     leg joint rates, in world: position, velocity, and its velocity relative
-    to T (x, z)."""
+    to T (x, z). (Scalar arithmetic: no arrays allocated per call.)"""
     qb, vb = rows[0], rows[1]
-    qdot = np.empty(4)
-    for j in range(4):
-        qdot[j] = x[rows[2 + j]]
+    q0, q1, q2, q3 = x[rows[2]], x[rows[3]], x[rows[4]], x[rows[5]]
     wx, wy, wz, vx, vy, vz = x[vb:vb + 6]
-    u = matvec(J_p, qdot)  # the velocity relative to T, in T
-    r = matvec(R, p_T)
-    Ru = matvec(R, u)
-    return (x[qb + 4] + r[0], x[qb + 5] + r[1], x[qb + 6] + r[2],
-            vx + wy * r[2] - wz * r[1] + Ru[0],
-            vy + wz * r[0] - wx * r[2] + Ru[1],
-            vz + wx * r[1] - wy * r[0] + Ru[2], u[0], u[2])
+    # u = J_p qdot_c, the velocity relative to T (in T); r = R p_T.
+    ux = J_p[0, 0] * q0 + J_p[0, 1] * q1 + J_p[0, 2] * q2 + J_p[0, 3] * q3
+    uy = J_p[1, 0] * q0 + J_p[1, 1] * q1 + J_p[1, 2] * q2 + J_p[1, 3] * q3
+    uz = J_p[2, 0] * q0 + J_p[2, 1] * q1 + J_p[2, 2] * q2 + J_p[2, 3] * q3
+    rx, ry, rz = _rotate(R, p_T[0], p_T[1], p_T[2])
+    Rux, Ruy, Ruz = _rotate(R, ux, uy, uz)
+    return (x[qb + 4] + rx, x[qb + 5] + ry, x[qb + 6] + rz,
+            vx + wy * rz - wz * ry + Rux,
+            vy + wz * rx - wx * rz + Ruy,
+            vz + wx * ry - wy * rx + Ruz, ux, uz)
+
+
+@njit(cache=True)
+def _rotate(R, a, b, c):
+    """R (a, b, c) as a tuple (no array allocated)."""
+    return (R[0, 0] * a + R[0, 1] * b + R[0, 2] * c, R[1, 0] * a + R[1, 1] * b + R[1, 2] * c,
+            R[2, 0] * a + R[2, 1] * b + R[2, 2] * c)
 
 
 @njit(void(VECTOR, INDICES, VECTOR, INDICES, VECTOR, MATRIX, OUT_VECTOR, OUT_VECTOR),
@@ -165,7 +172,7 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
     out[_TWIP], out[_TWIP + 1], out[_TWIP + 2], out[_TWIP + 3] = (
         theta, thetadot, xdot, axle_yaw_rate)
     # The whole robot's CoM in world.
-    r_com = matvec(R, com)
+    r_com = _rotate(R, com[0], com[1], com[2])
     for i in range(3):
         out[_COM + i] = x[qb + 4 + i] + r_com[i]
         out[_COM + 3 + i] = com_velocity[i]
@@ -423,14 +430,8 @@ class WheelLoadEstimator(LeafSystem):
 class TiltFilterConfig:
     """The estimator's complementary filter on the tilt (:class:`TiltFilter`)."""
 
-    # Weight alpha of the tilt measurement per tick; the rest follows the
-    # integrated tilt rate. 1 = no filter (the measurement). 0.1 at 2 ms: a
-    # 20 ms time constant, white tilt noise cut to sqrt(alpha / (2 - alpha))
-    # = 0.23 of its sigma. Why it is needed: the stance planner re-solves at
-    # 25 Hz from the tilt it is given, and a 0.5 deg tilt error near take-off
-    # is steered out by the plan's wheel motion; with raw 0.5 deg noise the
-    # take-off plans' speed swung by 1 m/s and left an angular momentum
-    # the flight wheels could not absorb (Monte Carlo).
+    # Weight alpha of the tilt measurement per tick, the rest from the integrated tilt rate
+    # (1 = no filter): keeps tilt noise out of the stance planner's re-solves (docs/design.md).
     gain: float = bounded(0.1, 0.0, 1.0, lo_open=True)
     # Its period [s]: the controllers' 500 Hz.
     period: float = bounded(0.002, 0.0, 0.1, lo_open=True)

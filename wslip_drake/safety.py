@@ -46,9 +46,8 @@ class FaultConfig:
     planner_fail_from: float = bounded(-1.0, -1.0, None)
     # ... until this time [s] (negative = to the end of the run).
     planner_fail_until: float = bounded(-1.0, -1.0, None)
-    # Largest plausible |tilt| (T-WIP tilt and W-SLIP theta) [deg]. The paper's
-    # jumps stay below 9 deg (the 1.5 m/s approach); past 45 deg the 2 x 10 N m
-    # wheels cannot hold the pendulum (m g l sin(45 deg) ~ 45 N m).
+    # Largest plausible |tilt| (T-WIP tilt and W-SLIP theta) [deg]; past it the wheels
+    # cannot hold the pendulum (docs/design.md).
     max_tilt_deg: float = bounded(45.0, 1.0, 90.0)
     # Largest plausible |tilt rate| [rad/s]. Measured at most 0.92 rad/s; a
     # fall from upright to 45 deg reaches ~3 rad/s (sqrt(2 g (1 - cos 45) / l)).
@@ -59,15 +58,11 @@ class FaultConfig:
     # Largest plausible |yaw rate| [rad/s]: wheels at +-60 rad/s on the 0.2 m
     # half track turn at r w / b = 24 rad/s. Measured at most 0.1 rad/s.
     max_yaw_rate: float = bounded(24.0, 0.1, None)
-    # Largest plausible |D_w| component of the T-WIP observer (eq. dob)
-    # [rad/s^2, m/s^2]: the full wheel torque (2 x 10 N m) drives the
-    # pendulum at B_c(L = 0.4 m) (10, 10) = (0, -152, 61, 0) and yaw at 148
-    # rad/s^2, so a disturbance the wheels could cause or cancel stays within
-    # ~150. Measured at most 13.8 (a landing's transient).
+    # Largest plausible |D_w| component of the T-WIP observer (eq. dob) [rad/s^2, m/s^2]:
+    # about what the full wheel torque could cause or cancel (docs/design.md).
     max_wheel_disturbance: float = bounded(150.0, 1.0, None)
-    # Largest plausible |D_c| component of the upper-body observer [rad/s^2]:
-    # 60 N m on both hips accelerate the lightest mirror mode (common hips,
-    # 0.020 kg m^2) at ~3000 rad/s^2 per joint. Measured at most 66.
+    # Largest plausible |D_c| component of the upper-body observer [rad/s^2]: about what
+    # 60 N m on both hips gives the lightest mirror mode (docs/design.md).
     max_upper_body_disturbance: float = bounded(3000.0, 1.0, None)
 
     @property

@@ -176,10 +176,8 @@ class StationConfig:
     knee_angle: float = bounded(STANDING_KNEE_ANGLE, 0.0, 2.32)
     # Draw contact forces in Meshcat (only when a Meshcat is given).
     show_contact_forces: bool = False
-    # The robot model the station simulates: a package://wslip_drake/ URL (the
-    # package is models/) or a file path. It must keep nezha.urdf's link and
-    # joint names (the projection and controllers look them up); the
-    # planners' W-SLIP parameters come from nezha.urdf itself.
+    # The robot model the station simulates: a package://wslip_drake/ URL (the package is
+    # models/) or a file path, with nezha.urdf's link and joint names (docs/design.md).
     model: str = NEZHA_URL
 
     def validate(self, path: str = "") -> None:

@@ -115,19 +115,11 @@ class PhaseSwitcherConfig:
     touchdown_load_speed_tol: float = bounded(0.3, 0.0, None, lo_open=True)
     # Duration of the landing stance before balancing again [s].
     landing_duration: float = bounded(0.8, 0.05, 10.0)
-    # PLANNER_FAILED once the stance planner's solves have failed for this long
-    # since its last success [s]. 0.4 s = 10 re-solves at 25 Hz: the longest
-    # run of failed take-off re-solves in the paper's jumps is 7 (1.4 m from
-    # rest, 1.52-1.76 s, the total leg force limit exceeded by 1-9%), and that
-    # jump succeeds on the 1.50 s plan, 0.30 s old by then; 1.2 m at 1 m/s has
-    # 2, the others 1. A longer grace would abort mid-push (the push is the
-    # stance's last ~0.35 s).
+    # PLANNER_FAILED after this long [s] of failed stance-planner solves since the last success:
+    # outlasts the paper's jumps' failure runs; a longer one would abort mid-push (docs/design.md).
     planner_failure_grace: float = bounded(0.4, 0.0, 5.0, lo_open=True)
-    # Duration of the reference's smooth return to standing after a fallback
-    # [s]: from the deepest crouch (0.40 m) to the standing 0.73 m the cubic
-    # blend peaks at Lddot = 6 x 0.33 / 1^2 = 2 m/s^2 (leg force m_b (g + 2)
-    # ~ 110 N of the 445 N limit), and 0.5 m/s to rest at 0.75 m/s^2 (a
-    # ~4 deg lean).
+    # Duration of the reference's smooth return to standing after a fallback [s]: long
+    # enough to keep the leg force and the lean small (docs/design.md).
     fallback_duration: float = bounded(1.0, 0.1, 10.0)
     # Update period [s] (500 Hz, the controllers' rate).
     period: float = bounded(0.002, 0.0, 0.1, lo_open=True)

@@ -48,10 +48,8 @@ class WslipParams:
     # Actuator force limit |K u_L| [N] (RoA study: 200 N); the spring's own
     # K (L0 - L) acts on top of it, eq. (dlref).
     leg_force_max: float = bounded(200.0, 0.0, None, lo_open=True)
-    # Total leg force limit at L = L0 [N]: |K (L0 - L + u_L)| <= F_tot(L) =
-    # total_leg_force_at_L0 + total_leg_force_slope (L - L0), the whole force
-    # along the leg (spring and actuator) when the spring is virtual (a robot's
-    # joints carry it all). 0 = no such limit (the default, the paper's model).
+    # Total leg force limit F_tot(L0) [N] on spring plus actuator, for a virtual spring whose
+    # force the robot's joints carry; 0 = no such limit (the paper's model) (docs/design.md).
     total_leg_force_at_L0: float = bounded(0.0, 0.0, None)
     # Slope of F_tot(L) in L [N/m] (only used if total_leg_force_at_L0 > 0).
     total_leg_force_slope: float = bounded(0.0, None, None)

@@ -99,9 +99,8 @@ class StancePlannerConfig:
     takeoff_horizon: float = bounded(0.9, 0.1, 5.0)
     # Default landing horizon [s] from touchdown to steady motion.
     landing_horizon: float = bounded(0.8, 0.1, 5.0)
-    # Running weights Q1 of eq. (df_plan), one per flat-output component. theta
-    # and thetadot are not tracked by default: theta_ref of (c) is an open-loop
-    # inverted pendulum and drifts (the small thetaddot weight regularises).
+    # Running weights Q1 of eq. (df_plan), one per flat-output component; theta and thetadot
+    # are not tracked by default, as theta_ref of (c) drifts (docs/design.md).
     q1: list[float] = field(default_factory=lambda: [1.0, 0.1, 1e-4, 0.0, 0.0, 1e-4])
     # Terminal weights Q2 of eq. (df_plan), one per flat-output component.
     q2: list[float] = field(default_factory=lambda: [1e5, 1e4, 1.0, 1e5, 1e4, 1.0])
@@ -110,10 +109,8 @@ class StancePlannerConfig:
     q2_speed: float = bounded(1e3, 0.0, None)
     # Gauss-Newton iterations for q2_speed.
     speed_iterations: int = bounded(2, 0, 20)
-    # Not the paper (False = paper): take L_ref for (d)-(e) from the spring-mass QP
-    # (b) itself instead of the integration (c). For tilted starts the integrated
-    # L_ref follows the falling pendulum and the plan breaks the leg force limit;
-    # this widens the single-shot region of attraction (theta0 = +-15 deg).
+    # Not the paper (False = paper): take L_ref for (d)-(e) from the spring-mass QP (b) instead
+    # of the integration (c); widens the single-shot region of attraction (docs/design.md).
     spring_mass_leg_reference: bool = False
     # RK4 steps of the reference integration (c) over the horizon (also the fit grid).
     n_integration_steps: int = bounded(40, 4, 2000)

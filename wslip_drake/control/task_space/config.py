@@ -28,35 +28,24 @@ class TaskSpaceConfig:
     # Small weight on |tau_c|^2 [1/(N m)^2] that keeps the QP strictly convex
     # near a singular J_t (straight knees).
     torque_regularization: float = bounded(1e-6, 0.0, None)
-    # H_c of eq. (wbcmodel): "mirror_modes" (diagonal in the legs' common
-    # and differential joint motions, each at its own effective inertia) or
-    # "joint_diagonal" (diagonal in the joints, each at its common-mode
-    # inertia; the opposed modes are then 15-40x too light). Module doc.
+    # H_c of eq. (wbcmodel): "mirror_modes" (diagonal in the legs' mirror modes, each at its
+    # own inertia; no joint diagonal fits all four) or "joint_diagonal" (docs/design.md).
     inertia_model: str = "mirror_modes"
-    # Share of the observer's D_c compensated in each mirror mode
-    # (hip_common, knee_common, hip_differential, knee_differential), 0 to 1.
-    # The differential modes' effective inertia swings from 0.1 to 4 kg m^2
-    # with the wheels' contact (and a DOB whose nominal inertia exceeds the
-    # true one goes unstable), so by default only the common modes, which
-    # carry L and the torso pitch, are compensated.
+    # Share of the observer's D_c compensated in each mirror mode (MODE_NAMES), 0 to 1; by
+    # default the common modes only: the differential ones' inertia varies (docs/design.md).
     disturbance_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.0, 0.0])
     # Flight wheel speed loop gain k_w [N m s/rad].
     wheel_speed_gain: float = bounded(0.2, 0.0, None)
     # Flight wheel torque bound [N m] (the wheel motors' 10 N m).
     wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
-    # In flight, track the reference's leg tilt with the hips instead of
-    # holding the torso pitch (the paper holds the torso; the tilt then
-    # follows from the angular momentum).
+    # In flight, track the reference's leg tilt with the hips instead of holding the torso
+    # pitch (the paper holds the torso; the tilt then follows from the angular momentum).
     flight_tilt_task: bool = False
-    # Extension (False = paper): in flight, spin the wheels as reaction wheels
-    # so the leg tilt reaches the reference's final tilt at its end (the
-    # planned touchdown); module doc, "Flight tilt by the wheels".
+    # Extension (False = paper): in flight, spin the wheels as reaction wheels so the leg tilt
+    # reaches the reference's final tilt at touchdown (flight_tilt.py, docs/design.md).
     flight_wheel_tilt: bool = False
-    # The wheels are back at the ground speed this long before the estimated
-    # touchdown [s]: the speed loop (k_w 0.2, 10 N m) returns 40 rad/s in about
-    # 15 ms, plus room for the estimate's error (measured at 0.8 m and 1.5 m/s:
-    # the wheels spun at 60 rad/s until 60 ms before contact, 4 rad/s off the
-    # ground speed at 20 ms before it, 1 rad/s at contact).
+    # The wheels are back at the ground speed this long before the estimated touchdown [s]:
+    # the speed loop's return time plus room for the estimate's error (docs/design.md).
     flight_wheel_return_time: float = bounded(0.06, 0.0, 1.0)
     # Largest wheel joint rate the flight wheel tilt may command [rad/s]
     # (the URDF's wheel velocity limit, 60 rad/s).

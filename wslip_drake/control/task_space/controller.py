@@ -140,6 +140,8 @@ def _in_rest(s: slice) -> slice:
 
 
 _REST_LAST, _REST_STATUS = _in_rest(_XD_LAST), _in_rest(_XD_STATUS)
+#: The flight wheel joint-rate command in the tick's output (read every tick).
+_WHEEL_COMMAND = TICK.slice("wheel_command")
 
 @dataclass
 class TaskSpaceQp:
@@ -514,7 +516,7 @@ class TaskSpaceController(LeafSystem):
         new[_XD_STATUS] = flag, old[_REST_STATUS][1] + (0.0 if flag >= QP_OK else 1.0)
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
-        command, rate = TICK.view(out, "wheel_command"), x[self._wheel_rows]
+        command, rate = out[_WHEEL_COMMAND], x[self._wheel_rows]
         if flight:
             c = self._config
             if self._wheel_tilt is not None and not self._safe(context):

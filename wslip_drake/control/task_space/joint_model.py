@@ -119,9 +119,12 @@ def task_kinematics_kernel(x, legs, ints, out):
         v[j] = x[nq + ints[_I_V_IDX + j]]
     # Leg vector l in T (the m_b CoM C minus the axle midpoint), its Jacobian
     # Jl (3 x 4), rate and acceleration bias.
-    l_ = mb - 0.5 * (axle[0] + axle[1])
-    Jl = mb_J - 0.5 * (axle_J[0] + axle_J[1])
-    al = mb_b - 0.5 * (axle_b[0] + axle_b[1])
+    l_, Jl, al = np.empty(3), np.empty((3, 4)), np.empty(3)
+    for i in range(3):
+        l_[i] = mb[i] - 0.5 * (axle[0, i] + axle[1, i])
+        al[i] = mb_b[i] - 0.5 * (axle_b[0, i] + axle_b[1, i])
+        for j in range(4):
+            Jl[i, j] = mb_J[i, j] - 0.5 * (axle_J[0, i, j] + axle_J[1, i, j])
     ld = matvec(Jl, v)
     lx, ly, lz = l_[0], l_[1], l_[2]
     ldx, ldy, ldz = ld[0], ld[1], ld[2]

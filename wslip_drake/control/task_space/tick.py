@@ -98,14 +98,19 @@ def task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, le
         p[1], pdot[1] = wslip[3], wslip[7]
         p_ref[1], pdot_ref[1] = reference[3], reference[4]
     # rdd = pdd* + K_P (p* - p) + K_D (pdot* - pdot), eq. (stancecontrolPD).
-    rdd = out[_Q_RDD:_Q_H]
-    rdd[:] = (pdd_ref + params[_P_KP:_P_KD] * (p_ref - p)
-              + params[_P_KD:_P_W] * (pdot_ref - pdot))
+    rdd, kp, kd = out[_Q_RDD:_Q_H], params[_P_KP:_P_KD], params[_P_KD:_P_W]
+    for i in range(4):
+        rdd[i] = pdd_ref[i] + kp[i] * (p_ref[i] - p[i]) + kd[i] * (pdot_ref[i] - pdot[i])
     # qdd = H^-1 (tau - G) + D gives J qdd + b - rdd = A tau - c with
     # A = J H^-1 and c = rdd - b - J (D - H^-1 G).
     A = out[_Q_A:_Q_C].reshape(4, 4)
     A[:, :] = matmul(jac, Hinv)
-    out[_Q_C:_Q_RDD] = rdd - bias - matvec(jac, D - matvec(Hinv, G))
+    HG = matvec(Hinv, G)
+    for i in range(4):
+        HG[i] = D[i] - HG[i]  # (now D - H^-1 G)
+    J_e = matvec(jac, HG)
+    for i in range(4):
+        out[_Q_C + i] = rdd[i] - bias[i] - J_e[i]
     return qp_cost_kernel(A, out[_Q_C:_Q_RDD], params[_P_W:_P_EPS], params[_P_EPS],
                           out[_Q_H:_Q_F].reshape(4, 4), out[_Q_F:_W_COMMAND])
 
