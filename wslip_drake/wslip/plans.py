@@ -6,7 +6,7 @@
   speed and acceleration (v_T, vdot_T). Frozen, so it compares by value.
 - :class:`PlanDiagnostics`: per-step solve times, limits, terminal error,
   success flag and message.
-- :class:`StancePlan`: one solution of the Sec. IV-B pipeline on
+- :class:`StancePlan`: one solution of the Sec. III-B pipeline on
   [t_start, t_end] (absolute simulation time).
 
 Representation of a plan. The flat outputs are degree-N polynomials in the
@@ -55,7 +55,7 @@ from wslip_drake.wslip.model import WslipParams, inputs_from_flat_outputs
 FLAT_OUTPUT_NAMES = ("L", "Ld", "Ldd", "theta", "thetad", "thetadd")
 #: Order of the terminal-error vector in :class:`PlanDiagnostics`.
 TERMINAL_ERROR_NAMES = FLAT_OUTPUT_NAMES + ("v", "vd")
-#: Names of the timed steps of one replan (Sec. IV-B), in order.
+#: Names of the timed steps of one replan (Sec. III-B), in order.
 STEP_NAMES = ("dxref", "dlref", "integrate", "fit", "final_qp", "flat_map")
 
 

@@ -1,4 +1,4 @@
-"""Flatness-based W-SLIP stance planner (paper, Sec. IV-B).
+"""Flatness-based W-SLIP stance planner (paper, Sec. III-B).
 
 ``StancePlannerConfig``   dataclass of tuning knobs (fields documented inline).
 ``StancePlanner(params=None, config=None)``
@@ -85,7 +85,7 @@ __all__ = ["StancePlannerConfig", "StancePlanner"]
 
 @dataclass
 class StancePlannerConfig:
-    """Tuning of the stance planner (Sec. IV-B). Weights are ordered
+    """Tuning of the stance planner (Sec. III-B). Weights are ordered
     (L, Ldot, Lddot, theta, thetadot, thetaddot) in SI units."""
 
     # Degree N of the flat-output polynomials, eq. (polypara) (paper: <= 15);
@@ -176,7 +176,7 @@ def _null_space(E: np.ndarray) -> np.ndarray:
 
 
 class StancePlanner:
-    """The Sec. IV-B pipeline with every horizon-independent matrix precomputed."""
+    """The Sec. III-B pipeline with every horizon-independent matrix precomputed."""
 
     def __init__(self, params: WslipParams | None = None,
                  config: StancePlannerConfig | None = None):

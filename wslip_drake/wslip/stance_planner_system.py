@@ -1,4 +1,4 @@
-"""The receding-horizon stance planner as a Drake system (paper Sec. IV-B, 25 Hz).
+"""The receding-horizon stance planner as a Drake system (paper Sec. III-B, 25 Hz).
 
 ``StancePlannerSystem(params=None, config=None, default_target=None, *,
 fail_from=None, fail_until=math.inf, publish_failed_attempts=True,
