@@ -24,7 +24,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from pydrake.geometry import StartMeshcat  # noqa: E402
 
 from wslip_drake.cli import (  # noqa: E402
     ArgumentParser,
@@ -39,7 +38,7 @@ from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.config_loader import validate as validate_config  # noqa: E402
 from wslip_drake.scenarios.drive import DriveConfig, simulate_drive  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
-from wslip_drake.visualization import save_recording, set_default_camera  # noqa: E402
+from wslip_drake.visualization import save_recording, set_default_camera, start_meshcat  # noqa: E402
 
 #: Flag -> DriveConfig field; the allowed ranges are the fields' own.
 #: flag -> (DriveConfig field, what it sets); ranges and defaults from the field.
@@ -135,7 +134,7 @@ def main(argv=None) -> int:
     # Everything is validated; only now touch the disk.
     out = prepare_out_dir(args.out, "drive")
 
-    meshcat = StartMeshcat()
+    meshcat = start_meshcat()
     set_default_camera(meshcat, target=(1.0, 0.5, 0.45), distance=3.5)
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)

@@ -23,7 +23,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from pydrake.geometry import StartMeshcat  # noqa: E402
 
 from wslip_drake.cli import (  # noqa: E402
     ArgumentParser,
@@ -43,7 +42,12 @@ from wslip_drake.scenarios.jump import (  # noqa: E402
 from wslip_drake.scenarios.jump_summary import summarize_jump  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
 from wslip_drake.switching import Phase  # noqa: E402
-from wslip_drake.visualization import save_recording, set_default_camera, write_atomic  # noqa: E402
+from wslip_drake.visualization import (  # noqa: E402
+    save_recording,
+    set_default_camera,
+    start_meshcat,
+    write_atomic,
+)
 
 PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
                 Phase.LANDING_STANCE: "#d9f0d3"}
@@ -131,7 +135,7 @@ def main(argv=None) -> int:
                          slope_name="--slope-deg" if args.slope_deg is not None else None)
     out = prepare_out_dir(args.out, "jump")  # all input checked: now write
 
-    meshcat = StartMeshcat()
+    meshcat = start_meshcat()
     set_default_camera(meshcat, target=(config.speed * 2.0, 0.0, 0.6), distance=3.2)
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)

@@ -18,7 +18,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from pydrake.geometry import StartMeshcat  # noqa: E402
 
 from wslip_drake.cli import (  # noqa: E402
     ArgumentParser,
@@ -31,7 +30,7 @@ from wslip_drake.config import ViewRobotConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.scenarios.view_robot import simulate_view_robot  # noqa: E402
 from wslip_drake.terrain import TERRAIN_KINDS  # noqa: E402
-from wslip_drake.visualization import save_recording, set_default_camera  # noqa: E402
+from wslip_drake.visualization import save_recording, set_default_camera, start_meshcat  # noqa: E402
 
 
 def plot_demo(log, path) -> None:
@@ -79,7 +78,7 @@ def main(argv=None) -> int:
     # Everything is validated; only now touch the disk.
     out = prepare_out_dir(args.out, "view_robot")
 
-    meshcat = StartMeshcat()
+    meshcat = start_meshcat()
     set_default_camera(meshcat, target=(1.0, 0.2, 0.45))
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)

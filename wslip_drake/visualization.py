@@ -7,6 +7,7 @@ Nothing here prints; the apps decide what to tell the user.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import shutil
 import signal
@@ -15,8 +16,20 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Meshcat, MeshcatVisualizer
+from pydrake.geometry import Meshcat, MeshcatVisualizer, StartMeshcat
 from pydrake.systems.framework import Diagram
+
+
+def start_meshcat():
+    """Drake's ``StartMeshcat`` without its "listening at" log line: the apps
+    record every run, and print the URL themselves when it is watched live."""
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        return StartMeshcat()
+    finally:
+        logger.setLevel(level)
 
 
 def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: float = 2.6) -> None:
