@@ -18,6 +18,25 @@ def dob_step(xi, z, y, f, k1, k2, h):
     return xi + h * (f + D), z + h * sigma, D
 
 
+def _observed_integrator(d, f, gains):
+    """A plant y' = f + d (an Integrator from y = 0) observed with model rate f:
+    (its Simulator, the observer)."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(Integrator(len(d)))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(f + d)).get_output_port(),
+                    plant.get_input_port())
+    obs = builder.AddSystem(SuperTwistingObserver(len(d), gains))
+    builder.Connect(plant.get_output_port(), obs.get_measured_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource(f)).get_output_port(),
+                    obs.get_model_rate_input_port())
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(),
+                    obs.get_freeze_input_port())
+    return Simulator(builder.Build()), obs
+
+
 def _run_offline(d, f_of_t, gains, t_end=3.0):
     """Exact plant y' = f + d integrated in closed form, observer stepped at h."""
     h = gains.period
@@ -45,23 +64,9 @@ def test_the_written_out_observer_converges_to_a_constant_disturbance():
 def test_leaf_system_in_closed_loop_matches_the_equations_tick_by_tick():
     """The observer system on a plant y' = f + d, sampled at its ticks, against
     dob_step run on the same measurements."""
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, Integrator
-
     gains = SuperTwistingGains(k1=8.0, k2=100.0, period=0.002)
     d, f = np.array([2.0, -1.0]), np.array([-0.5, 0.3])
-    builder = DiagramBuilder()
-    plant = builder.AddSystem(Integrator(2))
-    builder.Connect(builder.AddSystem(ConstantVectorSource(f + d)).get_output_port(),
-                    plant.get_input_port())
-    obs = builder.AddSystem(SuperTwistingObserver(2, gains))
-    builder.Connect(plant.get_output_port(), obs.get_measured_input_port())
-    builder.Connect(builder.AddSystem(ConstantVectorSource(f)).get_output_port(),
-                    obs.get_model_rate_input_port())
-    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(),
-                    obs.get_freeze_input_port())
-    diagram = builder.Build()
-    sim = Simulator(diagram)
+    sim, obs = _observed_integrator(d, f, gains)
     obs_context = obs.GetMyContextFromRoot(sim.get_context())
     h = gains.period
     xi, z = None, np.zeros(2)
@@ -117,23 +122,8 @@ def test_leaf_system_matches_offline_steps_and_freezes(n):
 @pytest.mark.parametrize("k2", [50.0, 300.0])
 def test_leaf_system_estimates_disturbance_in_closed_loop(k2):
     """The system estimates d when y really follows y' = f + d (plant simulated)."""
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, Integrator
-
-    d = np.array([2.0])
-    f = np.array([-0.5])
-    builder = DiagramBuilder()
-    plant = builder.AddSystem(Integrator(1))
-    rate = builder.AddSystem(ConstantVectorSource(f + d))
-    builder.Connect(rate.get_output_port(), plant.get_input_port())
-    obs = builder.AddSystem(SuperTwistingObserver(1, SuperTwistingGains(k1=8.0, k2=k2)))
-    builder.Connect(plant.get_output_port(), obs.get_measured_input_port())
-    builder.Connect(builder.AddSystem(ConstantVectorSource(f)).get_output_port(),
-                    obs.get_model_rate_input_port())
-    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(),
-                    obs.get_freeze_input_port())
-    diagram = builder.Build()
-    sim = Simulator(diagram)
+    d, f = np.array([2.0]), np.array([-0.5])
+    sim, obs = _observed_integrator(d, f, SuperTwistingGains(k1=8.0, k2=k2))
     sim.AdvanceTo(2.0)
     D = obs.get_disturbance_output_port().Eval(obs.GetMyContextFromRoot(sim.get_context()))
     np.testing.assert_allclose(D, d, atol=3 * k2 * 0.002)
