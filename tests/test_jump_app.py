@@ -125,6 +125,43 @@ def test_log_recomputed_with_an_independent_plant(jump_run, reference_plant):
     assert abs(w_dot @ heading - SPEED) < 0.1
 
 
+def test_takeoff_tracking_recomputed_with_an_independent_plant(jump_run, reference_plant):
+    """summary.json's achieved take-off Ldot and W-SLIP CoM speed from the
+    logged plant state at the switcher's take-off: L from the m_b CoM (torso
+    and thighs) to the axle midpoint, the CoM (m_b v_C + m_w v_W) / M."""
+    _, out = jump_run
+    summary = json.loads((out / "summary.json").read_text())
+    tracking = summary["takeoff_tracking"]
+    data = np.load(out / "log.npz")
+    _, plant, _ = reference_plant
+    context = plant.CreateDefaultContext()
+    i = int(np.argmin(np.abs(data["t"] - summary["takeoff_time_s"])))
+    plant.SetPositions(context, data["q"][:, i])
+    plant.SetVelocities(context, data["v"][:, i])
+    m_b, p_C, v_C = 0.0, np.zeros(3), np.zeros(3)
+    for name in M_B_BODIES:
+        body = plant.GetBodyByName(name)
+        X_WB = plant.EvalBodyPoseInWorld(context, body)
+        com = X_WB.rotation() @ body.CalcCenterOfMassInBodyFrame(context)
+        V = plant.EvalBodySpatialVelocityInWorld(context, body)
+        m = body.get_mass(context)
+        m_b += m
+        p_C += m * (X_WB.translation() + com)
+        v_C += m * (V.translational() + np.cross(V.rotational(), com))
+    p_C, v_C = p_C / m_b, v_C / m_b
+    p_W = 0.5 * sum(plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(n)).translation()
+                    for n in WHEEL_BODIES)
+    v_W = 0.5 * sum(plant.EvalBodySpatialVelocityInWorld(context, plant.GetBodyByName(n))
+                    .translational() for n in WHEEL_BODIES)
+    leg = p_C - p_W
+    Ldot = leg @ (v_C - v_W) / np.linalg.norm(leg)
+    M = plant.CalcTotalMass(context)
+    com_vz = (m_b * v_C[2] + (M - m_b) * v_W[2]) / M
+    assert tracking["achieved_ldot_m_s"] == pytest.approx(Ldot, abs=1e-6)
+    assert tracking["achieved_com_vz_m_s"] == pytest.approx(com_vz, abs=1e-6)
+    assert tracking["planned_ldot_m_s"] > 0 and tracking["planned_com_vz_m_s"] > 0
+
+
 def test_commanded_torques_within_limits(jump_run):
     _, out = jump_run
     data = np.load(out / "log.npz")

@@ -59,6 +59,7 @@ from wslip_drake.wslip.targets import (
     landing_target,
     reachable_takeoff_target,
     takeoff_state,
+    template_com_vz,
 )
 
 
@@ -91,6 +92,8 @@ class JumpPlan:
     # None, or the limit that capped the request ("leg_force", "wheel_torque",
     # "normal_force" or "planner"): see planned_apex.
     capped_by: str | None = None
+    # The W-SLIP (template) CoM apex the take-off target aims at [m].
+    template_apex: float = math.nan
 
     def landing_target(self, t_touchdown: float) -> StanceTarget:
         """The landing stance's target for a touchdown at ``t_touchdown``."""
@@ -151,7 +154,8 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
             switcher, landing_duration=stance_config.landing_horizon),
         takeoff_target=takeoff.target, standing_leg_length=L_stand, approach=approach,
         after=after, duration=duration, speed=c.speed,
-        planned_apex=c.robot_apex(takeoff.template_apex), capped_by=takeoff.capped_by)
+        planned_apex=c.robot_apex(takeoff.template_apex), capped_by=takeoff.capped_by,
+        template_apex=takeoff.template_apex)
 
 
 @dataclass
@@ -357,6 +361,13 @@ class JumpLog:
     # capped it below the request (None: not capped).
     planned_apex: float = math.nan
     apex_capped_by: str | None = None
+    # The W-SLIP apex the take-off target aims at [m], and the target's Ldot
+    # [m/s] and W-SLIP CoM vertical speed [m/s] at take-off.
+    template_apex: float = math.nan
+    planned_takeoff_ldot: float = math.nan
+    planned_takeoff_com_vz: float = math.nan
+    # The W-SLIP parameters the planners used (None: not a planned jump).
+    params: WslipParams | None = None
     # First time of each fault of phase_switcher.FAULT_ORDER [s] (NaN: never).
     fault_times: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
     # The switcher's fallback to BALANCE: (time [s], index of the Phase left), NaN: none.
@@ -426,9 +437,20 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)),
         wall_time=wall, sim_time=float(context.get_time()),
         planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
+        **_takeoff_plan_record(jump.plan),
         **_fault_record(diagram, context),
     )
 
+
+
+def _takeoff_plan_record(plan: JumpPlan) -> dict:
+    """The JumpLog fields of the take-off plan."""
+    p, target = plan.params, plan.takeoff_target
+    return dict(
+        template_apex=plan.template_apex, planned_takeoff_ldot=target.Ld,
+        planned_takeoff_com_vz=template_com_vz(p, target.L, target.Ld, target.theta,
+                                               target.thetad),
+        params=p)
 
 
 def _fault_record(diagram, context) -> dict:

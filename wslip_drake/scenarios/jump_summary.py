@@ -18,6 +18,7 @@ from wslip_drake.safety import EstimateFault
 from wslip_drake.station import WHEEL_RADIUS
 from wslip_drake.switching import FAULT_ORDER, Fault, Phase
 from wslip_drake.terrain import terrain_height
+from wslip_drake.wslip.targets import template_com_vz
 
 #: Wheel clearance the success rule asks for [m] and for how long [s].
 CLEARANCE, MIN_AIRTIME = 0.02, 0.05
@@ -99,6 +100,8 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         achieved_com_apex_m=apex,
         planned_apex_m=log.planned_apex,
         apex_capped_by=log.apex_capped_by,
+        template_apex_m=log.template_apex,
+        takeoff_tracking=takeoff_tracking(log),
         apex_error_m=apex - config.apex if not math.isnan(apex) else math.nan,
         speed_m_s=config.speed,
         jump_start_time_s=t_jump,
@@ -120,6 +123,24 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         wall_time_s=log.wall_time,
         realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
     )
+
+
+def takeoff_tracking(log) -> dict:
+    """summary.json ``takeoff_tracking``: the take-off plan's Ldot and W-SLIP
+    CoM vertical speed beside the robot's, from the logged ground truth at
+    the instant the switcher leaves TAKEOFF_STANCE, with the plan's
+    definitions (L from the m_b CoM to the axle midpoint; the CoM
+    (m_b v_C + m_w v_W) / M). NaN without a take-off."""
+    achieved_ldot = achieved_vz = math.nan
+    t_to = float(log.event_times[1])
+    if not math.isnan(t_to):
+        i = int(np.argmin(np.abs(log.t - t_to)))
+        _, _, L, th, _, zd, Ld, thd = log.wslip[:, i]  # WslipState order
+        achieved_ldot = float(Ld)
+        achieved_vz = template_com_vz(log.params, L, Ld, th, thd, wheel_vz=zd)
+    return dict(planned_ldot_m_s=log.planned_takeoff_ldot, achieved_ldot_m_s=achieved_ldot,
+                planned_com_vz_m_s=log.planned_takeoff_com_vz,
+                achieved_com_vz_m_s=achieved_vz)
 
 
 def fault_list(log) -> list[dict]:

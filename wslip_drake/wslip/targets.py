@@ -145,15 +145,17 @@ class TakeoffState:
                             thetadd=self.thetadd, v=self.v, vd=self.vd)
 
 
-def _com_vz(p: WslipParams, L, Ld, th, thd) -> float:
-    return p.m_b / p.M * (Ld * math.cos(th) - L * math.sin(th) * thd)
+def template_com_vz(p: WslipParams, L, Ld, th, thd, wheel_vz=0.0) -> float:
+    """The W-SLIP CoM's vertical speed, (m_b v_C + m_w v_W) / M with the base
+    at L from the wheel point W at the angle theta, W rising at ``wheel_vz``."""
+    return wheel_vz + p.m_b / p.M * (Ld * math.cos(th) - L * math.sin(th) * thd)
 
 
 def takeoff_apex_height(p: WslipParams, L: float, Ld: float, theta: float,
                         thetad: float) -> float:
     """CoM apex above the ground after taking off from flat ground in this state."""
     cz = p.wheel_radius + p.m_b / p.M * L * math.cos(theta)
-    czd = _com_vz(p, L, Ld, theta, thetad)
+    czd = template_com_vz(p, L, Ld, theta, thetad)
     return apex_height(p, cz, czd) if czd > 0 else cz
 
 
