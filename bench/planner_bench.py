@@ -17,6 +17,10 @@ non-negative ground normal force.
    running cost int (tau_w / 12)^2 + (dL / u_L_max)^2, ``--knots`` knots
    (default 41), cold start (straight-line state guess, zero inputs), SNOPT
    (``--solver ipopt`` for IPOPT).
+3. The same DirectCollocation as a receding-horizon re-solve, like the QP's:
+   every 40 ms from the state the previous solution predicts there, the
+   horizon shrinking to 80 ms at the cold solve's time step, warm-started
+   from the previous solution shifted. The speed-up is given against both.
 
 Take-off error: each plan's inputs are played open loop through the full
 stance model (scipy solve_ivp, rtol 1e-10) from the initial state; the error
@@ -118,10 +122,20 @@ def bench_qp(planner: StancePlanner, target: StanceTarget, repeats: int):
     return first, np.array(totals), {k: np.array(v) for k, v in steps.items()}, len(problems)
 
 
-def bench_dircol(sym, target: StanceTarget, knots: int, solver_name: str, min_leg: float):
+def _dircol_solver(solver_name: str):
+    solver = SnoptSolver() if solver_name == "snopt" else IpoptSolver()
+    return solver if solver.available() else IpoptSolver()
+
+
+def solve_dircol(sym, target: StanceTarget, x0, T: float, knots: int, solver, min_leg: float,
+                 guess=None):
+    """DirectCollocation from the state x0 (x, L, th, xd, Ld, thd) over the
+    horizon T (fixed steps) to the target's terminal state. ``guess``:
+    (input, state) trajectories on [0, T] to start from (None: a straight
+    line between x0 and the target, zero inputs). Returns (result, build ms,
+    solve ms, input trajectory, state trajectory), time from 0."""
     system, state_vars, input_vars, normal = sym
     context = system.CreateDefaultContext()
-    T = target.t_end
     h = T / (knots - 1)
     tic_build = time.perf_counter()
     dircol = DirectCollocation(system, context, num_time_samples=knots,
@@ -139,26 +153,58 @@ def bench_dircol(sym, target: StanceTarget, knots: int, solver_name: str, min_le
     # Normal force in terms of the knot's state and input.
     sub = dict(zip([*state_vars, *input_vars], [*xs, *u], strict=True))
     dircol.AddConstraintToAllKnotPoints(normal.Substitute(sub) >= 0.0)
-    x0 = REST[[0, 2, 3, 4, 6, 7]]
     prog.AddBoundingBoxConstraint(x0, x0, dircol.initial_state())
     xf = dircol.final_state()
     for i, v in ((1, target.L), (2, target.theta), (3, target.v), (4, target.Ld),
                  (5, target.thetad)):
         prog.AddBoundingBoxConstraint(v, v, xf[i])
     dircol.AddRunningCost((u[0] / P.wheel_torque_max) ** 2 + (u[1] / P.u_L_max) ** 2)
-    xT = np.array([0.0, target.L, target.theta, target.v, target.Ld, target.thetad])
-    guess = PiecewisePolynomial.FirstOrderHold([0.0, T], np.column_stack([x0, xT]))
-    dircol.SetInitialTrajectory(PiecewisePolynomial(), guess)
+    if guess is None:
+        xT = np.array([x0[0], target.L, target.theta, target.v, target.Ld, target.thetad])
+        guess = (PiecewisePolynomial(),
+                 PiecewisePolynomial.FirstOrderHold([0.0, T], np.column_stack([x0, xT])))
+    dircol.SetInitialTrajectory(*guess)
     build_ms = 1e3 * (time.perf_counter() - tic_build)
-    solver = SnoptSolver() if solver_name == "snopt" else IpoptSolver()
-    if not solver.available():
-        solver = IpoptSolver()
     tic = time.perf_counter()
     result = solver.Solve(prog)
     solve_ms = 1e3 * (time.perf_counter() - tic)
-    u_traj = dircol.ReconstructInputTrajectory(result)
-    x_traj = dircol.ReconstructStateTrajectory(result)
-    return result, solver.solver_id().name(), build_ms, solve_ms, u_traj, x_traj
+    return (result, build_ms, solve_ms, dircol.ReconstructInputTrajectory(result),
+            dircol.ReconstructStateTrajectory(result))
+
+
+def _shifted(traj, t0: float, T: float, n: int = 41):
+    """``traj`` on [t0, t0 + T] as a first-order hold on [0, T] (n samples)."""
+    ts = np.linspace(0.0, T, n)
+    return PiecewisePolynomial.FirstOrderHold(
+        ts, np.column_stack([traj.value(t0 + t)[:, 0] for t in ts]))
+
+
+def bench_dircol_warm(sym, target: StanceTarget, u_traj, x_traj, knots: int, solver,
+                      min_leg: float, replan_period: float, min_remaining: float):
+    """Receding-horizon DirectCollocation re-solves, as the QP's: every
+    ``replan_period`` from the state the previous solution predicts there,
+    the horizon shrinking to ``min_remaining``, the same time step as the
+    cold solve, warm-started from the previous solution shifted. Returns the
+    solve times [ms] and how many succeeded."""
+    h = target.t_end / (knots - 1)
+    times, ok = [], 0
+    t = replan_period
+    while t <= target.t_end - min_remaining + 1e-9:
+        T = target.t_end - t
+        n = max(2, int(round(T / h)) + 1)
+        x0 = x_traj.value(replan_period)[:, 0]  # the previous solution, one period on
+        guess = (_shifted(u_traj, replan_period, T), _shifted(x_traj, replan_period, T))
+        result, _, solve_ms, u_new, x_new = solve_dircol(sym, target, x0, T, n, solver,
+                                                         min_leg, guess)
+        times.append(solve_ms)
+        if result.is_success():
+            ok += 1
+            u_traj, x_traj = u_new, x_new
+        else:  # keep shifting the last good solution
+            u_traj, x_traj = _shifted(u_traj, replan_period, T), _shifted(x_traj,
+                                                                          replan_period, T)
+        t += replan_period
+    return np.array(times), ok
 
 
 def main():
@@ -192,10 +238,12 @@ def main():
     print(f"  open-loop rollout take-off error: {qp_err:.3e}")
 
     sym = _symbolic_wslip(P)
+    solver = _dircol_solver(args.solver)
+    name = solver.solver_id().name()
     times, result = [], None
     for _ in range(args.dircol_repeats):
-        result, name, build_ms, solve_ms, u_traj, x_traj = bench_dircol(
-            sym, target, args.knots, args.solver, cfg.min_leg_length)
+        result, build_ms, solve_ms, u_traj, x_traj = solve_dircol(
+            sym, target, y0, target.t_end, args.knots, solver, cfg.min_leg_length)
         times.append(solve_ms)
     dircol_ms = float(np.median(times))
     print(f"DirectCollocation ({name}, {args.knots} knots, cold start): success="
@@ -210,8 +258,16 @@ def main():
                                            np.linspace(0, target.t_end, 200)])), axis=1)
     print(f"  planned terminal error {plan_err:.3e}; open-loop rollout take-off error "
           f"{dc_err:.3e}; max|tau_w|={u_max[0]:.2f} N m max|K dL|={P.K * u_max[1]:.1f} N")
+    warm, warm_ok = bench_dircol_warm(sym, target, u_traj, x_traj, args.knots, solver,
+                                      cfg.min_leg_length, cfg.replan_period,
+                                      cfg.min_remaining_horizon)
+    warm_ms = float(np.median(warm))
+    print(f"DirectCollocation receding-horizon re-solves, warm-started (the previous "
+          f"solution shifted): {len(warm)} re-solves, {warm_ok} succeeded, median "
+          f"{warm_ms:.1f} ms, p95 {np.percentile(warm, 95):.1f} ms")
     speedup = dircol_ms / med
-    print(f"speedup (dircol solve / QP replan median): {speedup:.0f}x")
+    print(f"speedup (dircol solve / QP replan median): {speedup:.0f}x; against the warm "
+          f"dircol re-solve: {warm_ms / med:.0f}x")
     print(json.dumps({
         "replan_median_ms": round(med, 4),
         "replan_p95_ms": round(p95, 4),
@@ -221,6 +277,10 @@ def main():
         "dircol_knots": args.knots,
         "dircol_success": bool(result.is_success()),
         "speedup": round(speedup, 1),
+        "dircol_warm_replan_ms": round(warm_ms, 2),
+        "dircol_warm_replans": len(warm),
+        "dircol_warm_successes": warm_ok,
+        "speedup_vs_warm": round(warm_ms / med, 1),
         "qp_takeoff_error": qp_err,
         "dircol_takeoff_error": dc_err,
         "qp_plan_terminal_error": float(np.linalg.norm(d.terminal_error[[0, 1, 3, 4]])),

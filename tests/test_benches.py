@@ -39,3 +39,14 @@ def test_jump_bench_reports_its_figures():
     for key in ("jump_rtf", "passive_rtf", "planner_ms_median", "controller_ms_median"):
         assert figures[key] > 0.0, key
     assert set(figures["controller_parts_ms"]) == {"task_space", "tvlqr", "observer", "switcher"}
+
+
+def test_planner_bench_reports_both_baselines():
+    figures = _run("planner_bench.py", "--repeats", "1", "--dircol-repeats", "1")
+    for key in ("replan_median_ms", "dircol_ms", "dircol_warm_replan_ms", "speedup",
+                "speedup_vs_warm"):
+        assert figures[key] > 0.0, key
+    assert figures["dircol_success"]
+    # Every warm re-solve of the shrinking horizon succeeds from the shifted solution.
+    assert figures["dircol_warm_successes"] == figures["dircol_warm_replans"] > 0
+    assert figures["qp_takeoff_error"] < 1e-3 and figures["dircol_takeoff_error"] < 1e-2
