@@ -21,7 +21,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from wslip_drake.config_loader import ConfigError, describe_range
+from wslip_drake.config_loader import ConfigError, describe_range, field_bounds
 
 
 class UsageError(ValueError):
@@ -60,13 +60,6 @@ def check_flag(value: float, flag: str, lo=None, hi=None, *, lo_open=False, hi_o
     return value
 
 
-def field_bounds(schema, name: str) -> dict:
-    """The ``bounded`` range of field ``name`` of ``schema``: check_flag's keywords."""
-    (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
-    meta = f.metadata
-    return dict(lo=meta["lo"], hi=meta["hi"], lo_open=meta["lo_open"], hi_open=meta["hi_open"])
-
-
 def _dest(flag: str) -> str:
     return flag.lstrip("-").replace("-", "_")
 
@@ -76,8 +69,8 @@ def add_field_flag(parser, flag: str, schema, name: str, what: str, *, type=floa
     field's allowed range and default."""
     (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
     help_text = what
-    if "lo" in f.metadata:
-        help_text += f", in {describe_range(**field_bounds(schema, name))}"
+    if bounds := field_bounds(schema, name):
+        help_text += f", in {describe_range(**bounds)}"
     if f.default is not dataclasses.MISSING:
         help_text += f" (default {f.default:g})"
     parser.add_argument(flag, dest=_dest(flag), type=type, default=None, help=help_text)
@@ -89,9 +82,7 @@ def set_field_flags(config, args, flags: dict[str, str]) -> None:
     for flag, name in flags.items():
         value = getattr(args, _dest(flag))
         if value is not None:
-            bounds = field_bounds(type(config), name) if "lo" in {
-                f.name: f.metadata for f in dataclasses.fields(config)}[name] else {}
-            setattr(config, name, check_flag(value, flag, **bounds))
+            setattr(config, name, check_flag(value, flag, **field_bounds(type(config), name)))
 
 
 def fresh_run_dir(app: str, root: str | Path = "runs") -> Path:

@@ -15,7 +15,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from wslip_drake.config_loader import ConfigError, bounded, load_config
+from wslip_drake.config_loader import ConfigError, bounded, field_bounds, load_config
 from wslip_drake.control.observers import SuperTwistingGains
 from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
@@ -183,7 +183,8 @@ class JumpConfig:
         params = robot_wslip_params(min_leg_length=self.min_leg_length,
                                     force_margin=self.leg_force_margin,
                                     torque_margin=self.wheel_torque_margin)
-        lo, hi = field_range(JumpConfig, "speed")
+        bounds = field_bounds(JumpConfig, "speed")
+        lo, hi = bounds["lo"], bounds["hi"]
         # The wheels' speed limit (URDF <limit velocity>) at the commanded speed.
         omega_max = wheel_speed_limit()
         top = omega_max * params.wheel_radius
@@ -235,12 +236,6 @@ def check_slope_friction(slope_deg: float, mu: float, *, name: str, friction_nam
             f"{name}: a {slope_deg:g} deg slope needs a friction coefficient of at least "
             f"{need:.3f}, the wheels have {mu:g} ({friction_name}); allowed |slope| <= "
             f"{limit:.1f} deg")
-
-
-def field_range(schema, name: str) -> tuple:
-    """The (lo, hi) of a ``bounded`` field of ``schema``."""
-    (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
-    return f.metadata["lo"], f.metadata["hi"]
 
 
 def load_app_config(schema, args=None, *, defaults=None):

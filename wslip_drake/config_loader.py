@@ -47,6 +47,13 @@ def bounded(
     )
 
 
+def field_bounds(schema, name: str) -> dict:
+    """The ``bounded`` range of field ``name`` of the dataclass ``schema`` as
+    keywords (lo, hi, lo_open, hi_open); empty if the field is not bounded."""
+    (f,) = [f for f in dataclasses.fields(schema) if f.name == name]
+    return {k: f.metadata[k] for k in ("lo", "hi", "lo_open", "hi_open") if k in f.metadata}
+
+
 def describe_range(lo, hi, lo_open=False, hi_open=False) -> str:
     left = "(" if lo_open or lo is None else "["
     right = ")" if hi_open or hi is None else "]"
