@@ -139,10 +139,10 @@ def _target_apex(jump) -> float:
 
 
 def test_takeoff_is_capped_at_the_planners_reach():
-    high = JumpConfig(apex=1.4, speed=0.0)
+    high = JumpConfig(apex=1.25, speed=0.0)  # within the energy bound, beyond the planner
     jump = make_jump_diagram(high)
     capped = _target_apex(jump)
-    assert capped < high.template_apex() - 0.005  # 1.4 m asks for more than it reaches
+    assert capped < high.apex - 0.005
     # The capped target is plannable from the jump start; 2 cm more is not.
     planner = StancePlanner(jump.params, jump.diagram.GetSubsystemByName(
         "stance_planner").planner.config)
@@ -156,7 +156,7 @@ def test_takeoff_is_capped_at_the_planners_reach():
     assert not planner.plan(t0, x0, higher).diagnostics.success
     # A reachable request is left alone.
     low = JumpConfig(apex=1.0, speed=0.5)
-    assert _target_apex(make_jump_diagram(low)) == pytest.approx(low.template_apex(), abs=1e-9)
+    assert _target_apex(make_jump_diagram(low)) == pytest.approx(low.apex, abs=1e-9)
 
 
 def test_paper_jump_1_2_m_at_1_m_s():

@@ -14,6 +14,7 @@ from pydrake.systems.controllers import LinearQuadraticRegulator
 from wslip_drake.config import JumpConfig
 from wslip_drake.control.references import ControlMode, constant_reference
 from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, default_leg_length
+from wslip_drake.robot_wslip import nezha_plant
 from wslip_drake.scenarios.jump import simulate_jump
 from wslip_drake.scenarios.jump_summary import summarize_jump
 from wslip_drake.scenarios.monte_carlo import MonteCarloConfig, jump_config_for, make_cases
@@ -65,9 +66,9 @@ def test_touchdown_gets_the_balance_gain_before_the_next_gain_tick(plant):
 
 def test_jump_lands_with_the_torso_twenty_percent_heavier():
     """1.0 m at 0.5 m/s, the simulated torso 20% heavier than the controllers'
-    model (the top of the Monte Carlo's U[0.8, 1.2]): it fell in the landing stance
-    (touchdown at -13.5 deg, the wheels without feedback for 32 ms); now it
-    lands and balances."""
+    model (the top of the Monte Carlo's U[0.8, 1.2]): it lands and balances, and
+    its apex is the request raised by the heavier torso's CoM shift (2.3 cm at
+    the default pose, from the plant)."""
     config = JumpConfig()
     config.perturbations.torso_mass_scale = 1.2
     log = simulate_jump(config)
@@ -75,7 +76,13 @@ def test_jump_lands_with_the_torso_twenty_percent_heavier():
     assert summary["success"], summary["failure_reasons"]
     assert summary["max_abs_tilt_deg"] < 30.0
     assert abs(summary["balance_check"]["tilt_deg"]) < 5.0
-    assert abs(summary["achieved_com_apex_m"] - config.apex) < 0.05 * config.apex
+    plant = nezha_plant()
+    ctx = plant.CreateDefaultContext()
+    torso = plant.GetBodyByName("torso")
+    nominal = plant.CalcCenterOfMassPositionInWorld(ctx)[2]
+    torso.SetMass(ctx, 1.2 * torso.get_mass(ctx))
+    shift = plant.CalcCenterOfMassPositionInWorld(ctx)[2] - nominal
+    assert abs(summary["achieved_com_apex_m"] - (config.apex + shift)) < 0.03 * config.apex
 
 
 def test_tilted_touchdown_on_low_friction_lands():

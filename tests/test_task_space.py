@@ -38,6 +38,7 @@ from wslip_drake.control.references import (
     reference_from_samples,
 )
 from wslip_drake.control.task_space import (
+    INERTIA_MODELS,
     MODE_NAMES,
     QP_NOT_FINITE,
     TaskSpaceConfig,
@@ -127,7 +128,7 @@ def test_config_loads_from_yaml_and_validates():
     with pytest.raises(ConfigError, match="q_weights"):
         load_config(TaskSpaceConfig, text="q_weights: [1, 0, 1, 1]")
     with pytest.raises(ConfigError, match="inertia_model"):
-        load_config(TaskSpaceConfig, text="inertia_model: full")
+        load_config(TaskSpaceConfig, text="inertia_model: exact")
     with pytest.raises(ConfigError, match="torque_limit"):
         load_config(TaskSpaceConfig, text="torque_limit: -1")
 
@@ -209,10 +210,12 @@ def _balanced_positions(plant, knee_offset=0.0):
     return plant.GetPositionsAndVelocities(ctx), ctx
 
 
+@pytest.mark.parametrize("inertia_model", INERTIA_MODELS)
 @pytest.mark.parametrize("knee_offset", [0.0, 0.3])
-def test_gravity_torques_match_inverse_dynamics_in_static_balance(plant, knee_offset):
+def test_gravity_torques_match_inverse_dynamics_in_static_balance(plant, knee_offset,
+                                                                  inertia_model):
     x, ctx = _balanced_positions(plant, knee_offset)
-    tsc = TaskSpaceController(plant)
+    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model=inertia_model))
     model = tsc.CalcJointModel(x, ControlMode.STANCE)
     # Inverse dynamics at rest with gravity and each wheel carrying half the weight.
     forces = MultibodyForces(plant)
@@ -226,7 +229,46 @@ def test_gravity_torques_match_inverse_dynamics_in_static_balance(plant, knee_of
     _, v_idx = _indices(plant)
     np.testing.assert_allclose(tau[:6], 0.0, atol=1e-9)  # it is an equilibrium
     np.testing.assert_allclose(model.gravity, tau[v_idx], atol=1e-9)
-    assert np.all(tsc.CalcJointModel(x, ControlMode.FLIGHT).gravity == 0.0)
+    # In free fall at rest no joint needs a torque.
+    np.testing.assert_allclose(tsc.CalcJointModel(x, ControlMode.FLIGHT).gravity, 0.0,
+                               atol=1e-9)
+
+
+def test_full_joint_model_is_the_plants_constrained_dynamics(plant):
+    """H_c^-1 (tau_c - G_c) is the plant's joint acceleration for any tau_c, at a
+    moving state: in stance with both axles held (KKT with Drake's point
+    Jacobians and bias accelerations), in flight from M, C(q, v) v and tau_g."""
+    rng = np.random.default_rng(11)
+    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model="full"))
+    _, v_idx = _indices(plant)
+    n = plant.num_velocities()
+    ctx = plant.CreateDefaultContext()
+    W, T = plant.world_frame(), plant.GetBodyByName("torso").body_frame()
+    for _ in range(3):
+        x = _random_state(plant, rng, speed=1.0)
+        plant.SetPositionsAndVelocities(ctx, x)
+        M = plant.CalcMassMatrix(ctx)
+        h = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
+        frames = [plant.GetBodyByName(b).body_frame() for b in WHEEL_BODIES]
+        rows = [0, 1, 2, 3, 5]  # both axles in the torso's x, z; the left one in y
+        J = np.vstack([plant.CalcJacobianTranslationalVelocity(
+            ctx, JacobianWrtVariable.kV, f, np.zeros(3), W, T) for f in frames])[rows]
+        bias = np.concatenate([plant.CalcBiasTranslationalAcceleration(
+            ctx, JacobianWrtVariable.kV, f, np.zeros(3), W, T)[:, 0] for f in frames])[rows]
+        K = np.block([[M, J.T], [J, np.zeros((5, 5))]])
+        tau = rng.uniform(-40.0, 40.0, 4)
+        generalized = -h.copy()
+        generalized[v_idx] += tau
+        for mode in (ControlMode.STANCE, ControlMode.FLIGHT):
+            if mode == ControlMode.STANCE:
+                vdot = np.linalg.solve(K, np.concatenate([generalized, -bias]))[:n]
+            else:
+                vdot = np.linalg.solve(M, generalized)
+            model = tsc.CalcJointModel(x, mode)
+            np.testing.assert_allclose(model.inertia_inverse @ (tau - model.gravity),
+                                       vdot[v_idx], rtol=1e-8, atol=1e-8)
+            np.testing.assert_allclose(model.inertia @ model.inertia_inverse, np.eye(4),
+                                       atol=1e-9)
 
 
 def test_mode_inertias_match_constrained_dynamics(plant):
@@ -246,7 +288,7 @@ def test_mode_inertias_match_constrained_dynamics(plant):
     K = np.block([[M, J.T], [J, np.zeros((5, 5))]])
     _, v_idx = _indices(plant)
     modes = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [1, 0, -1, 0], [0, 1, 0, -1]]).T / math.sqrt(2)
-    tsc = TaskSpaceController(plant)
+    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model="mirror_modes"))
     for mode, constrained in ((ControlMode.STANCE, True), (ControlMode.FLIGHT, False)):
         model = tsc.CalcJointModel(x, mode)
         for k in range(4):
@@ -467,7 +509,12 @@ def test_flight_mode_with_fixed_inputs(plant):
     Simulator(tsc, ctx).Initialize()
     qp = tsc.CalcQp(ctx)
     np.testing.assert_array_equal(qp.disturbance, 0.0)  # no D_c in flight
-    np.testing.assert_array_equal(qp.model.gravity, 0.0)
+    # The flight model: at zero torque the joints accelerate as the free plant's do.
+    fctx = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(fctx, x)
+    h = plant.CalcBiasTerm(fctx) - plant.CalcGravityGeneralizedForces(fctx)
+    free = np.linalg.solve(plant.CalcMassMatrix(fctx), -h)[_indices(plant)[1]]
+    np.testing.assert_allclose(-qp.model.inertia_inverse @ qp.model.gravity, free, atol=1e-8)
     # Independent: omega* = (CoM velocity . heading) / r is the wheel's spin
     # about its axle in world = shank spin + joint rate.
     pctx = plant.CreateDefaultContext()
@@ -596,7 +643,7 @@ def _leg_length_error(loop, reference):
     return loop.wslip[2] - np.array([reference.sample(t).leg_length for t in loop.t])
 
 
-@pytest.mark.parametrize("inertia_model", ["mirror_modes", "joint_diagonal"])
+@pytest.mark.parametrize("inertia_model", INERTIA_MODELS)
 def test_closed_loop_tracks_constant_leg_length(inertia_model):
     reference = constant_reference(leg_length=0.70)  # standing L is 0.7276 m
     loop = _Loop(reference, config=TaskSpaceConfig(inertia_model=inertia_model)).run(3.0)

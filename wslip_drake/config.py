@@ -111,12 +111,6 @@ class JumpConfig:
     # Deepest crouch the planners may use [m] (W-SLIP L; overrides the stance
     # planner's and takeoff's): 1.5 cm above the knee stop, for the 1.4 m jump.
     min_leg_length: float = bounded(0.40, 0.38, 0.7)
-    # Apex correction: the robot's apex is offset + slope * the template's, so
-    # the planners aim at (apex - offset) / slope; (0, 1) turns it off. Fitted by
-    # apps/fit_apex_correction.py on non-paper jumps (see docs/design.md).
-    apex_fit_offset: float = bounded(-0.442, -2.0, 2.0)
-    # See apex_fit_offset.
-    apex_fit_slope: float = bounded(1.588, 0.1, 10.0)
     # Fraction of the robot's leg force kept for the controllers' feedback (the
     # stance planner keeps 3% more); larger margins lower the highest jump.
     leg_force_margin: float = bounded(0.05, 0.0, 0.9)
@@ -151,15 +145,6 @@ class JumpConfig:
     # 5 deg, -9.91 deg/s), for a small take-off angular momentum (docs/design.md).
     takeoff: TakeoffRule = field(
         default_factory=lambda: TakeoffRule(theta_deg=2.0, thetad_deg_s=-20.0))
-
-    def template_apex(self, apex: float | None = None) -> float:
-        """The W-SLIP apex the planners aim at for a robot apex (default ``apex``)."""
-        apex = self.apex if apex is None else apex
-        return (apex - self.apex_fit_offset) / self.apex_fit_slope
-
-    def robot_apex(self, template_apex: float) -> float:
-        """The robot apex the correction predicts for a W-SLIP apex."""
-        return self.apex_fit_offset + self.apex_fit_slope * template_apex
 
     def validate(self, path: str) -> None:
         prefix = f"{path}." if path else ""
@@ -208,10 +193,10 @@ class JumpConfig:
                 f"for this approach_time")
         rule = dataclasses.replace(self.takeoff, min_leg_length=self.min_leg_length)
         try:
-            takeoff_state(params, self.template_apex(), self.speed, rule)
+            takeoff_state(params, self.apex, self.speed, rule)
         except InfeasibleTargetError as e:
-            top_apex = self.robot_apex(max_apex_height(params, rule))
-            low = self.robot_apex(params.wheel_radius + params.m_b / params.M * params.L0)
+            top_apex = max_apex_height(params, rule)
+            low = params.wheel_radius + params.m_b / params.M * params.L0
             why = {"apex_below_takeoff": "not above the take-off CoM height",
                    "leg_force": "leg force limit"}.get(e.limit, f"{e.limit} limit")
             raise ConfigError(f"{apex_name}: {self.apex:g} m cannot be reached ({why}); "

@@ -85,15 +85,13 @@ class JumpPlan:
     duration: float
     # The commanded speed at take-off and after landing [m/s].
     speed: float
-    # The robot CoM apex the take-off target aims at [m] (through the apex
-    # correction): the request, or less if the request is beyond the stance
-    # planner's reach from the jump start.
+    # The CoM apex the W-SLIP take-off target aims at [m]: the request, or
+    # less if the request is beyond the stance planner's reach from the jump
+    # start.
     planned_apex: float = math.nan
     # None, or the limit that capped the request ("leg_force", "wheel_torque",
     # "normal_force" or "planner"): see planned_apex.
     capped_by: str | None = None
-    # The W-SLIP (template) CoM apex the take-off target aims at [m].
-    template_apex: float = math.nan
 
     def landing_target(self, t_touchdown: float) -> StanceTarget:
         """The landing stance's target for a touchdown at ``t_touchdown``."""
@@ -135,7 +133,7 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
     # The start: rolling at the commanded speed at the standing leg length.
     start_state = np.array([0.0, params.wheel_radius, L_stand, 0.0, c.speed, 0.0, 0.0, 0.0])
     takeoff = reachable_takeoff_target(
-        params, StancePlanner(params, stance_config), c.template_apex(), c.speed,
+        params, StancePlanner(params, stance_config), c.apex, c.speed,
         switcher.takeoff_time, rule, horizon=switcher.takeoff_horizon,
         t_start=switcher.jump_start_time, start_state=start_state)
     landing_target(params, c.speed, 0.0, L_stand)  # raises if it cannot stand there
@@ -154,8 +152,7 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
             switcher, landing_duration=stance_config.landing_horizon),
         takeoff_target=takeoff.target, standing_leg_length=L_stand, approach=approach,
         after=after, duration=duration, speed=c.speed,
-        planned_apex=c.robot_apex(takeoff.template_apex), capped_by=takeoff.capped_by,
-        template_apex=takeoff.template_apex)
+        planned_apex=takeoff.template_apex, capped_by=takeoff.capped_by)
 
 
 @dataclass
@@ -357,13 +354,11 @@ class JumpLog:
     event_times: np.ndarray
     # Fault bits (Fault).
     faults: int
-    # The robot apex the take-off target aimed at [m], and the limit that
+    # The apex the W-SLIP take-off target aimed at [m], and the limit that
     # capped it below the request (None: not capped).
     planned_apex: float = math.nan
     apex_capped_by: str | None = None
-    # The W-SLIP apex the take-off target aims at [m], and the target's Ldot
-    # [m/s] and W-SLIP CoM vertical speed [m/s] at take-off.
-    template_apex: float = math.nan
+    # The target's Ldot [m/s] and W-SLIP CoM vertical speed [m/s] at take-off.
     planned_takeoff_ldot: float = math.nan
     planned_takeoff_com_vz: float = math.nan
     # The W-SLIP parameters the planners used (None: not a planned jump).
@@ -447,7 +442,7 @@ def _takeoff_plan_record(plan: JumpPlan) -> dict:
     """The JumpLog fields of the take-off plan."""
     p, target = plan.params, plan.takeoff_target
     return dict(
-        template_apex=plan.template_apex, planned_takeoff_ldot=target.Ld,
+        planned_takeoff_ldot=target.Ld,
         planned_takeoff_com_vz=template_com_vz(p, target.L, target.Ld, target.theta,
                                                target.thetad),
         params=p)
@@ -479,7 +474,7 @@ def place_slope(config: JumpConfig, slope_deg: float) -> float:
     x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
                                 + 0.5 * s.takeoff_horizon)
     params = robot_wslip_params(min_leg_length=config.min_leg_length)
-    state = takeoff_state(params, config.template_apex(), config.speed, config.takeoff)
+    state = takeoff_state(params, config.apex, config.speed, config.takeoff)
     flight_time = 2.0 * state.com_vz / params.g
     start_x = x_takeoff + 0.5 * config.speed * flight_time
     config.station.terrain.kind = "slope"

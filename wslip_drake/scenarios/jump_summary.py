@@ -100,8 +100,9 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         achieved_com_apex_m=apex,
         planned_apex_m=log.planned_apex,
         apex_capped_by=log.apex_capped_by,
-        template_apex_m=log.template_apex,
+        template_apex_m=log.planned_apex,
         takeoff_tracking=takeoff_tracking(log),
+        takeoff_speed_error_m_s=takeoff_speed_error(log, config.speed),
         apex_error_m=apex - config.apex if not math.isnan(apex) else math.nan,
         speed_m_s=config.speed,
         jump_start_time_s=t_jump,
@@ -123,6 +124,16 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         wall_time_s=log.wall_time,
         realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
     )
+
+
+def takeoff_speed_error(log, speed: float) -> float:
+    """The whole-body CoM's forward speed at the switcher's take-off minus the
+    commanded ``speed`` [m/s] (NaN without a take-off)."""
+    t_to = float(log.event_times[1])
+    if math.isnan(t_to):
+        return math.nan
+    i = int(np.argmin(np.abs(log.t - t_to)))
+    return float(log.com[3, i] - speed)
 
 
 def takeoff_tracking(log) -> dict:

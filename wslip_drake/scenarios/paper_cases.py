@@ -24,12 +24,15 @@ CASES = (
 )
 
 
+#: The configurations each case runs in: the default, and the paper-literal
+#: mode (``wslip_drake/configs/paper.yaml``).
+MODES = ("default", "paper")
+
+
 def run_case(job):
-    """One jump in a worker process: (name, corrected, summary, CoM path)."""
-    name, apex, speed, slope, corrected, base = job
+    """One jump in a worker process: (name, mode, summary, CoM path)."""
+    name, apex, speed, slope, mode, base = job
     config = dataclasses.replace(base, apex=apex, speed=speed)
-    if not corrected:
-        config = dataclasses.replace(config, apex_fit_offset=0.0, apex_fit_slope=1.0)
     if slope is not None:
         config = dataclasses.replace(config, station=dataclasses.replace(
             config.station, terrain=dataclasses.replace(config.station.terrain)))
@@ -37,46 +40,52 @@ def run_case(job):
     try:
         log = simulate_jump(config)
     except (ConfigError, InfeasibleTargetError) as e:
-        # Not planned (the uncorrected 1.4 m: beyond the leg-force energy
-        # bound); the table says why.
-        return name, corrected, dict(success=False, failure_reasons=[str(e)],
-                                     achieved_com_apex_m=math.nan, flight_time_s=math.nan,
-                                     desired_apex_m=apex, speed_m_s=speed), None
+        # Not planned (beyond the leg-force energy bound, say); the table says why.
+        return name, mode, dict(success=False, failure_reasons=[str(e)],
+                                achieved_com_apex_m=math.nan, flight_time_s=math.nan,
+                                desired_apex_m=apex, speed_m_s=speed), None
     summary = summarize_jump(log, config, ACTUATOR_NAMES)
     step = max(1, len(log.t) // 600)
     path = np.vstack([log.com[0, ::step], log.com[2, ::step]])
-    return name, corrected, summary, path
+    return name, mode, summary, path
 
 
 def fmt(x, spec=".3f"):
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
+def _cells(summary: dict, apex: float) -> str:
+    """A mode's cells: achieved apex, error [m] and [%], terminal speed miss,
+    flight time and success (with the reasons)."""
+    if not summary:
+        return "not run | | | | | "
+    achieved = summary.get("achieved_com_apex_m", math.nan)
+    if math.isnan(achieved) and summary.get("failure_reasons"):
+        return "not planned: " + summary["failure_reasons"][0].split(";")[0] + " | | | | | no"
+    err = achieved - apex
+    ok = "yes" if summary.get("success") else "no: " + "; ".join(
+        summary.get("failure_reasons", []))
+    miss = summary.get("takeoff_speed_error_m_s", math.nan)
+    return (f"{fmt(achieved)} | {fmt(err, '+.3f')} | {fmt(100 * err / apex, '+.1f')} | "
+            f"{fmt(miss, '+.3f')} | {fmt(summary.get('flight_time_s', math.nan))} | {ok}")
+
+
 def write_table(results, path) -> str:
-    """The table of ``results`` ((case, corrected) -> summary) into ``path``; returns it."""
-    lines = [
-        "| case | desired apex [m] | speed [m/s] | achieved apex [m] | error [m] | error [%] "
-        "| flight [s] | success | without correction: apex [m] (error) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, apex, speed, _ in CASES:
-        s = results.get((name, True), {})
-        u = results.get((name, False))
-        achieved = s.get("achieved_com_apex_m", math.nan)
-        err = achieved - apex
-        ok = "yes" if s.get("success") else "no: " + "; ".join(s.get("failure_reasons", []))
-        raw = "not run"
-        if u is not None:
-            ua = u.get("achieved_com_apex_m", math.nan)
-            raw = f"{fmt(ua)} ({fmt(ua - apex, '+.3f')})"
-            if math.isnan(ua) and u.get("failure_reasons"):
-                raw = "not planned: " + u["failure_reasons"][0].split(";")[0]
-        lines.append(
-            f"| {name} | {apex:g} | {speed:g} | {fmt(achieved)} | {fmt(err, '+.3f')} | "
-            f"{fmt(100 * err / apex, '+.1f')} | {fmt(s.get('flight_time_s', math.nan))} | "
-            f"{ok} | {raw} |")
-    n_ok = sum(1 for name, *_ in CASES if results.get((name, True), {}).get("success"))
-    lines.append("")
-    lines.append(f"{n_ok} of {len(CASES)} cases succeed.")
-    write_atomic(path, "\n".join(lines) + "\n")
+    """The table of ``results`` ((case, mode) -> summary) into ``path``; returns it."""
+    lines = []
+    for mode in MODES:
+        if not any(m == mode for _, m in results):
+            continue
+        lines += [
+            f"**{mode} configuration**", "",
+            "| case | desired apex [m] | speed [m/s] | achieved apex [m] | error [m] | "
+            "error [%] | take-off speed miss [m/s] | flight [s] | success |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for name, apex, speed, _ in CASES:
+            lines.append(f"| {name} | {apex:g} | {speed:g} | "
+                         f"{_cells(results.get((name, mode), {}), apex)} |")
+        n_ok = sum(1 for name, *_ in CASES if results.get((name, mode), {}).get("success"))
+        lines += ["", f"{n_ok} of {len(CASES)} cases succeed.", ""]
+    write_atomic(path, "\n".join(lines))
     return "\n".join(lines)

@@ -4,10 +4,7 @@ import math
 from dataclasses import dataclass, field
 
 from wslip_drake.config_loader import ConfigError, bounded
-from wslip_drake.control.task_space.joint_model import MODE_NAMES, TASK_NAMES
-
-#: Choices of TaskSpaceConfig.inertia_model.
-INERTIA_MODELS = ("mirror_modes", "joint_diagonal")
+from wslip_drake.control.task_space.joint_model import INERTIA_MODELS, MODE_NAMES, TASK_NAMES
 
 
 @dataclass
@@ -28,9 +25,11 @@ class TaskSpaceConfig:
     # Small weight on |tau_c|^2 [1/(N m)^2] that keeps the QP strictly convex
     # near a singular J_t (straight knees).
     torque_regularization: float = bounded(1e-6, 0.0, None)
-    # H_c of eq. (wbcmodel): "mirror_modes" (diagonal in the legs' mirror modes, each at its
-    # own inertia; no joint diagonal fits all four) or "joint_diagonal" (docs/design.md).
-    inertia_model: str = "mirror_modes"
+    # The joint model of eq. (wbcmodel): "full" (the plant's whole joint-space dynamics of the
+    # legs: constrained inverse inertia, C(q, v) v and gravity), or the paper's diagonal H_c
+    # with the rest left to D_c: "mirror_modes" (diagonal in the legs' mirror modes) or
+    # "joint_diagonal" (docs/design.md).
+    inertia_model: str = "full"
     # Share of the observer's D_c compensated in each mirror mode (MODE_NAMES), 0 to 1; by
     # default the common modes only: the differential ones' inertia varies (docs/design.md).
     disturbance_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.0, 0.0])

@@ -90,6 +90,7 @@ from wslip_drake.control.task_space.flight_tilt import FlightWheelTilt
 from wslip_drake.control.task_space.joint_model import (
     _N_INTS,
     _N_PARAMS,
+    INERTIA_MODELS,
     MODES,
     JointModel,
     TaskKinematics,
@@ -255,18 +256,20 @@ class TaskSpaceController(LeafSystem):
         nv = plant.num_velocities()
         # Right-hand side of the flight mass-matrix solve: S^T (the joints'
         # unit columns).
-        self._rhs_flight = np.zeros((nv, 4), order="F")
+        # (and a last column for the bias solve, written by the kernel).
+        self._rhs_flight = np.zeros((nv, 5), order="F")
         self._rhs_flight[self._v_idx, np.arange(4)] = 1.0
         # The stance KKT system [[M', J'^T], [J', 0]] [X; Lambda] = [S^T; 0]
         # in base coordinates expressed in T (see _joint_model): its right-
         # hand side, and J' with its constant entries (v_T: the identity).
-        self._kkt_rhs = np.zeros((nv + 5, 4), order="F")
+        self._kkt_rhs = np.zeros((nv + 5, 5), order="F")
         self._kkt_rhs[:nv] = self._rhs_flight
         self._J_axles = np.zeros((5, nv))  # (the wheel columns stay zero)
         b = self._vb_cols.start
         self._J_axles[[0, 1, 2, 3, 4], [b, b + 1, b + 2, b, b + 2]] = 1.0
         self._base_to_T = np.eye(nv)  # blockdiag(R_WB, R_WB, I), written each tick
         self._kkt = np.zeros((nv + 5, nv + 5), order="F")  # written each tick
+
         # F_z of each wheel in the stance gravity model: m g / 2.
         self._half_weight = 0.5 * self._total_mass * self._gravity
 
@@ -286,7 +289,7 @@ class TaskSpaceController(LeafSystem):
         # D_c -> the part that is compensated (mirror-mode projection).
         self._D_share = (MODES * np.asarray(config.disturbance_modes, dtype=float)) @ MODES.T
         # The kernel's parameters (layouts _I_* and _P_*).
-        self._ints = np.array([config.inertia_model == "mirror_modes", self._nq,
+        self._ints = np.array([INERTIA_MODELS.index(config.inertia_model), self._nq,
                                self._w_cols.start, self._vb_cols.start, *self._v_idx,
                                *self._hip_rows], dtype=np.int64)
         self._params = np.array([*self._kp, *self._kd, *self._w, config.torque_regularization,
@@ -408,8 +411,11 @@ class TaskSpaceController(LeafSystem):
         to x); returns its output and whether the QP's cost is finite."""
         self._set_scratch(x)
         out = np.empty(_N_TICK)
+        plant, ctx = self._plant, self._ctx
         finite = task_space_kernel(
-            x, wslip, self._plant.CalcMassMatrix(self._ctx), mode == ControlMode.STANCE,
+            x, wslip, plant.CalcMassMatrix(ctx),
+            plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx),
+            mode == ControlMode.STANCE,
             tilt_task, reference, D, self._legs.rows, self._legs.geometry, self._ints,
             self._params, self._base_to_T, self._J_axles, self._kkt, self._kkt_rhs,
             self._rhs_flight, np.empty(N_OUT), out)

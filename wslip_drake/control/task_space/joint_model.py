@@ -74,6 +74,9 @@ from wslip_drake.linalg import lu_solve_in_place, matmul, matvec
 
 #: The task vector p of eq. (stancecontrolPD), in order.
 TASK_NAMES = ("leg_length", "torso_pitch", "axle_dx", "axle_dz")
+#: Choices of TaskSpaceConfig.inertia_model (the kernel's _I_MODEL is the index).
+INERTIA_MODELS = ("full", "mirror_modes", "joint_diagonal")
+_FULL, _MIRROR, _JOINT_DIAGONAL = range(3)
 #: Mirror modes of the leg joints: both legs together or in opposition.
 MODE_NAMES = ("hip_common", "knee_common", "hip_differential", "knee_differential")
 #: Their unit vectors in joint coordinates (LEG_JOINT_NAMES order), as columns.
@@ -93,12 +96,12 @@ MODEL_BLOCKS = (
 )
 _K_VALUE, _K_RATE, _K_JAC, _K_BIAS, _M_H, _M_HINV, _M_MODE, _M_G, _N_MODEL = FlatLayout(
     *MODEL_BLOCKS).offsets()
-#: The kernel's integer parameters: the mirror-mode inertia model flag,
+#: The kernel's integer parameters: the inertia model (INERTIA_MODELS index),
 #: num_positions, the first columns of w_WB and of v_WBo in v, the leg
 #: joints' velocity indices (4) and the hips' rows among them (2).
-INTS = FlatLayout(("mirror", 1), ("nq", 1), ("w_col", 1), ("vb_col", 1), ("v_idx", 4),
+INTS = FlatLayout(("inertia_model", 1), ("nq", 1), ("w_col", 1), ("vb_col", 1), ("v_idx", 4),
                   ("hips", 2))
-_I_MIRROR, _I_NQ, _I_W_COL, _I_VB_COL, _I_V_IDX, _I_HIPS, _N_INTS = INTS.offsets()
+_I_MODEL, _I_NQ, _I_W_COL, _I_VB_COL, _I_V_IDX, _I_HIPS, _N_INTS = INTS.offsets()
 #: Its float parameters: K_P (4), K_D (4), diag(Q) (4), eps, the torso's CoM
 #: in T (3) and mass, |g|, m g / 2 (each wheel's load in the statics) and
 #: the wheel radius.
@@ -164,6 +167,13 @@ def task_kinematics_kernel(x, legs, ints, out):
     out[_K_BIAS + 3] = axle_b[0, 2] - axle_b[1, 2]
 
 
+@njit(cache=True, inline="always")
+def _cross(a, b):
+    """a x b (3-vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
 @njit(cache=True)
 def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
     """out[at:at + 16] = sum_k v_k v_k^T w_k over the mirror modes (MODES)
@@ -179,12 +189,18 @@ def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
 
 
 @njit(cache=True)
-def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out):
-    """JointModel (out[_M_H:_M_G + 4]) from the mass matrix M and the leg
-    kinematics ``legs`` at the same state; Tb, J, kkt: scratch (J with its
-    constant entries, see TaskSpaceController.__init__)."""
+def joint_model_kernel(x, M, h, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight,
+                       out):
+    """JointModel (out[_M_H:_M_G + 4]) at the plant state x from its mass
+    matrix M, its bias h = C(q, v) v - tau_g(q) and the leg kinematics
+    ``legs``; Tb, J, kkt: scratch (J with its constant entries, see
+    TaskSpaceController.__init__). kkt_rhs and rhs_flight have a last,
+    free column: the bias solve's right-hand side, written here."""
     n = M.shape[0]
     v_idx = ints[_I_V_IDX:_I_V_IDX + 4]
+    model = ints[_I_MODEL]
+    nq = ints[_I_NQ]
+    nb = kkt_rhs.shape[1] - 1  # the bias column
     if stance:
         # The joint block A of P = M^-1 - M^-1 J^T (J M^-1 J^T)^-1 J M^-1,
         # J the axle velocities in the torso frame T less the right axle's
@@ -195,7 +211,7 @@ def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_f
         # J_p qdot_c, so J' = (-[p]x, I, J_p); A is the same (Tb leaves the
         # joints alone). A = the joint rows of X in
         # [[M', J'^T], [J', 0]] [X; .] = [S^T; 0].
-        R, axle, axle_J, _, _, _, _, _, _, _, _ = leg_views(legs)
+        R, axle, axle_J, axle_b, _, _, _, _, _, _, _ = leg_views(legs)
         w, b = ints[_I_W_COL], ints[_I_VB_COL]
         for i in range(3):
             for j in range(3):
@@ -221,12 +237,43 @@ def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_f
         kkt[n:, n:] = 0.0  # (the solve below overwrites kkt)
         X = np.empty(kkt_rhs.shape)
         X[:, :] = kkt_rhs
+        # The bias column: the accelerations (base ones expressed in T) at
+        # zero joint torque, [-Tb^T h; -c] with c each held axle's
+        # acceleration at zero accelerations, in T: w x (w x p) + 2 w x
+        # (J_p qdot_c) + Jdot_p qdot_c (w the torso's angular velocity in T).
+        for i in range(n):
+            X[i, nb] = -h[i]
+        for i in range(3):
+            X[w + i, nb] = -(R[0, i] * h[w] + R[1, i] * h[w + 1] + R[2, i] * h[w + 2])
+            X[b + i, nb] = -(R[0, i] * h[b] + R[1, i] * h[b + 1] + R[2, i] * h[b + 2])
+        wr = nq + w
+        wt = np.empty(3)
+        for i in range(3):
+            wt[i] = R[0, i] * x[wr] + R[1, i] * x[wr + 1] + R[2, i] * x[wr + 2]
+        for side in range(2):
+            p = axle[side]
+            pd = np.zeros(3)
+            for i in range(3):
+                for j in range(4):
+                    pd[i] += axle_J[side, i, j] * x[nq + v_idx[j]]
+            wp = _cross(wt, p)
+            wwp = _cross(wt, wp)
+            wpd = _cross(wt, pd)
+            c = np.empty(3)
+            for i in range(3):
+                c[i] = wwp[i] + 2.0 * wpd[i] + axle_b[side, i]
+            if side == 0:
+                X[n, nb], X[n + 1, nb], X[n + 2, nb] = -c[0], -c[1], -c[2]
+            else:
+                X[n + 3, nb], X[n + 4, nb] = -c[0], -c[2]
         lu_solve_in_place(kkt, X)
     else:
         a = np.empty((n, n))
         a[:, :] = M
         X = np.empty(rhs_flight.shape)
         X[:, :] = rhs_flight
+        for i in range(n):
+            X[i, nb] = -h[i]
         lu_solve_in_place(a, X)
     # Mobility (inverse inertia) of each mirror mode (MODES: the pairs
     # (left, right) = joints (0, 2) and (1, 3), together or opposed),
@@ -239,7 +286,30 @@ def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_f
     m_kc = max(0.5 * (A[1, 1] + A[3, 3] + A[1, 3] + A[3, 1]), 1e-9)
     m_hd = max(0.5 * (A[0, 0] + A[2, 2] - A[0, 2] - A[2, 0]), 1e-9)
     m_kd = max(0.5 * (A[1, 1] + A[3, 3] - A[1, 3] - A[3, 1]), 1e-9)
-    if ints[_I_MIRROR]:
+    out[_M_MODE], out[_M_MODE + 1] = 1.0 / m_hc, 1.0 / m_kc
+    out[_M_MODE + 2], out[_M_MODE + 3] = 1.0 / m_hd, 1.0 / m_kd
+    if model == _FULL:
+        # The whole joint block: H_c^-1 = A (symmetrised), and G_c the torque
+        # of zero joint acceleration, G_c = -H_c b (b: the bias column's
+        # joint rows), so that H_c^-1 (tau_c - G_c) = A tau_c + b exactly.
+        Hinv = out[_M_HINV:_M_HINV + 16].reshape(4, 4)
+        H = out[_M_H:_M_H + 16].reshape(4, 4)
+        for i in range(4):
+            for j in range(4):
+                Hinv[i, j] = 0.5 * (A[i, j] + A[j, i])
+        a4 = np.empty((4, 4))
+        a4[:, :] = Hinv
+        eye = np.zeros((4, 5))
+        for i in range(4):
+            eye[i, i] = 1.0
+            eye[i, 4] = -X[v_idx[i], nb]
+        lu_solve_in_place(a4, eye)
+        for i in range(4):
+            for j in range(4):
+                H[i, j] = eye[i, j]
+            out[_M_G + i] = eye[i, 4]
+        return
+    if model == _MIRROR:
         # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T, which
         # couples each joint with its mirror only.
         _mirror_into(out, _M_H, 1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hd, 1.0 / m_kd)
@@ -252,8 +322,6 @@ def joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_f
             1.0 / m_hc, 1.0 / m_kc, 1.0 / m_hc, 1.0 / m_kc)
         out[_M_HINV], out[_M_HINV + 5], out[_M_HINV + 10], out[_M_HINV + 15] = (
             m_hc, m_kc, m_hc, m_kc)
-    out[_M_MODE], out[_M_MODE + 1] = 1.0 / m_hc, 1.0 / m_kc
-    out[_M_MODE + 2], out[_M_MODE + 3] = 1.0 / m_hd, 1.0 / m_kd
     g = _M_G
     if stance:
         # The statics of each leg below its joints, loaded by the ground

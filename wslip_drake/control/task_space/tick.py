@@ -59,15 +59,17 @@ _Q_A, _Q_C, _Q_RDD, _Q_H, _Q_F, _W_COMMAND, _N_TICK = TICK.offsets(
     "qp_A", "qp_c", "task_accel", "qp_H", "qp_f", "wheel_command")
 
 
-@njit(BOOL(VECTOR, VECTOR, MATRIX_F, BOOL, BOOL, VECTOR, VECTOR, INDICES, VECTOR, INDICES, VECTOR,
-           OUT_MATRIX, OUT_MATRIX, OUT_MATRIX_F, MATRIX_F, MATRIX_F, OUT_VECTOR, OUT_VECTOR),
+@njit(BOOL(VECTOR, VECTOR, MATRIX_F, VECTOR, BOOL, BOOL, VECTOR, VECTOR, INDICES, VECTOR, INDICES,
+           VECTOR, OUT_MATRIX, OUT_MATRIX, OUT_MATRIX_F, MATRIX_F, MATRIX_F, OUT_VECTOR,
+           OUT_VECTOR),
       cache=True)
-def task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, leg_geometry,
+def task_space_kernel(x, wslip, M, h, stance, tilt_task, reference, D, leg_rows, leg_geometry,
                        ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, legs, out):
     """One tick's task kinematics, joint model and QP into ``out`` (layout
     above); returns whether the QP's cost is finite. x: plant state; wslip:
     the W-SLIP state (its L, theta and rates replace the kinematic ones);
-    M: the mass matrix at x; reference: (L*, L*', L*'', theta*, theta*')
+    M: the mass matrix at x; h = C(q, v) v - tau_g(q) there;
+    reference: (L*, L*', L*'', theta*, theta*')
     (the tilt only with ``tilt_task``); D: the compensated D_c; legs:
     scratch for the leg kinematics."""
     leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
@@ -80,7 +82,7 @@ def task_space_kernel(x, wslip, M, stance, tilt_task, reference, D, leg_rows, le
     omega = ((com_velocity[0] * math.cos(psi) + com_velocity[1] * math.sin(psi))
              / params[_P_RADIUS])
     out[_W_COMMAND], out[_W_COMMAND + 1] = omega - shank_spin[0], omega - shank_spin[1]
-    joint_model_kernel(M, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out)
+    joint_model_kernel(x, M, h, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out)
     jac, bias = out[_K_JAC:_K_BIAS].reshape(4, 4), out[_K_BIAS:_M_H]
     Hinv, G = out[_M_HINV:_M_MODE].reshape(4, 4), out[_M_G:_N_MODEL]
     # The task vector p, measured: L and Ldot from the W-SLIP state.

@@ -1,0 +1,22 @@
+# The paper-literal mode of apps/jump.py (a JumpConfig): the paper's choices
+# where the default configuration departs from it (docs/design.md, "Paper-
+# literal mode"). Use: python apps/jump.py --config wslip_drake/configs/paper.yaml
+
+# The final stance QP tracks theta only, without the terminal wheel-speed
+# term (eq. df_plan as written; the forward speed is left underactuated).
+stance_planner:
+  force_margin: 0.03
+  q2_speed: 0.0
+# The paper's example take-off state: 5 deg, -9.91 deg/s.
+takeoff:
+  theta_deg: 5.0
+  thetad_deg_s: -9.91
+# The shortest leg at the apex: L_des at the deepest crouch the planners use
+# (JumpConfig.min_leg_length, 0.40 m).
+flight_planner:
+  L_max: 0.84
+  L_des: 0.40
+# No flight wheel tilt: in flight the wheels only match the ground speed.
+controllers:
+  task_space:
+    flight_wheel_tilt: false
