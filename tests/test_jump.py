@@ -139,7 +139,7 @@ def _target_apex(jump) -> float:
 
 
 def test_takeoff_is_capped_at_the_planners_reach():
-    high = JumpConfig(apex=1.25, speed=0.0)  # within the energy bound, beyond the planner
+    high = JumpConfig(apex=1.35, speed=0.0)  # within the energy bound, beyond the planner
     jump = make_jump_diagram(high)
     capped = _target_apex(jump)
     assert capped < high.apex - 0.005

@@ -126,9 +126,9 @@ def test_log_recomputed_with_an_independent_plant(jump_run, reference_plant):
 
 
 def test_takeoff_tracking_recomputed_with_an_independent_plant(jump_run, reference_plant):
-    """summary.json's achieved take-off Ldot and W-SLIP CoM speed from the
+    """summary.json's achieved take-off Ldot and CoM vertical speed from the
     logged plant state at the switcher's take-off: L from the m_b CoM (torso
-    and thighs) to the axle midpoint, the CoM (m_b v_C + m_w v_W) / M."""
+    and thighs) to the axle midpoint, and the whole robot's CoM (Drake's)."""
     _, out = jump_run
     summary = json.loads((out / "summary.json").read_text())
     tracking = summary["takeoff_tracking"]
@@ -155,8 +155,7 @@ def test_takeoff_tracking_recomputed_with_an_independent_plant(jump_run, referen
                     .translational() for n in WHEEL_BODIES)
     leg = p_C - p_W
     Ldot = leg @ (v_C - v_W) / np.linalg.norm(leg)
-    M = plant.CalcTotalMass(context)
-    com_vz = (m_b * v_C[2] + (M - m_b) * v_W[2]) / M
+    com_vz = plant.CalcCenterOfMassTranslationalVelocityInWorld(context)[2]
     assert tracking["achieved_ldot_m_s"] == pytest.approx(Ldot, abs=1e-6)
     assert tracking["achieved_com_vz_m_s"] == pytest.approx(com_vz, abs=1e-6)
     assert tracking["planned_ldot_m_s"] > 0 and tracking["planned_com_vz_m_s"] > 0

@@ -3,18 +3,19 @@
 - The static leg force: a planar two-link closed form (hip and knee about +y,
   THIGH_LENGTH / SHANK_LENGTH from station.py, 60 N m from the paper): a
   vertical force f at the axle needs |tau_j| = f |x_axle - x_j| at joint j.
-- The total leg force line: compared with the best line below the sampled
-  curve, found by a linear program (scipy linprog), and checked below the curve
-  at fine samples over the whole reachable leg range.
+- The total leg force limit: the same closed form, scaled by the margin, at
+  fine samples between the knots; the take-off energy bound under it: the
+  work integral by scipy's quad of the closed form.
 - The closed loop: the hybrid W-SLIP plant, stance and flight planners with
   robot_wslip_params() toward a take-off target from targets.takeoff_target.
 """
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog
+from scipy.integrate import quad
 
 from wslip_drake.config_loader import validate
 from wslip_drake.control.twip import leg_joint_angles
@@ -22,7 +23,6 @@ from wslip_drake.robot_wslip import (
     max_leg_force,
     nezha_plant,
     robot_wslip_params,
-    total_leg_force_line,
 )
 from wslip_drake.station import (
     BASE_BODY,
@@ -32,13 +32,13 @@ from wslip_drake.station import (
     nezha_instance,
 )
 from wslip_drake.wslip.closed_loop import JumpConfig, simulate_wslip_jump
-from wslip_drake.wslip.model import WslipParams
 from wslip_drake.wslip.plant import WslipMode
 from wslip_drake.wslip.stance_planner import StancePlanner, StancePlannerConfig
 from wslip_drake.wslip.targets import (
     InfeasibleTargetError,
     TakeoffRule,
     max_apex_height,
+    takeoff_apex_height,
     takeoff_target,
 )
 
@@ -106,38 +106,18 @@ def test_max_leg_force_is_increasing_and_convex(plant):
 
 
 @pytest.mark.parametrize("min_leg_length", [0.42, 0.45])
-def test_total_line_is_the_best_line_below_the_curve(plant, min_leg_length):
-    p0 = WslipParams()
-    L_m = 0.5 * (min_leg_length + p0.L0)
-    F_m, slope = total_leg_force_line(plant, min_leg_length, p0.L0)
-    # LP: max the area a (L0 - L_c) of a + b (L - L_m) s.t. line <= curve at samples
-    # (an odd count, so L_m is one of them).
-    Ls = np.linspace(min_leg_length, p0.L0, 41)
-    f = np.array([max_leg_force(plant, L) for L in Ls])
-    res = linprog([-1.0, 0.0], A_ub=np.column_stack([np.ones_like(Ls), Ls - L_m]), b_ub=f,
-                  bounds=[(None, None), (None, None)])
-    assert res.status == 0
-    assert res.x[0] == pytest.approx(F_m, rel=1e-9)  # same area: the tangent is optimal
-    # Any slope between the neighbouring chords at L_m is optimal; the tangent's is.
-    i = 20
-    assert (f[i] - f[i - 1]) / (Ls[i] - Ls[i - 1]) < slope < (f[i + 1] - f[i]) / (Ls[i + 1]
-                                                                                   - Ls[i])
-
-
-@pytest.mark.parametrize("min_leg_length", [0.42, 0.45])
-def test_robot_params_total_limit_is_conservative(plant, min_leg_length):
+def test_robot_params_total_limit_is_the_joints_curve(plant, min_leg_length):
     margin = 0.1
     p = robot_wslip_params(plant, min_leg_length=min_leg_length, force_margin=margin)
     validate(p)
     assert p.has_total_leg_force_limit
-    # Below (1 - margin) times the joints' static capacity over the whole reachable range.
-    Ls = np.linspace(*REACHABLE, 301)
-    cap = (1.0 - margin) * np.array([max_leg_force(plant, L) for L in Ls])
-    assert np.all(p.total_leg_force_limit(Ls) <= cap + 1e-6)
-    # ... and touching it at the middle of [min_leg_length, L0].
-    L_m = 0.5 * (min_leg_length + p.L0)
-    assert p.total_leg_force_limit(L_m) == pytest.approx(
-        (1.0 - margin) * max_leg_force(plant, L_m), rel=1e-9)
+    # (1 - margin) times the two legs' static capacity, between the knots too
+    # (chords of a convex curve: above it, by at most f'' h^2 / 8; measured
+    # 0.02 % up to L0, 0.12 % near the straight leg).
+    Ls = np.linspace(min_leg_length, 0.85, 301)
+    cap = (1.0 - margin) * np.array([_static_force(*leg_joint_angles(plant, L)) for L in Ls])
+    limit = p.total_leg_force_limit(Ls)
+    assert np.all(limit >= cap - 1e-6) and np.all(limit <= cap * 1.002)
     # The actuator bound is the envelope of what F_tot leaves for |K u_L| on the range.
     Lr = np.linspace(min_leg_length, p.L0, 101)
     spring = p.K * (p.L0 - Lr)
@@ -150,11 +130,44 @@ def test_robot_params_total_limit_is_conservative(plant, min_leg_length):
     assert p.wheel_radius == WHEEL_RADIUS
 
 
-@pytest.mark.parametrize("min_leg_length, apex", [(0.42, 1.216), (0.45, 1.187)])
-def test_robot_max_apex(plant, min_leg_length, apex):
+def _com_above_axle(plant, L):
+    """The whole robot's CoM height above the axle midpoint at the upright pose of
+    leg length L (both legs alike, torso level)."""
+    instance = nezha_instance(plant)
+    context = plant.CreateDefaultContext()
+    hip, knee = leg_joint_angles(plant, L)
+    for side in ("left", "right"):
+        plant.GetJointByName(f"{side}_hip", instance).set_angle(context, hip)
+        plant.GetJointByName(f"{side}_knee", instance).set_angle(context, knee)
+    axle = np.mean([plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(f"{s}_wheel",
+                                                                             instance))
+                    .translation()[2] for s in ("left", "right")])
+    return plant.CalcCenterOfMassPositionInWorld(context)[2] - axle
+
+
+@pytest.mark.parametrize("min_leg_length", [0.42, 0.45])
+def test_robot_max_apex_is_the_leg_work_under_the_joints_curve(plant, min_leg_length):
+    """The energy bound: a crouch to min_leg_length, then the leg's most force
+    min(leg_force_max + K (L0 - L), 0.9 x the joints' capacity) less m_b g up
+    to L0 (quad of the closed form), gives Ldot at L0 and the apex of the
+    whole robot's CoM (Drake's, at the upright poses; its rate with L by a
+    central difference)."""
     p = robot_wslip_params(plant, min_leg_length=min_leg_length)
-    assert max_apex_height(p, TakeoffRule(min_leg_length=min_leg_length)) == pytest.approx(
-        apex, abs=1e-3)
+    rule = TakeoffRule(min_leg_length=min_leg_length)
+
+    def excess(L):
+        joints = 0.9 * _static_force(*leg_joint_angles(plant, L))
+        return min(p.leg_force_max + p.K * (p.L0 - L), joints) - p.m_b * p.g
+
+    work, _ = quad(excess, min_leg_length, p.L0, limit=200, epsabs=1e-6)
+    Ld = math.sqrt(2.0 * work / p.m_b)
+    th, thd = math.radians(rule.theta_deg), math.radians(rule.thetad_deg_s)
+    d = _com_above_axle(plant, p.L0)
+    dd = (_com_above_axle(plant, p.L0 + 1e-4) - _com_above_axle(plant, p.L0 - 1e-4)) / 2e-4
+    cz = p.wheel_radius + d * math.cos(th)
+    czd = dd * Ld * math.cos(th) - d * math.sin(th) * thd
+    expected = cz + czd**2 / (2.0 * p.g)
+    assert max_apex_height(p, rule) == pytest.approx(expected, abs=2e-4)
 
 
 # ------------------------------------------------------------------ closed loop
@@ -166,21 +179,21 @@ def _jump_config(tg) -> JumpConfig:
                       takeoff_Ldot=tg.Ld, takeoff_v=tg.v)
 
 
-def test_a_1p2_m_apex_is_beyond_the_robot_leg_force(plant):
-    """1.2 m at 1 m/s (paper): the energy bound and the planner both name the leg force."""
-    p = robot_wslip_params(plant)  # fitted for a crouch to 0.45 m
+def test_a_1p25_m_apex_is_beyond_the_robot_leg_force(plant):
+    """1.25 m at 1 m/s: the energy bound and the planner both name the leg force."""
+    p = robot_wslip_params(plant)  # knots from a crouch to 0.45 m
     rule = TakeoffRule(min_leg_length=0.45)
     with pytest.raises(InfeasibleTargetError) as info:
-        takeoff_target(p, 1.2, 1.0, 0.9, rule)
+        takeoff_target(p, 1.25, 1.0, 0.9, rule)
     assert info.value.limit == "leg_force" and "total leg force" in str(info.value)
-    assert info.value.max_feasible_apex == pytest.approx(1.187, abs=1e-3)
+    assert info.value.max_feasible_apex == pytest.approx(max_apex_height(p, rule), abs=1e-9)
     # The planner, given the target anyway (a rule allowing a crouch to 0.40 m
     # passes the energy bound): the spring-mass QP is infeasible under F_tot.
-    tg = takeoff_target(p, 1.2, 1.0, 0.9, TakeoffRule(min_leg_length=0.40))
+    tg = takeoff_target(p, 1.25, 1.0, 0.9, TakeoffRule(min_leg_length=0.40))
     s0 = np.array([0.0, p.wheel_radius, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0])
     d = StancePlanner(p, StancePlannerConfig(min_leg_length=0.45)).plan(0.0, s0, tg).diagnostics
     assert not d.success and d.binding_limit == "leg_force" and d.qp_exitflag < 1
-    assert "total limit" in d.message
+    assert "total leg force limit" in d.message
 
 
 @pytest.fixture(scope="module")
@@ -206,14 +219,19 @@ def robot_jump(plant):
 def test_robot_jump_reachable_apex_and_limits(robot_jump):
     p, apex, tg, run = robot_jump
     # The reachable apex with the default planner (force margin 0.1, Lddot_TO = 0):
-    # about 1.02 m, well below the energy bound's 1.19 m.
+    # well below the energy bound.
     assert 1.0 < apex < 1.1
     assert run.takeoff[0] == pytest.approx(0.9, abs=1e-6)
     s = run.takeoff[1:]
     assert (s[2], s[6], s[3]) == (pytest.approx(tg.L, abs=0.01), pytest.approx(tg.Ld, abs=0.02),
                                   pytest.approx(tg.theta, abs=math.radians(0.5)))
+    # The hybrid W-SLIP's own CoM (m_w at the wheel point) peaks at the template's
+    # apex of the target state; the target's apex is the robot's CoM (its m_w higher).
     flight = run.modes == WslipMode.FLIGHT
-    assert run.com[flight, 1].max() == pytest.approx(apex, abs=0.01)
+    template = dataclasses.replace(p, wheel_mass_height_knots=[])
+    expected = takeoff_apex_height(template, tg.L, tg.Ld, tg.theta, tg.thetad)
+    assert expected < apex - 0.005
+    assert run.com[flight, 1].max() == pytest.approx(expected, abs=0.01)
     # Every stance sample (take-off and landing) within the total leg force limit
     # and the crouch, the wheel torque limit, and on the ground.
     stance = run.modes == WslipMode.STANCE

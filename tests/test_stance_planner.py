@@ -500,7 +500,7 @@ def test_total_limit_makes_the_leg_qp_infeasible():
     tg = takeoff_target(P, 1.0, 0.0, T_TO)
     d = StancePlanner(weak).plan(0.0, REST, tg).diagnostics
     assert d.qp_exitflag < 1 and not d.success and d.binding_limit == "leg_force"
-    assert "dlref" in d.message and "total limit" in d.message
+    assert "dlref" in d.message and "total leg force limit" in d.message
     # It is F_tot that binds: without it the QP is feasible.
     _, flag = StancePlanner(WslipParams(leg_force_max=1000.0)).leg_reference(
         T_TO, 0.6, 0.0, tg.L, tg.Ld, tg.Ldd)
@@ -606,3 +606,38 @@ def test_system_replans_at_once_when_the_target_changes(takeoff):
     sim.AdvanceTo(0.06)
     plan = sys.get_plan(ctx)
     assert plan.kind is PlanKind.LANDING and 0.05 <= plan.t_start < 0.06
+
+
+def _convex_knots(L_low=0.30, L_high=0.90):
+    """A convex total limit like the robot's, sampled every 5 mm: 240 N + 1500 N/m^2 (L - 0.4)^2."""
+    Ls = np.linspace(L_low, L_high, 121)
+    return [[float(L), float(240.0 + 1500.0 * (L - 0.4) ** 2)] for L in Ls]
+
+
+def test_leg_reference_under_a_sampled_convex_limit():
+    """A sampled convex F_tot is imposed through its lines at the solution's own L:
+    the solution meets (1 - margin) F_tot(L) at the constraint samples (the limit
+    evaluated by numpy.interp on the knots), with the upper side active, where the
+    single tangent at the crouch-to-take-off midpoint, below the curve everywhere,
+    makes the take-off infeasible."""
+    knots = _convex_knots()
+    PC = WslipParams(leg_force_max=1000.0, total_leg_force_knots=knots)
+    L_m = 0.5 * (0.6 + 0.79)
+    slope = 3000.0 * (L_m - 0.4)
+    tangent = WslipParams(leg_force_max=1000.0,
+                          total_leg_force_at_L0=240.0 + 1500.0 * (L_m - 0.4) ** 2
+                          + slope * (PC.L0 - L_m),
+                          total_leg_force_slope=slope)
+    T, args = T_TO, (0.6, 0.0, 0.79, 3.42, 0.0)
+    planner = StancePlanner(PC)
+    c, flag = planner.leg_reference(T, *args)
+    assert flag == 1
+    s = planner.s_constraints
+    L, Ldd = _legval_s(c, s), _legval_s(c, s, 2) / T**2
+    force = PC.m_b * (Ldd + PC.g)
+    limit = (1.0 - planner.config.force_margin) * np.interp(L, *np.array(knots).T)
+    assert np.all(np.abs(force) <= limit + 1e-6)
+    assert np.max(force - limit) == pytest.approx(0.0, abs=1e-3)
+    # The single tangent, below the curve, cannot reach this take-off at all.
+    _, flag_line = StancePlanner(tangent).leg_reference(T, *args)
+    assert flag_line < 1

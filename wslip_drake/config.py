@@ -31,6 +31,7 @@ from wslip_drake.wslip.targets import (
     InfeasibleTargetError,
     TakeoffRule,
     max_apex_height,
+    takeoff_com_height,
     takeoff_state,
 )
 
@@ -142,9 +143,10 @@ class JumpConfig:
     switcher: PhaseSwitcherConfig = field(
         default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))
     # How the take-off state follows from apex and speed: 2 deg, -20 deg/s (paper:
-    # 5 deg, -9.91 deg/s), for a small take-off angular momentum (docs/design.md).
+    # 5 deg, -9.91 deg/s), for a small take-off angular momentum; Lddot_TO 40 m/s^2
+    # (paper: 0), the push kept on to lift-off where the legs are strongest (docs/design.md).
     takeoff: TakeoffRule = field(
-        default_factory=lambda: TakeoffRule(theta_deg=2.0, thetad_deg_s=-20.0))
+        default_factory=lambda: TakeoffRule(theta_deg=2.0, thetad_deg_s=-20.0, Ldd=40.0))
 
     def validate(self, path: str) -> None:
         prefix = f"{path}." if path else ""
@@ -196,7 +198,7 @@ class JumpConfig:
             takeoff_state(params, self.apex, self.speed, rule)
         except InfeasibleTargetError as e:
             top_apex = max_apex_height(params, rule)
-            low = params.wheel_radius + params.m_b / params.M * params.L0
+            low = takeoff_com_height(params, params.L0, 0.0)
             why = {"apex_below_takeoff": "not above the take-off CoM height",
                    "leg_force": "leg force limit"}.get(e.limit, f"{e.limit} limit")
             raise ConfigError(f"{apex_name}: {self.apex:g} m cannot be reached ({why}); "

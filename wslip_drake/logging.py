@@ -74,18 +74,19 @@ def seed_log_samples(diagram, context) -> None:
 
 class ReferenceSampler(LeafSystem):
     """The reference at the context time as a vector, for logging:
-    (L*, theta*, xdot*, tau_w*)."""
+    (L*, theta*, xdot*, tau_w*, Ldot*, Lddot*, thetadot*)."""
 
     def __init__(self):
         super().__init__()
         self.DeclareAbstractInputPort(
             "reference", AbstractValue.Make(constant_reference(leg_length=0.7)))
-        self.DeclareVectorOutputPort("sample", BasicVector(4), self._calc)
+        self.DeclareVectorOutputPort("sample", BasicVector(7), self._calc)
 
     def _calc(self, context, output):
         reference: TrackingReference = self.get_input_port().Eval(context)
         s = reference.sample(context.get_time())
-        output.SetFromVector([s.leg_length, s.tilt, s.forward_speed, s.wheel_torque])
+        output.SetFromVector([s.leg_length, s.tilt, s.forward_speed, s.wheel_torque,
+                              s.leg_length_rate, s.leg_length_accel, s.tilt_rate])
 
 
 class PlanRecord(LeafSystem):

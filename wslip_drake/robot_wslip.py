@@ -10,30 +10,27 @@ whole-body jump the limits come from the robot instead:
 - leg force: on the robot the template's spring is virtual, so the hips and
   knees carry the *whole* leg force K (L0 - L + u_L). What they can hold
   statically through the leg Jacobian (:func:`max_leg_force`) grows with the
-  leg length and is convex in it (about 316 N at L = 0.42 m, 375 N at 0.60 m,
-  597 N at 0.79 m). The template gets it as an affine total limit
-  |K (L0 - L + u_L)| <= F_tot(L) (``WslipParams.total_leg_force_at_L0`` and
-  ``total_leg_force_slope``): the tangent of the curve at the midpoint L_m of
-  [min_leg_length, L0] (:func:`total_leg_force_line`), scaled by
-  (1 - force_margin), the margin left to the task-space controller's feedback.
-  A tangent lies below a convex curve everywhere, so the line is conservative
-  over the whole reachable range (not only the interval), and among the lines
-  below the curve it has the largest area over [min_leg_length, L0] (a line's
-  integral over an interval is its midpoint value times the width, and no line
-  below the curve exceeds f(L_m) there). That area is the work of the take-off
-  energy bound (``targets.leg_work``), so it is the best line for the jump
-  height. The actuator part's own bound ``leg_force_max`` is relaxed to the
-  envelope of what the total limit leaves for |K u_L| on [min_leg_length, L0],
-  max(F_tot(L0), F_tot(L_c) + K (L0 - L_c)), so that F_tot is the limit that
-  binds; it still saturates the plant's input.
+  leg length and is convex in it (about 313 N at L = 0.40 m, 375 N at 0.60 m,
+  597 N at 0.79 m). The template gets that curve itself, scaled by (1 -
+  force_margin), the margin left to the task-space controller's feedback, as
+  knots every ``LEG_FORCE_KNOT_STEP`` (5 mm) from min_leg_length to
+  ``LEG_FORCE_KNOT_TOP`` (0.85 m) (``WslipParams.total_leg_force_knots``,
+  linear between them: the chords of a convex curve lie above it, here by at
+  most 0.02 % up to L0 and 0.12 % near the straight leg). The stance planner
+  imposes it through its lines at the plan's own L (stance_planner.py, step
+  b); the take-off energy bound
+  (``targets.leg_work``) integrates it exactly. The actuator part's own
+  bound ``leg_force_max`` is relaxed to the envelope of what the total limit
+  leaves for |K u_L| on [min_leg_length, L0], max(F_tot(L0), F_tot(L_c) + K
+  (L0 - L_c)) (F_tot + K (L0 - L) is convex, so its largest value is at an
+  end), so that F_tot is the limit that binds; it still saturates the
+  plant's input.
 
-  Numbers (force_margin 0.1): for min_leg_length 0.45 m (the default)
-  F_tot(L) = 435.4 N + 517.2 N/m (L - L0) (259.6 N at 0.45 m), leg_force_max
-  435.4 N, and ``targets.max_apex_height`` (crouch to 0.45 m) 1.187 m; for
-  0.42 m, 427.4 N + 472.0 N/m (L - L0) (252.8 N at 0.42 m) and 1.216 m. The
-  planner reaches less than this necessary bound: it keeps its own force
-  margin and ends with Lddot_TO = 0 (see tests/test_robot_wslip.py).
+  Numbers (force_margin 0.05, min_leg_length 0.40 m): F_tot = 297 N at 0.40
+  m, 356 N at 0.60 m, 567 N at 0.79 m.
 """
+
+import functools
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
@@ -102,18 +99,53 @@ def max_leg_force(plant: MultibodyPlant, leg_length: float) -> float:
     return float(force)
 
 
-def total_leg_force_line(plant: MultibodyPlant, L_low: float,
-                         L_high: float) -> tuple[float, float]:
-    """The tangent of :func:`max_leg_force` at the midpoint of [L_low, L_high].
+#: Spacing and top of the knots of the sampled total leg force limit [m].
+LEG_FORCE_KNOT_STEP = 0.005
+LEG_FORCE_KNOT_TOP = 0.85
 
-    Returns (F_m, slope): the line F_m + slope (L - L_m), L_m = (L_low + L_high) / 2,
-    in N and N/m. The slope is a central difference with a 1 mm step (its
-    truncation error, about f''' h^2 / 6, is far below 0.1 N/m here).
-    """
-    L_m = 0.5 * (L_low + L_high)
-    h = 1e-3
-    slope = (max_leg_force(plant, L_m + h) - max_leg_force(plant, L_m - h)) / (2.0 * h)
-    return max_leg_force(plant, L_m), slope
+
+def leg_force_curve(plant: MultibodyPlant, L_low: float,
+                    L_high: float = LEG_FORCE_KNOT_TOP) -> list[list[float]]:
+    """:func:`max_leg_force` at knots every LEG_FORCE_KNOT_STEP from L_low to
+    L_high, as [[L, F], ...]."""
+    n = max(2, int(round((L_high - L_low) / LEG_FORCE_KNOT_STEP)) + 1)
+    return [[float(L), max_leg_force(plant, float(L))] for L in np.linspace(L_low, L_high, n)]
+
+
+@functools.lru_cache(maxsize=8)
+def _nezha_leg_force_curve(L_low: float) -> tuple[tuple[float, float], ...]:
+    return tuple(tuple(k) for k in leg_force_curve(nezha_plant(), L_low))
+
+
+def wheel_mass_height_curve(plant: MultibodyPlant, L_low: float,
+                            L_high: float = LEG_FORCE_KNOT_TOP) -> list[list[float]]:
+    """Where the robot's m_w (shanks and wheels) sits: at the upright poses of
+    ``twip.leg_joint_angles`` (theta = 0, both legs alike), the height h of its
+    CoM above the axle midpoint, from the plant's whole-body CoM: M c_z = m_b
+    (z_W + L) + m_w (z_W + h). Knots [[L, h], ...] as :func:`leg_force_curve`."""
+    instance = nezha_instance(plant)
+    context = plant.CreateDefaultContext()
+    masses = {b: plant.get_body(b).get_mass(context) for b in plant.GetBodyIndices(instance)}
+    M = sum(masses.values())
+    m_b = sum(plant.GetBodyByName(n, instance).get_mass(context) for n in M_B_BODIES)
+    n = max(2, int(round((L_high - L_low) / LEG_FORCE_KNOT_STEP)) + 1)
+    knots = []
+    for L in np.linspace(L_low, L_high, n):
+        hip, knee = leg_joint_angles(plant, float(L))
+        for side in ("left", "right"):
+            plant.GetJointByName(f"{side}_hip", instance).set_angle(context, hip)
+            plant.GetJointByName(f"{side}_knee", instance).set_angle(context, knee)
+        z_W = 0.5 * sum(plant.EvalBodyPoseInWorld(
+            context, plant.GetBodyByName(f"{side}_wheel", instance)).translation()[2]
+            for side in ("left", "right"))
+        c_z = plant.CalcCenterOfMassPositionInWorld(context, [instance])[2]
+        knots.append([float(L), float((M * (c_z - z_W) - m_b * L) / (M - m_b))])
+    return knots
+
+
+@functools.lru_cache(maxsize=8)
+def _nezha_wheel_mass_height(L_low: float) -> tuple[tuple[float, float], ...]:
+    return tuple(tuple(k) for k in wheel_mass_height_curve(nezha_plant(), L_low))
 
 
 def robot_wslip_params(
@@ -127,12 +159,13 @@ def robot_wslip_params(
     """W-SLIP parameters with masses and limits taken from the robot.
 
     ``min_leg_length``: the deepest crouch the planner may use (the total leg
-    force line is the tangent at the middle of [min_leg_length, L0]; use the
-    same value in ``StancePlannerConfig`` and ``targets.TakeoffRule``);
+    force knots start there; use the same value in ``StancePlannerConfig`` and
+    ``targets.TakeoffRule``);
     ``force_margin`` and ``torque_margin``: fractions kept for the tracking
     controllers' feedback. Spring K, L0 and g come from ``base`` (the paper's
     values by default). See the module docstring for the leg force limits.
     """
+    default_plant = plant is None
     plant = plant or nezha_plant()
     instance = nezha_instance(plant)
     context = plant.CreateDefaultContext()
@@ -144,12 +177,14 @@ def robot_wslip_params(
         actuator = plant.get_joint_actuator(index)
         if "wheel" in actuator.name():
             wheel_limit += actuator.effort_limit()
-    F_m, slope = total_leg_force_line(plant, min_leg_length, base.L0)
-    L_m = 0.5 * (min_leg_length + base.L0)
-    total_at_L0 = (1.0 - force_margin) * (F_m + slope * (base.L0 - L_m))
-    total_slope = (1.0 - force_margin) * slope
-    total_at_crouch = total_at_L0 + total_slope * (min_leg_length - base.L0)
-    actuator_force = max(total_at_L0, total_at_crouch + base.K * (base.L0 - min_leg_length))
+    curve = (_nezha_leg_force_curve(float(min_leg_length)) if default_plant
+             else leg_force_curve(plant, min_leg_length))
+    heights = (_nezha_wheel_mass_height(float(min_leg_length)) if default_plant
+               else wheel_mass_height_curve(plant, min_leg_length))
+    knots = [[L, (1.0 - force_margin) * F] for L, F in curve]
+    limit = WslipParams(L0=base.L0, total_leg_force_knots=knots).total_leg_force_limit
+    actuator_force = max(limit(base.L0),
+                         limit(min_leg_length) + base.K * (base.L0 - min_leg_length))
     return WslipParams(
         m_b=m_b,
         m_w=total - m_b,
@@ -159,6 +194,6 @@ def robot_wslip_params(
         g=base.g,
         wheel_torque_max=(1.0 - torque_margin) * wheel_limit,
         leg_force_max=actuator_force,
-        total_leg_force_at_L0=total_at_L0,
-        total_leg_force_slope=total_slope,
+        total_leg_force_knots=knots,
+        wheel_mass_height_knots=[list(k) for k in heights],
     )

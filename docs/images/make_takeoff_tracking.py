@@ -13,8 +13,8 @@ figures of each run (the summary's ``takeoff_tracking``) and the apex.
 Definitions (the W-SLIP plan's): the leg force along the leg is
 m_b (Lddot - L thetadot^2 + g cos theta) (the template's L row, eq.
 eom_wslip), the ground normal force M g + m_b Lddot (the stance planner's);
-the plan's rates are differences of its logged samples, the robot's of its
-logged W-SLIP state, and the robot's ground force is the phase switcher's
+the plan's rates are its own (the logged reference), the robot's Lddot the
+difference of its logged W-SLIP state, and the robot's ground force is the phase switcher's
 wheel-load estimate (logged as ``wheel_load``).
 """
 
@@ -60,7 +60,7 @@ def main() -> int:
     for model, (_, log, summary) in runs.items():
         t, p = log.t, log.params
         t0, t_to = float(log.event_times[0]), float(log.event_times[1])
-        window = (t >= t0 - 0.05) & (t <= t_to + 0.03)
+        window = (t >= t0 - 0.05) & (t < t_to)
         tw = t[window]
         _, _, L, th, _, _, Ld, thd = log.wslip[:, window]
         Ldd = np.gradient(Ld, tw)
@@ -74,9 +74,7 @@ def main() -> int:
         axes[3].plot(tw, ground, label=label)
         if not plan_drawn:
             L_p, th_p = log.reference[0, window], log.reference[1, window]
-            Ld_p = np.gradient(L_p, tw)
-            Ldd_p = np.gradient(Ld_p, tw)
-            thd_p = np.gradient(th_p, tw)
+            Ld_p, Ldd_p, thd_p = log.reference[4:7, window]
             plan = dict(color="k", ls="--", label=f"plan (Ldot at take-off "
                                                     f"{tr['planned_ldot_m_s']:.2f} m/s)")
             axes[0].plot(tw, L_p, **plan)

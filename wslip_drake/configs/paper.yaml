@@ -7,10 +7,12 @@
 stance_planner:
   force_margin: 0.03
   q2_speed: 0.0
-# The paper's example take-off state: 5 deg, -9.91 deg/s.
+# The paper's example take-off state: 5 deg, -9.91 deg/s, zero terminal
+# accelerations.
 takeoff:
   theta_deg: 5.0
   thetad_deg_s: -9.91
+  Ldd: 0.0
 # The shortest leg at the apex: L_des at the deepest crouch the planners use
 # (JumpConfig.min_leg_length, 0.40 m).
 flight_planner:

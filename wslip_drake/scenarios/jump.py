@@ -344,7 +344,7 @@ class JumpLog:
     wheel_heights: np.ndarray
     # Estimated wheel load [N].
     wheel_load: np.ndarray
-    # Reference (L*, theta*, xdot*, tau_w*).
+    # Reference (L*, theta*, xdot*, tau_w*, Ldot*, Lddot*, thetadot*).
     reference: np.ndarray
     # (wheel, other) contact counts.
     contacts: np.ndarray
@@ -354,6 +354,8 @@ class JumpLog:
     event_times: np.ndarray
     # Fault bits (Fault).
     faults: int
+    # Angular momentum about the CoM and the pitch axis at (take-off, touchdown) [kg m^2/s].
+    pitch_momentum: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     # The apex the W-SLIP take-off target aimed at [m], and the limit that
     # capped it below the request (None: not capped).
     planned_apex: float = math.nan
@@ -434,7 +436,31 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
         **_takeoff_plan_record(jump.plan),
         **_fault_record(diagram, context),
+        pitch_momentum=_pitch_momentum(plant, plant.GetMyContextFromRoot(context),
+                                       logs["state"].sample_times(), state,
+                                       events_port.Eval(context)[1:3]),
     )
+
+
+def _pitch_momentum(plant, plant_context, t, state, times) -> np.ndarray:
+    """The robot's angular momentum about its CoM [kg m^2/s], about the
+    heading's pitch axis (the world z cross the heading), at the logged samples
+    nearest ``times`` (NaN for a NaN time), with the parameters (perturbed
+    masses included) of the simulated plant's ``plant_context``."""
+    source, plant_context = plant_context, plant.CreateDefaultContext()
+    plant_context.SetTimeStateAndParametersFrom(source)
+    out = np.full(len(times), np.nan)
+    for k, tk in enumerate(times):
+        if math.isnan(tk):
+            continue
+        plant.SetPositionsAndVelocities(plant_context, state[:, int(np.argmin(np.abs(t - tk)))])
+        com = plant.CalcCenterOfMassPositionInWorld(plant_context)
+        H = plant.CalcSpatialMomentumInWorldAboutPoint(plant_context, com).rotational()
+        R = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("torso")).rotation()
+        x = R.matrix()[:, 0]
+        psi = math.atan2(x[1], x[0])
+        out[k] = -math.sin(psi) * H[0] + math.cos(psi) * H[1]
+    return out
 
 
 

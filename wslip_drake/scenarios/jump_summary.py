@@ -18,7 +18,6 @@ from wslip_drake.safety import EstimateFault
 from wslip_drake.station import WHEEL_RADIUS
 from wslip_drake.switching import FAULT_ORDER, Fault, Phase
 from wslip_drake.terrain import terrain_height
-from wslip_drake.wslip.targets import template_com_vz
 
 #: Wheel clearance the success rule asks for [m] and for how long [s].
 CLEARANCE, MIN_AIRTIME = 0.02, 0.05
@@ -103,6 +102,9 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         template_apex_m=log.planned_apex,
         takeoff_tracking=takeoff_tracking(log),
         takeoff_speed_error_m_s=takeoff_speed_error(log, config.speed),
+        takeoff_angular_momentum_kg_m2_s=float(log.pitch_momentum[0]),
+        touchdown_angular_momentum_kg_m2_s=float(log.pitch_momentum[1]),
+        touchdown_tilt_deg=touchdown_tilt_deg(log),
         apex_error_m=apex - config.apex if not math.isnan(apex) else math.nan,
         speed_m_s=config.speed,
         jump_start_time_s=t_jump,
@@ -126,6 +128,14 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
     )
 
 
+def touchdown_tilt_deg(log) -> float:
+    """The T-WIP tilt at the switcher's touchdown [deg] (NaN without one)."""
+    t_td = float(log.event_times[2])
+    if math.isnan(t_td):
+        return math.nan
+    return float(math.degrees(log.twip[0, int(np.argmin(np.abs(log.t - t_td)))]))
+
+
 def takeoff_speed_error(log, speed: float) -> float:
     """The whole-body CoM's forward speed at the switcher's take-off minus the
     commanded ``speed`` [m/s] (NaN without a take-off)."""
@@ -137,18 +147,19 @@ def takeoff_speed_error(log, speed: float) -> float:
 
 
 def takeoff_tracking(log) -> dict:
-    """summary.json ``takeoff_tracking``: the take-off plan's Ldot and W-SLIP
-    CoM vertical speed beside the robot's, from the logged ground truth at
-    the instant the switcher leaves TAKEOFF_STANCE, with the plan's
-    definitions (L from the m_b CoM to the axle midpoint; the CoM
-    (m_b v_C + m_w v_W) / M). NaN without a take-off."""
+    """summary.json ``takeoff_tracking``: the take-off plan's Ldot and CoM
+    vertical speed beside the robot's, at the instant the switcher leaves
+    TAKEOFF_STANCE, with the plan's definitions: L from the m_b CoM to the
+    axle midpoint (the logged W-SLIP state, from the plant), and the whole
+    robot's CoM (the plan's through the robot's mass distribution,
+    targets.template_com_vz; the robot's from the plant). NaN without a
+    take-off."""
     achieved_ldot = achieved_vz = math.nan
     t_to = float(log.event_times[1])
     if not math.isnan(t_to):
         i = int(np.argmin(np.abs(log.t - t_to)))
-        _, _, L, th, _, zd, Ld, thd = log.wslip[:, i]  # WslipState order
-        achieved_ldot = float(Ld)
-        achieved_vz = template_com_vz(log.params, L, Ld, th, thd, wheel_vz=zd)
+        achieved_ldot = float(log.wslip[6, i])  # WslipState's Ldot
+        achieved_vz = float(log.com[5, i])
     return dict(planned_ldot_m_s=log.planned_takeoff_ldot, achieved_ldot_m_s=achieved_ldot,
                 planned_com_vz_m_s=log.planned_takeoff_com_vz,
                 achieved_com_vz_m_s=achieved_vz)

@@ -8,8 +8,10 @@ on slices, thetadot in [-30, 30] deg/s and Ldot in [-2, 1] m/s. Each runs the
 25 Hz receding-horizon stance planner on the hybrid W-SLIP plant (inputs
 saturated at 12 N m and 200 N) toward the take-off state (theta, thetadot, L,
 Ldot) = (5 deg, -9.91 deg/s, 0.79 m, 3.42 m/s) at the commanded take-off
-time. Success: at the (first) take-off, |theta - 5 deg| <= 1 deg, |Ldot -
-3.42| <= 0.05 m/s and |L - 0.79| <= 0.01 m.
+time. Success: at the (first) take-off, |theta - 5 deg| <= 1 deg,
+|thetadot + 9.91 deg/s| <= 5 deg/s, |Ldot - 3.42| <= 0.05 m/s and |L -
+0.79| <= 0.01 m, and every stance plan of the run solved (a failed solve is a
+failure, not a run on an older plan).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from wslip_drake.wslip.closed_loop import (
     PAPER_TAKEOFF_L,
     PAPER_TAKEOFF_LDOT,
     PAPER_TAKEOFF_THETA_DEG,
+    PAPER_TAKEOFF_THETADOT_DEG_S,
     JumpConfig,
     make_wslip_jump_diagram,
     simulate_wslip_jump,
@@ -38,6 +41,7 @@ INITIAL_L = 0.6
 DEFAULT_THETAS = (-30.0, -15.0, 0.0, 15.0, 30.0)
 # Success tolerances at take-off.
 TOL_THETA_DEG = 1.0
+TOL_THETADOT_DEG_S = 5.0
 TOL_LDOT = 0.05
 TOL_L = 0.01
 RESOLUTION_RANGE = (2, 201)
@@ -47,7 +51,7 @@ RUNS_CSV = "runs.csv"
 # then the outcome (TrialResult); the sweep runner adds "error".
 FIELDNAMES = ("run_id", "i", "j", "k", "theta_deg", "thetadot_deg_s", "ldot_m_s",
               "takeoff_time_cmd_s", "success", "takeoff_time_s", "err_theta_deg",
-              "err_ldot_m_s", "err_L_m", "end_reason")
+              "err_ldot_m_s", "err_L_m", "err_thetadot_deg_s", "plan_failures", "end_reason")
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,10 @@ class TrialResult:
     err_L: float
     # "takeoff", "fell", "time" or "error: ...".
     end_reason: str
+    # Take-off error of thetadot [deg/s] (NaN without take-off).
+    err_thetadot_deg_s: float = math.nan
+    # Failed stance-plan solves in the run.
+    plan_failures: int = 0
 
 
 def _make_jump_diagram(takeoff_time: float):
@@ -89,12 +97,16 @@ def run_trial(theta_deg: float, thetadot_deg_s: float, ldot: float,
         return TrialResult(False, math.nan, math.nan, math.nan, math.nan, f"error: {msg}")
     to = res.takeoff
     if not math.isfinite(to[0]):
-        return TrialResult(False, math.nan, math.nan, math.nan, math.nan, res.end_reason)
+        return TrialResult(False, math.nan, math.nan, math.nan, math.nan, res.end_reason,
+                           plan_failures=res.planner_failures)
     e_th = math.degrees(to[4]) - PAPER_TAKEOFF_THETA_DEG
+    e_thd = math.degrees(to[8]) - PAPER_TAKEOFF_THETADOT_DEG_S
     e_ld = to[7] - PAPER_TAKEOFF_LDOT
     e_L = to[3] - PAPER_TAKEOFF_L
-    ok = abs(e_th) <= TOL_THETA_DEG and abs(e_ld) <= TOL_LDOT and abs(e_L) <= TOL_L
-    return TrialResult(bool(ok), float(to[0]), e_th, e_ld, e_L, res.end_reason)
+    ok = (abs(e_th) <= TOL_THETA_DEG and abs(e_thd) <= TOL_THETADOT_DEG_S
+          and abs(e_ld) <= TOL_LDOT and abs(e_L) <= TOL_L and res.planner_failures == 0)
+    return TrialResult(bool(ok), float(to[0]), e_th, e_ld, e_L, res.end_reason, e_thd,
+                       res.planner_failures)
 
 
 def run_id(i: int, j: int, k: int, width: int = 2) -> str:
@@ -121,6 +133,7 @@ def run_case(case: dict) -> dict:
                     case["takeoff_time_cmd_s"])
     return dict(success=res.success, takeoff_time_s=res.takeoff_time,
                 err_theta_deg=res.err_theta_deg, err_ldot_m_s=res.err_ldot, err_L_m=res.err_L,
+                err_thetadot_deg_s=res.err_thetadot_deg_s, plan_failures=res.plan_failures,
                 end_reason=res.end_reason)
 
 

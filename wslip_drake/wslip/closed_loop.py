@@ -246,6 +246,8 @@ class JumpResult:
     flight_plan: object
     # Why the run ended: "time", "takeoff", or "fell" (leg or angle out of range).
     end_reason: str
+    # Stance plans that failed (the planner's n_failures) over the run.
+    planner_failures: int = 0
 
 
 def simulate_wslip_jump(
@@ -307,4 +309,6 @@ def simulate_wslip_jump(
         touchdown=plant.get_touchdown_state_output_port().Eval(pc).copy(),
         flight_plan=jump.flight_planner.get_flight_plan_output_port().Eval(fc),
         end_reason=reason,
+        planner_failures=int(jump.stance_planner.get_flags(
+            jump.stance_planner.GetMyContextFromRoot(context))["n_failures"]),
     )

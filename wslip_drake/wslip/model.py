@@ -11,20 +11,22 @@ actuator's displacement, which adds K*dL along the leg.
 
 Leg force limits: |K dL| <= leg_force_max bounds the actuator part (the
 template's spring acts on top of it, eq. dlref); optionally, for a robot whose
-spring is virtual, the whole force along the leg is bounded by an affine
-function of the leg length, |K (L0 - L + dL)| <= F_tot(L)
-(``total_leg_force_at_L0`` > 0, :meth:`WslipParams.total_leg_force_limit`).
+spring is virtual, the whole force along the leg is bounded by a function of
+the leg length, |K (L0 - L + dL)| <= F_tot(L)
+(:meth:`WslipParams.total_leg_force_limit`): sampled at knots
+(``total_leg_force_knots``, linear between them; the robot's convex curve),
+or affine (``total_leg_force_at_L0`` > 0 and ``total_leg_force_slope``).
 
 Everything here is plain numpy on scalars or arrays; no Drake systems.
 """
 
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from wslip_drake.config_loader import bounded
+from wslip_drake.config_loader import ConfigError, bounded
 
 
 @dataclass
@@ -53,6 +55,13 @@ class WslipParams:
     total_leg_force_at_L0: float = bounded(0.0, 0.0, None)
     # Slope of F_tot(L) in L [N/m] (only used if total_leg_force_at_L0 > 0).
     total_leg_force_slope: float = bounded(0.0, None, None)
+    # F_tot(L) sampled instead: (L [m], F [N]) pairs, L increasing, linear between them and
+    # held beyond the ends; replaces the affine form when given (robot_wslip.py).
+    total_leg_force_knots: list[list[float]] = field(default_factory=list)
+    # Where the robot's m_w sits: its CoM's height h(L) [m] above the wheel point along the
+    # leg, as (L, h) pairs (linear between them, held beyond); empty = at the wheel point
+    # (the template's). Only the take-off targets' CoM uses it (targets.py, robot_wslip.py).
+    wheel_mass_height_knots: list[list[float]] = field(default_factory=list)
 
     @property
     def M(self) -> float:
@@ -67,23 +76,88 @@ class WslipParams:
     @property
     def has_total_leg_force_limit(self) -> bool:
         """True if the leg-length-dependent total leg force limit is active."""
-        return self.total_leg_force_at_L0 > 0.0
+        return bool(self.total_leg_force_knots) or self.total_leg_force_at_L0 > 0.0
+
+    def _knots(self) -> tuple[np.ndarray, np.ndarray]:
+        k = np.asarray(self.total_leg_force_knots, dtype=float)
+        return k[:, 0], k[:, 1]
+
+    def wheel_mass_height(self, L) -> tuple[float, float]:
+        """(h(L), dh/dL) of ``wheel_mass_height_knots`` at a scalar L ((0, 0) without)."""
+        if not self.wheel_mass_height_knots:
+            return 0.0, 0.0
+        value, slope = _piecewise_linear(self.wheel_mass_height_knots, L)
+        return float(value[0]), float(slope[0])
 
     def total_leg_force_limit(self, L):
         """F_tot(L) [N], the bound on |K (L0 - L + u_L)|; inf where there is none.
 
-        Affine in L; works elementwise on arrays (an array in, an array out).
+        Works elementwise on arrays (an array in, an array out).
         """
         L = np.asarray(L, dtype=float)
         if not self.has_total_leg_force_limit:
             out = np.full(L.shape, np.inf)
+        elif self.total_leg_force_knots:
+            out = np.interp(L, *self._knots())
         else:
             out = self.total_leg_force_at_L0 + self.total_leg_force_slope * (L - self.L0)
         return float(out) if out.ndim == 0 else out
 
+    def total_leg_force_tangent(self, L):
+        """(F_tot(L), dF_tot/dL) at each L: the line of F_tot's piece there
+        (the affine limit's own line; a knot's right-hand piece)."""
+        L = np.atleast_1d(np.asarray(L, dtype=float))
+        if not self.total_leg_force_knots:
+            return (self.total_leg_force_limit(L),
+                    np.full(L.shape, float(self.total_leg_force_slope)))
+        return _piecewise_linear(self.total_leg_force_knots, L)
+
+    def describe_total_leg_force_limit(self) -> str:
+        """The total leg force limit in words, for messages ("" without one)."""
+        if not self.has_total_leg_force_limit:
+            return ""
+        if self.total_leg_force_knots:
+            xs, fs = self._knots()
+            at = [x for x in (xs[0], min(self.L0, xs[-1])) if xs[0] <= x <= xs[-1]]
+            values = ", ".join(f"{self.total_leg_force_limit(x):.1f} N at L = {x:.2f} m"
+                               for x in at)
+            return f"the total leg force limit F_tot(L) ({values})"
+        return (f"the total leg force limit F_tot(L) = {self.total_leg_force_at_L0:g} N "
+                f"{self.total_leg_force_slope:+g} N/m (L - L0)")
+
+    def validate(self, path: str = "") -> None:
+        """The knots: (L, F) pairs with L increasing and F positive; (L, h)
+        pairs with L increasing."""
+        prefix = f"{path}." if path else ""
+        heights = self.wheel_mass_height_knots
+        if heights and (any(len(k) != 2 for k in heights)
+                        or not np.all(np.diff(np.asarray(heights)[:, 0]) > 0.0)):
+            raise ConfigError(f"{prefix}wheel_mass_height_knots: each knot is [L, h], L "
+                              "increasing")
+        knots = self.total_leg_force_knots
+        if not knots:
+            return
+        if any(len(k) != 2 for k in knots):
+            raise ConfigError(f"{prefix}total_leg_force_knots: each knot is [L, F]")
+        xs, fs = self._knots()
+        if not (np.all(np.diff(xs) > 0.0) and np.all(fs > 0.0)):
+            raise ConfigError(f"{prefix}total_leg_force_knots: needs increasing L and "
+                              "positive F")
+
     def total_leg_force(self, L, u_L):
         """The whole force along the leg, K (L0 - L + u_L) [N] (spring + actuator)."""
         return self.K * (self.L0 - np.asarray(L, dtype=float) + np.asarray(u_L, dtype=float))
+
+
+def _piecewise_linear(knots, L) -> tuple[np.ndarray, np.ndarray]:
+    """The linear interpolant of (x, y) ``knots`` (held beyond the ends) at each
+    L, and its slope there (a knot's right-hand piece; 0 beyond the ends)."""
+    k = np.asarray(knots, dtype=float)
+    xs, ys = k[:, 0], k[:, 1]
+    L = np.atleast_1d(np.asarray(L, dtype=float))
+    slopes = np.append(np.diff(ys) / np.diff(xs), 0.0)
+    piece = np.clip(np.searchsorted(xs, L, side="right") - 1, 0, xs.size - 1)
+    return np.interp(L, xs, ys), np.where(L < xs[0], 0.0, slopes[piece])
 
 
 # ---------------------------------------------------------------------------

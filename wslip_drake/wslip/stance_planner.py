@@ -28,10 +28,13 @@ shifted-Legendre bases in s throughout for conditioning):
     eq. oc_planning_stance, Remark 2): L >= ``min_leg_length`` and the ground
     normal force M g + m_b Lddot >= ``min_normal_force`` (the wheel must not
     lift off before the commanded take-off). If the params carry a total leg
-    force limit (``WslipParams.total_leg_force_at_L0`` > 0), also
+    force limit (``WslipParams.has_total_leg_force_limit``), also
     |K (L0 - L + u_L)| <= (1 - force_margin) F_tot(L) at the same samples; in
-    the spring-mass model K (L0 - L + u_L) = m_b (Lddot + g), so with the affine
-    F_tot these are two linear rows per sample in the L coefficients. Solved by
+    the spring-mass model K (L0 - L + u_L) = m_b (Lddot + g), so with F_tot
+    replaced by its line at each sample these are two linear rows per sample in
+    the L coefficients (an affine F_tot: exact, one solve; the robot's sampled
+    convex F_tot: its line at the previous solution's L, ``force_limit_passes``
+    solves). Solved by
     daqp (one-shot ``daqp.solve``: the planner keeps no solver state, only
     constant matrices; the horizon only rescales two of them per solve). An infeasible QP is a
     failure with binding limit "leg_force"; the pipeline then continues with
@@ -121,6 +124,9 @@ class StancePlannerConfig:
     # Fraction of leg_force_max (and of the total limit F_tot(L), if active)
     # held back in (b) so the final plan has room.
     force_margin: float = bounded(0.1, 0.0, 0.5, hi_open=True)
+    # Solves of (b) with a sampled total leg force limit: each replaces F_tot at each sample
+    # by its line at the previous solution's L (the first: the unbounded solution's).
+    force_limit_passes: int = bounded(3, 1, 20)
     # Shortest leg length L_ref may take in (b) [m] (state constraint q in Q, Remark 2).
     min_leg_length: float = bounded(0.42, 0.0, 1.0)
     # Normal force the wheel keeps in (b) [N]: N = M g + m_b Lddot_ref >= this
@@ -291,21 +297,42 @@ class StancePlanner:
         upper = np.concatenate([u_max - const, big, big])
         lower = np.concatenate([-u_max - const, cfg.min_leg_length - L_c,
                                 (cfg.min_normal_force - p.M * p.g) / p.m_b - Ldd_c])
-        if p.has_total_leg_force_limit:
-            # |F| <= (1 - margin) (F0 + S (L - L0)) with F = K (L0 - L + u_L) =
-            # m_b (Lddot + g):  F - aS L <= a (F0 - S L0)  and  F + aS L >= -a (F0 - S L0).
-            a = 1.0 - cfg.force_margin
-            aS = a * p.total_leg_force_slope
-            f0 = a * (p.total_leg_force_at_L0 - p.total_leg_force_slope * p.L0)
-            F_c = p.m_b * (Ldd_c + p.g)
-            F_w = p.m_b * self._P2cZ / (T * T)
-            A = np.vstack([A, F_w - aS * self._P0cZ, F_w + aS * self._P0cZ])
-            upper = np.concatenate([upper, f0 - F_c + aS * L_c, big])
-            lower = np.concatenate([lower, -big, -f0 - F_c - aS * L_c])
-        w, _, exitflag, _ = daqp.solve(self._Hb, f, A, upper, lower, self._daqp_sense)
-        if exitflag < 1:
+        if not p.has_total_leg_force_limit:
+            w, _, exitflag, _ = daqp.solve(self._Hb, f, A, upper, lower, self._daqp_sense)
+            if exitflag < 1:
+                return c_p, int(exitflag)
+            return c_p + self._Zb @ np.asarray(w), int(exitflag)
+        # |F| <= (1 - margin) F_tot(L) with F = K (L0 - L + u_L) = m_b (Lddot + g), F_tot
+        # replaced at each sample by its line at a guess Lbar of L there (below F_tot
+        # for a convex F_tot, so conservative; exact at Lbar): with a = 1 - margin,
+        # F - a S L <= a (F_tot(Lbar) - S Lbar) and F + a S L >= -a (F_tot(Lbar) - S Lbar).
+        # The guess: the unbounded solution's L, then each solution's L (a solution
+        # stays feasible at its own L, so each pass keeps or lowers the cost).
+        a = 1.0 - cfg.force_margin
+        F_c = p.m_b * (Ldd_c + p.g)
+        F_w = p.m_b * self._P2cZ / (T * T)
+        w_free = -np.linalg.solve(self._Hb, f)
+        L_bar = L_c + self._P0cZ @ w_free
+        best, flag = None, -1
+        passes = 1 if not p.total_leg_force_knots else cfg.force_limit_passes
+        for _ in range(passes):
+            value, slope = p.total_leg_force_tangent(L_bar)
+            aS, f0 = a * slope, a * (value - slope * L_bar)
+            A_t = np.vstack([A, F_w - aS[:, None] * self._P0cZ, F_w + aS[:, None] * self._P0cZ])
+            upper_t = np.concatenate([upper, f0 - F_c + aS * L_c, big])
+            lower_t = np.concatenate([lower, -big, -f0 - F_c - aS * L_c])
+            w, _, exitflag, _ = daqp.solve(self._Hb, f, A_t, upper_t, lower_t,
+                                           self._daqp_sense)
+            if exitflag < 1:
+                break
+            best, flag = np.asarray(w), int(exitflag)
+            L_new = L_c + self._P0cZ @ best
+            if np.max(np.abs(L_new - L_bar)) < 1e-4:
+                break
+            L_bar = L_new
+        if best is None:
             return c_p, int(exitflag)
-        return c_p + self._Zb @ np.asarray(w), int(exitflag)
+        return c_p + self._Zb @ best, flag
 
     def u_L_of_leg_reference(self, T: float, c: np.ndarray, s) -> np.ndarray:
         """u_L_ref(s) of the spring-mass model for L_ref with coefficients c."""
@@ -491,8 +518,7 @@ class StancePlanner:
         diag.qp_exitflag = flag
         qp_ok = flag == 1
         if not qp_ok:
-            total = (f" and the total limit F_tot(L) = {p.total_leg_force_at_L0:g} N "
-                     f"{p.total_leg_force_slope:+g} N/m (L - L0)"
+            total = (f" and {p.describe_total_leg_force_limit()}"
                      if p.has_total_leg_force_limit else "")
             msgs.append(f"spring-mass QP (dlref) failed (daqp exit flag {flag}): the leg "
                         f"force limit {p.leg_force_max:g} N{total} cannot reach the target "
@@ -576,8 +602,7 @@ class StancePlanner:
                         f"{p.leg_force_max:g} N")
         if geometry_ok and total_ratio > tol:
             msgs.append(f"total leg force limit exceeded: max |K (L0 - L + dL)| / F_tot(L) = "
-                        f"{total_ratio:.3f} > 1 (F_tot = {p.total_leg_force_at_L0:g} N "
-                        f"{p.total_leg_force_slope:+g} N/m (L - L0))")
+                        f"{total_ratio:.3f} > 1 ({p.describe_total_leg_force_limit()})")
         if not qp_ok:
             diag.binding_limit = "leg_force"
         elif over:

@@ -6,14 +6,19 @@ rule of the paper's example: L_TO = L0 (0.79 m), theta_TO = 5 deg,
 thetadot_TO = -9.91 deg/s, zero terminal accelerations, and Ldot_TO solved
 from the apex:
 
-    c_z    = r + (m_b/M) L cos(theta)                 (CoM above the ground)
-    cdot_z = (m_b/M) (Ldot cos(theta) - L sin(theta) thetadot)
+    d(L)   = (m_b L + m_w h(L)) / M                   (the CoM's arm from the wheel point)
+    c_z    = r + d(L) cos(theta)                      (CoM above the ground)
+    cdot_z = d'(L) Ldot cos(theta) - d(L) sin(theta) thetadot
     apex   = c_z + cdot_z^2 / (2 g)
 
-so Ldot_TO = (sqrt(2 g (apex - c_z)) M/m_b + L sin(theta) thetadot) / cos(theta).
-The wheel's terminal speed is v_T = speed - (m_b/M)(Ldot sin(theta) + L cos(theta)
-thetadot) (model.com_velocity with the axle at rest vertically). The paper's
-example (5 deg, -9.91 deg/s, 0.79 m, 3.42 m/s) is a 1.00 m apex.
+so Ldot_TO = (sqrt(2 g (apex - c_z)) + d sin(theta) thetadot) / (d' cos(theta)).
+h(L) is where m_w sits above the wheel point along the leg: 0 in the
+template (d = (m_b/M) L), the robot's shanks and wheels in
+``robot_wslip_params`` (``WslipParams.wheel_mass_height_knots``), so that the
+apex is the whole robot's CoM apex. The wheel's terminal speed is v_T = speed
+- (d' Ldot sin(theta) + d cos(theta) thetadot) (the axle at rest vertically).
+The paper's example (5 deg, -9.91 deg/s, 0.79 m, 3.42 m/s) is a 1.00 m apex
+for the template.
 
 Feasibility (:class:`InfeasibleTargetError`, a ValueError, names the limit):
 
@@ -25,16 +30,16 @@ Feasibility (:class:`InfeasibleTargetError`, a ValueError, names the limit):
       1/2 m_b Ldot^2 <= K/2 ((L0 - L_c)^2 - (L0 - L_TO)^2) + (F - m_b g)(L_TO - L_c),
 
   which bounds Ldot_TO and hence the apex (:func:`max_apex_height`). With a
-  total leg force limit (``WslipParams.total_leg_force_at_L0`` > 0: the whole
-  leg force K (L0 - L + u_L) <= F_tot(L), affine in L) the force along the leg
+  total leg force limit (``WslipParams.has_total_leg_force_limit``: the whole
+  leg force K (L0 - L + u_L) <= F_tot(L)) the force along the leg
   is at most min(F + K (L0 - L), F_tot(L)) at each L, and the bound is the work
 
       1/2 m_b Ldot^2 <= int_{L_c}^{L_TO} (min(F + K (L0 - L), F_tot(L)) - m_b g) dL
 
-  (:func:`leg_work`, exact: the integrand is piecewise affine with at most one
-  kink). Either way it is a necessary condition only: a request below it can
-  still fail in the planner (shorter horizon, the planner's own force margin,
-  the tilt coupling); the plan's diagnostics then name the binding limit.
+  (:func:`leg_work`, exact: the integrand is piecewise affine). Either way it
+  is a necessary condition only: a request below it can still fail in the
+  planner (shorter horizon, the planner's own force margin, the tilt
+  coupling); the plan's diagnostics then name the binding limit.
   From L = 0.6 m at rest, the paper's 3.42 m/s at L0 = 0.79 m needs a crouch
   to L_c <= 0.47 m. The error names the total limit in its message when it is
   active; ``limit`` is "leg_force" in both cases.
@@ -145,16 +150,31 @@ class TakeoffState:
                             thetadd=self.thetadd, v=self.v, vd=self.vd)
 
 
+def _com_arm(p: WslipParams, L: float) -> tuple[float, float]:
+    """The CoM's distance from the wheel point W along the leg, d(L) = (m_b L +
+    m_w h(L)) / M (h: ``wheel_mass_height_knots``, 0 for the template's m_w at
+    W), and dd/dL."""
+    h, dh = p.wheel_mass_height(L)
+    return (p.m_b * L + p.m_w * h) / p.M, (p.m_b + p.m_w * dh) / p.M
+
+
+def takeoff_com_height(p: WslipParams, L: float, th: float) -> float:
+    """The take-off CoM height above flat ground [m]: r + d(L) cos(theta)."""
+    return p.wheel_radius + _com_arm(p, L)[0] * math.cos(th)
+
+
 def template_com_vz(p: WslipParams, L, Ld, th, thd, wheel_vz=0.0) -> float:
-    """The W-SLIP CoM's vertical speed, (m_b v_C + m_w v_W) / M with the base
-    at L from the wheel point W at the angle theta, W rising at ``wheel_vz``."""
-    return wheel_vz + p.m_b / p.M * (Ld * math.cos(th) - L * math.sin(th) * thd)
+    """The plan's CoM vertical speed [m/s] with the base at L from the wheel
+    point W at the angle theta, W rising at ``wheel_vz``: d/dt of d(L) cos(theta)
+    (the template's (m_b v_C + m_w v_W) / M when m_w sits at W)."""
+    d, dd = _com_arm(p, L)
+    return wheel_vz + dd * Ld * math.cos(th) - d * math.sin(th) * thd
 
 
 def takeoff_apex_height(p: WslipParams, L: float, Ld: float, theta: float,
                         thetad: float) -> float:
     """CoM apex above the ground after taking off from flat ground in this state."""
-    cz = p.wheel_radius + p.m_b / p.M * L * math.cos(theta)
+    cz = takeoff_com_height(p, L, theta)
     czd = template_com_vz(p, L, Ld, theta, thetad)
     return apex_height(p, cz, czd) if czd > 0 else cz
 
@@ -164,8 +184,8 @@ def leg_work(p: WslipParams, L_from: float, L_to: float) -> float:
 
     int_{L_from}^{L_to} (min(leg_force_max + K (L0 - L), F_tot(L)) - m_b g) dL, the
     F_tot term only if the params have a total leg force limit (module docstring).
-    The integrand is the minimum of two affine functions, so the integral is exact:
-    split at their crossing, then midpoint rule on each affine piece.
+    Between F_tot's knots both terms are affine, so the integral is exact: split
+    at the knots and where the two cross, then midpoint rule on each affine piece.
     """
     if L_to <= L_from:
         return 0.0
@@ -173,18 +193,21 @@ def leg_work(p: WslipParams, L_from: float, L_to: float) -> float:
     if not p.has_total_leg_force_limit:
         return (0.5 * K * ((L0 - L_from) ** 2 - (L0 - L_to) ** 2)
                 + (F - p.m_b * p.g) * (L_to - L_from))
-    knots = [L_from, L_to]
-    S = p.total_leg_force_slope
-    if K + S != 0.0:
-        # F + K (L0 - L) = F0 + S (L - L0)  at  L = L0 + (F - F0) / (K + S).
-        cross = L0 + (F - p.total_leg_force_at_L0) / (K + S)
-        if L_from < cross < L_to:
-            knots.insert(1, cross)
+    inner = [L for L, _ in p.total_leg_force_knots if L_from < L < L_to]
+    knots = [L_from, *inner, L_to]
     work = 0.0
     for a, b in zip(knots[:-1], knots[1:], strict=True):
-        mid = 0.5 * (a + b)
-        force = min(F + K * (L0 - mid), p.total_leg_force_limit(mid))
-        work += (force - p.m_b * p.g) * (b - a)
+        # On [a, b]: F + K (L0 - L) against F_tot(a) + S (L - a).
+        (f_a,), (S,) = p.total_leg_force_tangent(a)
+        pieces = [a, b]
+        if K + S != 0.0:
+            cross = a + (F + K * (L0 - a) - f_a) / (K + S)
+            if a < cross < b:
+                pieces.insert(1, cross)
+        for c, d in zip(pieces[:-1], pieces[1:], strict=True):
+            mid = 0.5 * (c + d)
+            force = min(F + K * (L0 - mid), f_a + S * (mid - a))
+            work += (force - p.m_b * p.g) * (d - c)
     return work
 
 
@@ -243,16 +266,15 @@ def takeoff_state(p: WslipParams, apex: float, speed: float, rule: TakeoffRule |
     from ``initial_com_speed`` needs more than the wheel torque limit.
     """
     rule, L, th, thd = _rule_values(p, rule)
-    a = p.m_b / p.M
-    cz = p.wheel_radius + a * L * math.cos(th)
+    d, dd = _com_arm(p, L)
+    cz = takeoff_com_height(p, L, th)
     if not apex > cz:
         raise InfeasibleTargetError(
             f"apex {apex:.3f} m is not above the take-off CoM height {cz:.3f} m",
             limit="apex_below_takeoff")
     max_apex = max_apex_height(p, rule)
     if apex > max_apex:
-        total = (f" and the total leg force limit F_tot(L) = {p.total_leg_force_at_L0:g} N "
-                 f"{p.total_leg_force_slope:+g} N/m (L - L0)"
+        total = (f" and {p.describe_total_leg_force_limit()}"
                  if p.has_total_leg_force_limit else "")
         raise InfeasibleTargetError(
             f"apex {apex:.3f} m needs more than the leg force limit "
@@ -268,8 +290,8 @@ def takeoff_state(p: WslipParams, apex: float, speed: float, rule: TakeoffRule |
                 f"{p.wheel_torque_max:g} N m (at most {dv_max:.2f} m/s)",
                 limit="wheel_torque", max_feasible_apex=max_apex)
     czd = math.sqrt(2.0 * p.g * (apex - cz))
-    Ld = (czd / a + L * math.sin(th) * thd) / math.cos(th)
-    v = speed - a * (Ld * math.sin(th) + L * math.cos(th) * thd)
+    Ld = (czd + d * math.sin(th) * thd) / (dd * math.cos(th))
+    v = speed - (dd * Ld * math.sin(th) + d * math.cos(th) * thd)
     return TakeoffState(L=L, Ld=Ld, Ldd=rule.Ldd, theta=th, thetad=thd, thetadd=rule.thetadd,
                         v=v, vd=rule.vd, com_speed=float(speed), com_height=cz, com_vz=czd,
                         apex=float(apex))
@@ -342,7 +364,7 @@ def reachable_takeoff_target(p: WslipParams, planner, template_apex: float, spee
     first = attempt(template_apex)
     if first.success:
         return ReachableTakeoff(target=requested, template_apex=template_apex)
-    low = p.wheel_radius + p.m_b / p.M * p.L0 + 0.01
+    low = takeoff_com_height(p, p.L0, 0.0) + 0.01
     high = template_apex
     while high - low > 1e-3:
         mid = 0.5 * (low + high)
