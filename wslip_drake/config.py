@@ -148,6 +148,21 @@ class JumpConfig:
     takeoff: TakeoffRule = field(
         default_factory=lambda: TakeoffRule(theta_deg=2.0, thetad_deg_s=-20.0, Ldd=40.0))
 
+    def wslip_params(self):
+        """The robot's W-SLIP parameters under this config's crouch and margins."""
+        return robot_wslip_params(min_leg_length=self.min_leg_length,
+                                  force_margin=self.leg_force_margin,
+                                  torque_margin=self.wheel_torque_margin)
+
+    def takeoff_rule(self) -> TakeoffRule:
+        """The take-off rule with this config's deepest crouch."""
+        return dataclasses.replace(self.takeoff, min_leg_length=self.min_leg_length)
+
+    def apex_bound(self) -> float:
+        """The highest CoM apex the leg-force energy bound allows [m] (the top of
+        the allowed apex range; the planner's reach is lower)."""
+        return max_apex_height(self.wslip_params(), self.takeoff_rule())
+
     def validate(self, path: str) -> None:
         prefix = f"{path}." if path else ""
         if self.approach_time > self.switcher.jump_start_time - 0.2:
@@ -167,9 +182,7 @@ class JumpConfig:
         apex_name = apex_name or f"{prefix}apex"
         speed_name = speed_name or f"{prefix}speed"
         slope_name = slope_name or f"{prefix}station.terrain.slope_deg"
-        params = robot_wslip_params(min_leg_length=self.min_leg_length,
-                                    force_margin=self.leg_force_margin,
-                                    torque_margin=self.wheel_torque_margin)
+        params = self.wslip_params()
         bounds = field_bounds(JumpConfig, "speed")
         lo, hi = bounds["lo"], bounds["hi"]
         # The wheels' speed limit (URDF <limit velocity>) at the commanded speed.
@@ -193,7 +206,7 @@ class JumpConfig:
                 f"needs {need:.1f} N m of wheel torque, beyond the wheels' {budget:.1f} N m "
                 f"(10 N m each, less wheel_torque_margin); allowed |speed| <= {v_max:.2f} m/s "
                 f"for this approach_time")
-        rule = dataclasses.replace(self.takeoff, min_leg_length=self.min_leg_length)
+        rule = self.takeoff_rule()
         try:
             takeoff_state(params, self.apex, self.speed, rule)
         except InfeasibleTargetError as e:

@@ -39,7 +39,6 @@ from wslip_drake.perturbations import (
     apply_plant_perturbations,
 )
 from wslip_drake.projection import WheelLoadEstimator, standing_leg_length
-from wslip_drake.robot_wslip import robot_wslip_params
 from wslip_drake.safety import SafetyMonitor
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
 from wslip_drake.switching import (
@@ -123,12 +122,11 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
     validate_config(config)  # ranges and check_request: one-line ConfigErrors
     c = config
     min_L = c.min_leg_length
-    params = robot_wslip_params(min_leg_length=min_L, force_margin=c.leg_force_margin,
-                                torque_margin=c.wheel_torque_margin)
+    params = c.wslip_params()
     switcher = c.switcher
     stance_config = dataclasses.replace(
         c.stance_planner, min_leg_length=min_L, takeoff_horizon=switcher.takeoff_horizon)
-    rule = dataclasses.replace(c.takeoff, min_leg_length=min_L)
+    rule = c.takeoff_rule()
     L_stand = standing_leg_length(c.station)
     # The start: rolling at the commanded speed at the standing leg length.
     start_state = np.array([0.0, params.wheel_radius, L_stand, 0.0, c.speed, 0.0, 0.0, 0.0])
@@ -499,8 +497,8 @@ def place_slope(config: JumpConfig, slope_deg: float) -> float:
     s = config.switcher
     x_takeoff = config.speed * (s.jump_start_time - 0.5 * config.approach_time
                                 + 0.5 * s.takeoff_horizon)
-    params = robot_wslip_params(min_leg_length=config.min_leg_length)
-    state = takeoff_state(params, config.apex, config.speed, config.takeoff)
+    params = config.wslip_params()
+    state = takeoff_state(params, config.apex, config.speed, config.takeoff_rule())
     flight_time = 2.0 * state.com_vz / params.g
     start_x = x_takeoff + 0.5 * config.speed * flight_time
     config.station.terrain.kind = "slope"

@@ -37,14 +37,27 @@ def run_case(job):
         config = dataclasses.replace(config, station=dataclasses.replace(
             config.station, terrain=dataclasses.replace(config.station.terrain)))
         place_slope(config, slope)
+    note = None
+    if apex > config.apex_bound():
+        # Beyond the leg-force energy bound (the paper's 1.4 m): the request is
+        # refused by apps/jump.py; here it runs at the bound, which the take-off
+        # planner then caps at its reach, and the row says so.
+        bound = config.apex_bound()
+        note = (f"{apex:g} m is beyond the leg-force energy bound {bound:.3f} m; run at "
+                "the bound")
+        config = dataclasses.replace(config, apex=math.floor(bound * 1e3) / 1e3)
     try:
         log = simulate_jump(config)
     except (ConfigError, InfeasibleTargetError) as e:
-        # Not planned (beyond the leg-force energy bound, say); the table says why.
+        # Not planned; the table says why.
         return name, mode, dict(success=False, failure_reasons=[str(e)],
                                 achieved_com_apex_m=math.nan, flight_time_s=math.nan,
                                 desired_apex_m=apex, speed_m_s=speed), None
     summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    if note is not None:
+        summary["note"] = (f"{note}, planned at {summary['planned_apex_m']:.3f} m"
+                           + (f" ({summary['apex_capped_by']})"
+                              if summary["apex_capped_by"] else ""))
     step = max(1, len(log.t) // 600)
     path = np.vstack([log.com[0, ::step], log.com[2, ::step]])
     return name, mode, summary, path
@@ -66,6 +79,8 @@ def _cells(summary: dict, apex: float) -> str:
     ok = "yes" if summary.get("success") else "no: " + "; ".join(
         summary.get("failure_reasons", []))
     miss = summary.get("takeoff_speed_error_m_s", math.nan)
+    if summary.get("note"):
+        ok += f" ({summary['note']})"
     return (f"{fmt(achieved)} | {fmt(err, '+.3f')} | {fmt(100 * err / apex, '+.1f')} | "
             f"{fmt(miss, '+.3f')} | {fmt(summary.get('flight_time_s', math.nan))} | {ok}")
 
