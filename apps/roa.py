@@ -15,7 +15,8 @@ plant (inputs saturated at 12 N m and 200 N; the wheel lifts off by itself if
 the ground's normal force would go negative), toward the take-off state
 (theta, thetadot, L, Ldot) = (5 deg, -9.91 deg/s, 0.79 m, 3.42 m/s) at the
 commanded take-off time. Success: at the (first) take-off, |theta - 5 deg| <=
-1 deg, |Ldot - 3.42| <= 0.05 m/s and |L - 0.79| <= 0.01 m.
+1 deg, |thetadot + 9.91 deg/s| <= 5 deg/s, |Ldot - 3.42| <= 0.05 m/s and
+|L - 0.79| <= 0.01 m, and every stance plan of the run solved.
 
 One case per grid point (run_id ``i03_j07_k10``: slice, thetadot and Ldot
 indices) through the shared sweep runner (``wslip_drake/sweep.py``: a local
@@ -46,6 +47,7 @@ from wslip_drake.scenarios.roa import (
     TOL_L,
     TOL_LDOT,
     TOL_THETA_DEG,
+    TOL_THETADOT_DEG_S,
     compute_roa,
 )
 from wslip_drake.sweep import add_sweep_arguments, check_sweep_arguments, open_executor
@@ -72,8 +74,9 @@ def caption(takeoff_time: float) -> str:
         "<= 200 N.\n"
         f"Target take-off at t = {takeoff_time:g} s: (theta, thetadot, L, Ldot) = (5 deg, "
         f"-9.91 deg/s, 0.79 m, 3.42 m/s). Success (green): at take-off |theta - 5 deg| <= "
-        f"{TOL_THETA_DEG:g} deg, |Ldot - 3.42| <= {TOL_LDOT:g} m/s, |L - 0.79| <= "
-        f"{100 * TOL_L:g} cm."
+        f"{TOL_THETA_DEG:g} deg, |thetadot + 9.91| <= {TOL_THETADOT_DEG_S:g} deg/s, "
+        f"|Ldot - 3.42| <= {TOL_LDOT:g} m/s, |L - 0.79| <= {100 * TOL_L:g} cm, and every "
+        "plan solved."
     )
 
 

@@ -74,7 +74,7 @@ def test_library_constructor_rejects_bad_config(fields, needle):
 
 def test_largest_apex_in_the_message_is_feasible_and_tight():
     """The message's upper end is reachable and 1 cm above it is not
-    (the energy bound of targets.max_apex_height through the apex correction)."""
+    (the energy bound of targets.max_apex_height)."""
     with pytest.raises(ConfigError) as info:
         JumpConfig(apex=3.0).check_request()
     top = float(str(info.value).split("allowed range (")[1].split("]")[0].split(", ")[1])
