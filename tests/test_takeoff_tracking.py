@@ -5,10 +5,11 @@ within 3 % of the plan's, and its CoM apex within 3 % of the request, with no
 correction between template and robot (the plan aims at the request,
 uncapped)."""
 
+import numpy as np
 import pytest
 
 from wslip_drake.config import JumpConfig
-from wslip_drake.scenarios.jump import simulate_jump
+from wslip_drake.scenarios.jump import plan_jump, simulate_jump
 from wslip_drake.scenarios.jump_summary import summarize_jump
 from wslip_drake.station import ACTUATOR_NAMES
 
@@ -35,3 +36,14 @@ def test_takeoff_follows_the_plan(apex, speed):
         achieved = tracking[f"achieved_{quantity}_m_s"]
         assert abs(achieved - planned) <= TOLERANCE * abs(planned), quantity
     assert abs(summary["achieved_com_apex_m"] - apex) <= TOLERANCE * apex
+
+
+@pytest.mark.slow
+def test_requests_up_to_1p3_m_are_planned_uncapped():
+    """0.8-1.3 m at |speed| <= 1 m/s, backward included: the take-off plan aims
+    at the request itself (no cap from the stance planner's reach)."""
+    for apex in np.linspace(0.8, 1.3, 6):
+        for speed in (-1.0, -0.5, 0.0, 0.5, 1.0):
+            plan = plan_jump(JumpConfig(apex=float(apex), speed=speed))
+            assert plan.capped_by is None, (apex, speed, plan.capped_by)
+            assert plan.planned_apex == pytest.approx(apex, abs=1e-3)

@@ -1,10 +1,10 @@
 """Stance-planner targets from a user's request (paper, Remark 1).
 
 Take-off: a request (CoM apex height above the ground, forward speed = the
-CoM's horizontal speed at take-off) becomes a take-off state by the default
-rule of the paper's example: L_TO = L0 (0.79 m), theta_TO = 5 deg,
-thetadot_TO = -9.91 deg/s, zero terminal accelerations, and Ldot_TO solved
-from the apex:
+CoM's horizontal speed at take-off) becomes a take-off state by a
+:class:`TakeoffRule` (its defaults: the paper's example, L_TO = L0 (0.79 m),
+theta_TO = 5 deg, thetadot_TO = -9.91 deg/s, zero terminal accelerations),
+with Ldot_TO solved from the apex:
 
     d(L)   = (m_b L + m_w h(L)) / M                   (the CoM's arm from the wheel point)
     c_z    = r + d(L) cos(theta)                      (CoM above the ground)

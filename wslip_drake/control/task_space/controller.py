@@ -6,13 +6,15 @@
     s.t.                H_c qdd_c + G_c - H_c D_c = tau_c,   -60 <= tau_c <= 60
 
 over the hip and knee torques tau_c = (left_hip, left_knee, right_hip,
-right_knee) and accelerations qdd_c, with the diagonal-inertia model of eq.
-(wbcmodel) H_c qdd_c + G_c + d_c = tau_c and the upper-body observer's
-estimate D_c = -H_c^-1 d_c (eq. dob). Eliminating qdd_c = H_c^-1 (tau_c -
-G_c) + D_c leaves a 4-variable box-bounded QP in tau_c, solved exactly by
-its active set (``box_qp_kernel``: the 3^4 choices of free / lower / upper
-per torque, tried in order of how many bounds they hold, none first, the
-first one that meets the KKT conditions is the optimum; its cost is the only
+right_knee) and accelerations qdd_c, with the joint model of eq. (wbcmodel)
+H_c qdd_c + G_c + d_c = tau_c (:mod:`.joint_model`: by default the plant's
+whole joint-space dynamics of the legs; the paper's diagonal H_c as an
+option) and the upper-body observer's estimate D_c = -H_c^-1 d_c (eq. dob).
+Eliminating qdd_c = H_c^-1 (tau_c - G_c) + D_c leaves a 4-variable
+box-bounded QP in tau_c, solved exactly by its active set
+(``box_qp_kernel``: the 3^4 choices of free / lower / upper per torque,
+tried in order of how many bounds they hold, none first, the first one that
+meets the KKT conditions is the optimum; its cost is the only
 thing that changes per tick).
 
 The task vector and the joint model: :mod:`.joint_model`; the box QP: :mod:`.box_qp`.

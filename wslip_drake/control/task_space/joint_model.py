@@ -22,21 +22,30 @@ state, the same |l|); J_t and Jdot_t qdot_c come from the closed-form leg
 kinematics of :mod:`wslip_drake.leg_kinematics` (points relative to the
 torso frame, so base motion drops out; checked against the plant).
 
-The joint model (eq. wbcmodel), recomputed each tick at the current
-configuration: the mass matrix M from the controller's own (nominal) plant
-context, the rest from the closed-form leg kinematics:
+The joint model (eq. wbcmodel), recomputed each tick at the current state:
+the mass matrix M and the bias h = C(q, v) v - tau_g(q) from the
+controller's own (nominal) plant context, the rest from the closed-form leg
+kinematics. From the plant, the joint block A of the inverse inertia: in
+stance constrained with the wheel axles held on the ground (J_a: both axles'
+velocities in the torso frame, less the right one's y, redundant at
+symmetric poses), A = S (M^-1 - M^-1 J_a^T (J_a M^-1 J_a^T)^-1 J_a M^-1) S^T;
+in flight unconstrained, A = S M^-1 S^T. The same solve gives b, the joint
+accelerations at zero joint torque (gravity, C(q, v) v and, in stance, the
+axles' bias accelerations w x (w x p) + 2 w x (J_p qdot_c) + Jdot_p qdot_c
+in T, w the torso's angular velocity).
 
-- H_c: "diagonal" needs a choice of coordinates. From the plant, the joint
-  block A of the inverse inertia: in stance constrained with the wheel axles
-  held on the ground (J_a: both axles' velocities in the torso frame, less
-  the right one's y, redundant at symmetric poses),
-  A = S (M^-1 - M^-1 J_a^T (J_a M^-1 J_a^T)^-1 J_a M^-1) S^T;
-  in flight unconstrained, A = S M^-1 S^T. Each mirror mode v_k of the legs
+- ``inertia_model: full`` (the default): the whole joint-space dynamics,
+  H_c^-1 = A and G_c = -A^-1 b, so H_c^-1 (tau_c - G_c) = A tau_c + b is the
+  plant's joint acceleration; D_c is left with the model's true errors.
+
+The paper's diagonal form, with the rest left to D_c:
+
+- H_c: "diagonal" needs a choice of coordinates. Each mirror mode v_k of the legs
   (hips together, knees together, hips in opposition, knees in opposition;
   :data:`MODE_NAMES`) then has the inertia 1 / (v_k^T A v_k). Standing, these
   are 0.020, 0.31, 0.81 and 4.3 kg m^2: a common hip torque mostly turns the
   light torso, an opposed one yaws the whole robot, opposed knees roll it.
-  The default ``inertia_model: mirror_modes`` takes H_c diagonal in those mode
+  ``inertia_model: mirror_modes`` takes H_c diagonal in those mode
   coordinates, H_c = sum_k v_k v_k^T / (v_k^T A v_k) (in joint coordinates it
   couples each joint only with its mirror; A's remaining couplings, e.g.
   hip-knee, go to d_c). ``joint_diagonal`` is H_c diagonal in the joints, each
@@ -53,9 +62,9 @@ context, the rest from the closed-form leg kinematics:
   leg-side value misses by the whole robot's moment imbalance while the
   wheels balance it dynamically (a 2 deg torso pitch error standing). Zero in
   flight (free fall needs no joint torque).
-- D_c (the observer's estimate) enters in the modes of ``disturbance_modes``
-  only, by default the common ones, which carry L and the torso pitch. In the
-  opposed modes the true inertia swings with the wheel contacts (4.3 kg m^2
+- D_c (the observer's estimate; with every model) enters in the modes of
+  ``disturbance_modes`` only, by default the common ones, which carry L and
+  the torso pitch. In the opposed modes the true inertia swings with the wheel contacts (4.3 kg m^2
   pinned, 0.1 in the air for opposed knees), and a disturbance observer
   whose nominal inertia exceeds the true one destabilises the loop (seen:
   the opposed knees chatter to the torque bounds with them on).
