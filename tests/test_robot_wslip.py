@@ -244,3 +244,14 @@ def test_robot_jump_reachable_apex_and_limits(robot_jump):
     # Landed and rolling at the flight's 1 m/s.
     late = run.times >= run.touchdown[0] + 1.5
     assert late.any() and np.all(np.abs(run.states[late, 4] - 1.0) < 0.05)
+
+
+def test_knots_start_where_the_knees_reach(plant):
+    """A crouch limit below the knee stop (JumpConfig allows 0.38 m) gives knots
+    from the shortest leg the joint limits reach, not an error."""
+    p = robot_wslip_params(plant, min_leg_length=0.38)
+    first = p.total_leg_force_knots[0][0]
+    assert 0.38 < first <= 0.39
+    with pytest.raises(ValueError):
+        leg_joint_angles(plant, first - 0.005)
+    assert p.wheel_mass_height_knots[0][0] == first

@@ -104,12 +104,25 @@ LEG_FORCE_KNOT_STEP = 0.005
 LEG_FORCE_KNOT_TOP = 0.85
 
 
+def _knot_lengths(plant: MultibodyPlant, L_low: float, L_high: float) -> list[float]:
+    """Leg lengths every LEG_FORCE_KNOT_STEP from L_low to L_high that the
+    joint limits reach (a crouch below the knee stop is left out)."""
+    n = max(2, int(round((L_high - L_low) / LEG_FORCE_KNOT_STEP)) + 1)
+    lengths = []
+    for L in np.linspace(L_low, L_high, n):
+        try:
+            leg_joint_angles(plant, float(L))
+        except ValueError:
+            continue
+        lengths.append(float(L))
+    return lengths
+
+
 def leg_force_curve(plant: MultibodyPlant, L_low: float,
                     L_high: float = LEG_FORCE_KNOT_TOP) -> list[list[float]]:
     """:func:`max_leg_force` at knots every LEG_FORCE_KNOT_STEP from L_low to
-    L_high, as [[L, F], ...]."""
-    n = max(2, int(round((L_high - L_low) / LEG_FORCE_KNOT_STEP)) + 1)
-    return [[float(L), max_leg_force(plant, float(L))] for L in np.linspace(L_low, L_high, n)]
+    L_high (those the joints reach), as [[L, F], ...]."""
+    return [[L, max_leg_force(plant, L)] for L in _knot_lengths(plant, L_low, L_high)]
 
 
 @functools.lru_cache(maxsize=8)
@@ -128,10 +141,9 @@ def wheel_mass_height_curve(plant: MultibodyPlant, L_low: float,
     masses = {b: plant.get_body(b).get_mass(context) for b in plant.GetBodyIndices(instance)}
     M = sum(masses.values())
     m_b = sum(plant.GetBodyByName(n, instance).get_mass(context) for n in M_B_BODIES)
-    n = max(2, int(round((L_high - L_low) / LEG_FORCE_KNOT_STEP)) + 1)
     knots = []
-    for L in np.linspace(L_low, L_high, n):
-        hip, knee = leg_joint_angles(plant, float(L))
+    for L in _knot_lengths(plant, L_low, L_high):
+        hip, knee = leg_joint_angles(plant, L)
         for side in ("left", "right"):
             plant.GetJointByName(f"{side}_hip", instance).set_angle(context, hip)
             plant.GetJointByName(f"{side}_knee", instance).set_angle(context, knee)
