@@ -40,8 +40,8 @@ in T, w the torso's angular velocity).
 
 The paper's diagonal form, with the rest left to D_c:
 
-- H_c: "diagonal" needs a choice of coordinates. Each mirror mode v_k of the legs
-  (hips together, knees together, hips in opposition, knees in opposition;
+- H_c: "diagonal" needs a choice of coordinates. Each mirror mode v_k of
+  the legs (hips together, knees together, hips in opposition, knees in opposition;
   :data:`MODE_NAMES`) then has the inertia 1 / (v_k^T A v_k). Standing, these
   are 0.020, 0.31, 0.81 and 4.3 kg m^2: a common hip torque mostly turns the
   light torso, an opposed one yaws the whole robot, opposed knees roll it.
@@ -64,10 +64,11 @@ The paper's diagonal form, with the rest left to D_c:
   flight (free fall needs no joint torque).
 - D_c (the observer's estimate; with every model) enters in the modes of
   ``disturbance_modes`` only, by default the common ones, which carry L and
-  the torso pitch. In the opposed modes the true inertia swings with the wheel contacts (4.3 kg m^2
-  pinned, 0.1 in the air for opposed knees), and a disturbance observer
-  whose nominal inertia exceeds the true one destabilises the loop (seen:
-  the opposed knees chatter to the torque bounds with them on).
+  the torso pitch. In the opposed modes the true inertia swings with the
+  wheel contacts (4.3 kg m^2 pinned, 0.1 in the air for opposed knees), and
+  a disturbance observer whose nominal inertia exceeds the true one
+  destabilises the loop (seen: the opposed knees chatter to the torque
+  bounds with them on).
 
 """
 
@@ -306,17 +307,18 @@ def joint_model_kernel(x, M, h, legs, stance, ints, params, Tb, J, kkt, kkt_rhs,
         for i in range(4):
             for j in range(4):
                 Hinv[i, j] = 0.5 * (A[i, j] + A[j, i])
+        # One solve A [H_c, G_c] = [I, -b].
         a4 = np.empty((4, 4))
         a4[:, :] = Hinv
-        eye = np.zeros((4, 5))
+        rhs = np.zeros((4, 5))
         for i in range(4):
-            eye[i, i] = 1.0
-            eye[i, 4] = -X[v_idx[i], nb]
-        lu_solve_in_place(a4, eye)
+            rhs[i, i] = 1.0
+            rhs[i, 4] = -X[v_idx[i], nb]
+        lu_solve_in_place(a4, rhs)
         for i in range(4):
             for j in range(4):
-                H[i, j] = eye[i, j]
-            out[_M_G + i] = eye[i, 4]
+                H[i, j] = rhs[i, j]
+            out[_M_G + i] = rhs[i, 4]
         return
     if model == _MIRROR:
         # Diagonal in the mirror modes: H_c = V diag(1 / mobility) V^T, which
