@@ -25,6 +25,9 @@ is appended to runs.csv at once, so an interrupted sweep keeps its rows and
 ``--resume`` runs only the rest; roa.npz and roa.png are then made from all
 rows of runs.csv, so a resumed sweep gives the same npz as an uninterrupted one.
 
+``--config FILE`` / ``--config-text YAML``: the template's parameters and
+bounds and the stance planner (``RoaConfig`` in ``wslip_drake/config.py``).
+
 Writes runs.csv (one row per grid point), roa.png (one panel per slice) and
 roa.npz (theta_deg, thetadot_deg_s, ldot_m_s, boolean success[slice,
 thetadot, ldot], and the take-off errors), and prints the success fraction per
@@ -36,6 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from wslip_drake.cli import ArgumentParser, UsageError, check_flag, prepare_out_dir, run_app
+from wslip_drake.config import RoaConfig, load_app_config
+from wslip_drake.config_loader import add_config_arguments
 from wslip_drake.scenarios.roa import (
     DEFAULT_THETAS,
     LDOT_RANGE_M_S,
@@ -129,7 +134,9 @@ def main(argv=None) -> int:
                         help=f"commanded take-off time [s], in [{TAKEOFF_TIME_RANGE[0]:g}, "
                              f"{TAKEOFF_TIME_RANGE[1]:g}] (default 0.9)")
     add_sweep_arguments(parser)
+    add_config_arguments(parser)
     args = parser.parse_args(argv)
+    config = load_app_config(RoaConfig, args)
 
     check_flag(args.resolution, "--resolution", *RESOLUTION_RANGE)
     check_flag(args.takeoff_time, "--takeoff-time", *TAKEOFF_TIME_RANGE)
@@ -145,7 +152,8 @@ def main(argv=None) -> int:
         out = prepare_out_dir(args.out, "roa")
         result, sweep = compute_roa(thetas, thetadots, ldots, args.takeoff_time,
                                     executor=executor, csv_path=out / RUNS_CSV,
-                                    resume=args.resume, progress=not args.no_progress)
+                                    resume=args.resume, progress=not args.no_progress,
+                                    config=config)
     success = result["success"]
     np.savez(out / "roa.npz", theta_deg=np.asarray(thetas, dtype=float),
              thetadot_deg_s=thetadots, ldot_m_s=ldots, success=success,

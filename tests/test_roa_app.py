@@ -102,3 +102,21 @@ def test_an_existing_sweep_needs_resume_and_is_left_alone(tmp_path):
     proc = run_app("--resolution", "2", "--resume", timeout=120)
     assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
         "roa.py: error: --resume: needs --out, the folder of the sweep to continue"]
+
+
+def test_config_text_reaches_the_trials_and_bad_config_is_one_line(tmp_path):
+    """--config-text sets the template (here a 20 N leg force bound, far below
+    what the take-off needs: every run fails); a bad value is one line, exit 2,
+    nothing written."""
+    out = tmp_path / "weak"
+    proc = run_app("--resolution", "2", "--thetas", "0", "--workers", "1", "--out", str(out),
+                   "--no-progress", "--config-text", "params: {leg_force_max: 20}")
+    assert proc.returncode == 0, proc.stderr
+    assert not np.load(out / "roa.npz")["success"].any()
+    bad = tmp_path / "bad"
+    proc = run_app("--resolution", "2", "--out", str(bad), "--config-text",
+                   "params: {leg_force_max: -1}")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "roa.py: error: params.leg_force_max: -1 is outside the allowed range (0, inf)"]
+    assert not bad.exists()

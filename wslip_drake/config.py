@@ -26,6 +26,7 @@ from wslip_drake.safety import FaultConfig
 from wslip_drake.station import StationConfig
 from wslip_drake.switching import PhaseSwitcherConfig
 from wslip_drake.wslip.flight_planner import FlightPlannerConfig
+from wslip_drake.wslip.model import WslipParams
 from wslip_drake.wslip.stance_planner import StancePlannerConfig
 from wslip_drake.wslip.targets import (
     InfeasibleTargetError,
@@ -35,7 +36,7 @@ from wslip_drake.wslip.targets import (
     takeoff_state,
 )
 
-__all__ = ["ConfigError", "ControllerConfig", "JumpConfig", "ViewRobotConfig",
+__all__ = ["ConfigError", "ControllerConfig", "JumpConfig", "RoaConfig", "ViewRobotConfig",
            "load_app_config"]
 
 
@@ -80,6 +81,18 @@ class ViewRobotConfig:
     speed: float = bounded(0.5, -1.5, 1.5)
     # Yaw rate commanded in the turning part of the demo [rad/s].
     yaw_rate: float = bounded(0.5, -2.0, 2.0)
+
+
+@dataclass
+class RoaConfig:
+    """``apps/roa.py``: the stance planner's region of attraction on the W-SLIP
+    template (paper Fig. RoA); the grid and the take-off time are its flags."""
+
+    # The template's parameters and bounds (the paper's RoA study: 12 N m wheel
+    # torque, 200 N leg force; no total leg force limit).
+    params: WslipParams = field(default_factory=WslipParams)
+    # The 25 Hz receding-horizon stance planner.
+    stance_planner: StancePlannerConfig = field(default_factory=StancePlannerConfig)
 
 
 def _jump_controllers() -> ControllerConfig:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wslip_drake.config import RoaConfig
 from wslip_drake.sweep import SweepResult, run_sweep, worker_cached
 from wslip_drake.wslip.closed_loop import (
     PAPER_TAKEOFF_L,
@@ -73,20 +74,22 @@ class TrialResult:
     plan_failures: int = 0
 
 
-def _make_jump_diagram(takeoff_time: float):
-    return make_wslip_jump_diagram(jump_config=JumpConfig(takeoff_time=takeoff_time),
-                                   log=False)
+def _make_jump_diagram(takeoff_time: float, config: RoaConfig):
+    return make_wslip_jump_diagram(params=config.params, stance_config=config.stance_planner,
+                                   jump_config=JumpConfig(takeoff_time=takeoff_time), log=False)
 
 
-def _jump_diagram(takeoff_time: float):
-    """One closed-loop diagram per worker (process or thread), built on first use."""
-    return worker_cached(("roa_jump", takeoff_time), lambda: _make_jump_diagram(takeoff_time))
+def _jump_diagram(takeoff_time: float, config: RoaConfig):
+    """One closed-loop diagram per worker (process or thread) and config, built on first use."""
+    return worker_cached(("roa_jump", takeoff_time, repr(config)),
+                         lambda: _make_jump_diagram(takeoff_time, config))
 
 
 def run_trial(theta_deg: float, thetadot_deg_s: float, ldot: float,
-              takeoff_time: float) -> TrialResult:
-    """Closed loop from (theta, thetadot, Ldot) at L = 0.6 m until the first take-off."""
-    jump = _jump_diagram(takeoff_time)
+              takeoff_time: float, config: RoaConfig | None = None) -> TrialResult:
+    """Closed loop from (theta, thetadot, Ldot) at L = 0.6 m until the first take-off
+    (``config``: the template and planner, default :class:`RoaConfig`)."""
+    jump = _jump_diagram(takeoff_time, config if config is not None else RoaConfig())
     r = jump.plant.params.wheel_radius
     s0 = [0.0, r, INITIAL_L, math.radians(theta_deg), 0.0, 0.0, ldot,
           math.radians(thetadot_deg_s)]
@@ -114,13 +117,16 @@ def run_id(i: int, j: int, k: int, width: int = 2) -> str:
     return f"i{i:0{width}d}_j{j:0{width}d}_k{k:0{width}d}"
 
 
-def make_cases(thetas, thetadots, ldots, takeoff_time: float) -> list[dict]:
-    """One case per grid point (slice i, thetadot j, Ldot k)."""
+def make_cases(thetas, thetadots, ldots, takeoff_time: float,
+               config: RoaConfig | None = None) -> list[dict]:
+    """One case per grid point (slice i, thetadot j, Ldot k); each carries
+    ``config`` (not a runs.csv column)."""
     width = max(2, len(str(max(len(thetas), len(thetadots), len(ldots)) - 1)))
+    config = config if config is not None else RoaConfig()
     return [
         dict(run_id=run_id(i, j, k, width), i=i, j=j, k=k, theta_deg=float(th),
              thetadot_deg_s=float(thd), ldot_m_s=float(ld),
-             takeoff_time_cmd_s=float(takeoff_time))
+             takeoff_time_cmd_s=float(takeoff_time), config=config)
         for i, th in enumerate(thetas)
         for j, thd in enumerate(thetadots)
         for k, ld in enumerate(ldots)
@@ -130,7 +136,7 @@ def make_cases(thetas, thetadots, ldots, takeoff_time: float) -> list[dict]:
 def run_case(case: dict) -> dict:
     """The sweep runner's run_case: one grid point -> one runs.csv row."""
     res = run_trial(case["theta_deg"], case["thetadot_deg_s"], case["ldot_m_s"],
-                    case["takeoff_time_cmd_s"])
+                    case["takeoff_time_cmd_s"], case.get("config"))
     return dict(success=res.success, takeoff_time_s=res.takeoff_time,
                 err_theta_deg=res.err_theta_deg, err_ldot_m_s=res.err_ldot, err_L_m=res.err_L,
                 err_thetadot_deg_s=res.err_thetadot_deg_s, plan_failures=res.plan_failures,
@@ -159,10 +165,10 @@ def arrays_from_rows(rows, shape: tuple[int, int, int]) -> dict[str, np.ndarray]
 
 
 def compute_roa(thetas, thetadots, ldots, takeoff_time: float, *, executor: Executor,
-                csv_path: str | Path, resume: bool = False,
-                progress: bool = True) -> tuple[dict[str, np.ndarray], SweepResult]:
+                csv_path: str | Path, resume: bool = False, progress: bool = True,
+                config: RoaConfig | None = None) -> tuple[dict[str, np.ndarray], SweepResult]:
     """Run the grid on ``executor`` (rows into ``csv_path``); the arrays from all rows."""
-    cases = make_cases(thetas, thetadots, ldots, takeoff_time)
+    cases = make_cases(thetas, thetadots, ldots, takeoff_time, config)
     result = run_sweep(cases, run_case, csv_path=csv_path, fieldnames=FIELDNAMES,
                        executor=executor, resume=resume, progress=progress, desc="roa")
     shape = (len(thetas), len(thetadots), len(ldots))
