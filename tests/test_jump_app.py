@@ -125,19 +125,26 @@ def test_log_recomputed_with_an_independent_plant(jump_run, reference_plant):
     assert abs(w_dot @ heading - SPEED) < 0.1
 
 
-def test_takeoff_tracking_recomputed_with_an_independent_plant(jump_run, reference_plant):
-    """summary.json's achieved take-off Ldot and CoM vertical speed from the
-    logged plant state at the switcher's take-off: L from the m_b CoM (torso
-    and thighs) to the axle midpoint, and the whole robot's CoM (Drake's)."""
+def _at_takeoff(jump_run, reference_plant):
+    """(summary, the reference plant, its context at the logged state nearest the
+    switcher's take-off)."""
     _, out = jump_run
     summary = json.loads((out / "summary.json").read_text())
-    tracking = summary["takeoff_tracking"]
     data = np.load(out / "log.npz")
     _, plant, _ = reference_plant
     context = plant.CreateDefaultContext()
     i = int(np.argmin(np.abs(data["t"] - summary["takeoff_time_s"])))
     plant.SetPositions(context, data["q"][:, i])
     plant.SetVelocities(context, data["v"][:, i])
+    return summary, plant, context
+
+
+def test_takeoff_tracking_recomputed_with_an_independent_plant(jump_run, reference_plant):
+    """summary.json's achieved take-off Ldot and CoM vertical speed from the
+    logged plant state at the switcher's take-off: L from the m_b CoM (torso
+    and thighs) to the axle midpoint, and the whole robot's CoM (Drake's)."""
+    summary, plant, context = _at_takeoff(jump_run, reference_plant)
+    tracking = summary["takeoff_tracking"]
     m_b, p_C, v_C = 0.0, np.zeros(3), np.zeros(3)
     for name in M_B_BODIES:
         body = plant.GetBodyByName(name)
@@ -166,3 +173,37 @@ def test_commanded_torques_within_limits(jump_run):
     data = np.load(out / "log.npz")
     limits = [60.0 if "wheel" not in n else 10.0 for n in data["actuator_names"]]
     assert np.all(np.abs(data["u"]) <= np.array(limits)[:, None] + 1e-9)
+
+
+def test_takeoff_momentum_and_speed_recomputed_body_by_body(jump_run, reference_plant):
+    """summary.json's angular momentum about the CoM and the pitch axis at the
+    switcher's take-off, summed body by body (m (p - c) x v + I w, each body's
+    inertia about its own CoM in world), and the CoM's forward speed miss."""
+    summary, plant, context = _at_takeoff(jump_run, reference_plant)
+    bodies = [plant.get_body(b) for b in plant.GetBodyIndices(plant.GetModelInstanceByName(
+        "nezha"))]
+    masses = np.array([b.get_mass(context) for b in bodies])
+    points, velocities, spins, inertias = [], [], [], []
+    for body in bodies:
+        X = plant.EvalBodyPoseInWorld(context, body)
+        V = plant.EvalBodySpatialVelocityInWorld(context, body)
+        r = X.rotation().matrix() @ body.CalcCenterOfMassInBodyFrame(context)
+        points.append(X.translation() + r)
+        velocities.append(V.translational() + np.cross(V.rotational(), r))
+        spins.append(V.rotational())
+        R = X.rotation().matrix()
+        inertia = body.CalcSpatialInertiaInBodyFrame(context).Shift(
+            body.CalcCenterOfMassInBodyFrame(context)).CalcRotationalInertia().CopyToFullMatrix3()
+        inertias.append(R @ inertia @ R.T)
+    c = masses @ np.array(points) / masses.sum()
+    H = sum(m * np.cross(p - c, v) + inertia @ w
+            for m, p, v, w, inertia in zip(masses, points, velocities, spins, inertias,
+                                           strict=True))
+    torso = plant.GetBodyByName("torso")
+    x = plant.EvalBodyPoseInWorld(context, torso).rotation().matrix()[:, 0]
+    psi = math.atan2(x[1], x[0])
+    pitch = -math.sin(psi) * H[0] + math.cos(psi) * H[1]
+    assert summary["takeoff_angular_momentum_kg_m2_s"] == pytest.approx(pitch, abs=1e-6)
+    cx_dot = masses @ np.array(velocities)[:, 0] / masses.sum()
+    assert summary["takeoff_speed_error_m_s"] == pytest.approx(cx_dot - summary["speed_m_s"],
+                                                               abs=1e-6)

@@ -41,6 +41,7 @@ from wslip_drake.perturbations import (
 from wslip_drake.projection import WheelLoadEstimator, standing_leg_length
 from wslip_drake.safety import SafetyMonitor
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
+from wslip_drake.station import BASE_BODY, nezha_instance
 from wslip_drake.switching import (
     PhaseSwitcher,
     PhaseSwitcherConfig,
@@ -447,14 +448,16 @@ def _pitch_momentum(plant, plant_context, t, state, times) -> np.ndarray:
     masses included) of the simulated plant's ``plant_context``."""
     source, plant_context = plant_context, plant.CreateDefaultContext()
     plant_context.SetTimeStateAndParametersFrom(source)
+    robot = [nezha_instance(plant)]
+    torso = plant.GetBodyByName(BASE_BODY, robot[0])
     out = np.full(len(times), np.nan)
     for k, tk in enumerate(times):
         if math.isnan(tk):
             continue
         plant.SetPositionsAndVelocities(plant_context, state[:, int(np.argmin(np.abs(t - tk)))])
-        com = plant.CalcCenterOfMassPositionInWorld(plant_context)
-        H = plant.CalcSpatialMomentumInWorldAboutPoint(plant_context, com).rotational()
-        R = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("torso")).rotation()
+        com = plant.CalcCenterOfMassPositionInWorld(plant_context, robot)
+        H = plant.CalcSpatialMomentumInWorldAboutPoint(plant_context, robot, com).rotational()
+        R = plant.EvalBodyPoseInWorld(plant_context, torso).rotation()
         x = R.matrix()[:, 0]
         psi = math.atan2(x[1], x[0])
         out[k] = -math.sin(psi) * H[0] + math.cos(psi) * H[1]

@@ -128,22 +128,24 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
     )
 
 
+def _event_sample(log, event: int) -> int | None:
+    """The log sample nearest the switcher's event ``event`` (log.event_times:
+    1 take-off, 2 touchdown); None if it did not happen."""
+    t = float(log.event_times[event])
+    return None if math.isnan(t) else int(np.argmin(np.abs(log.t - t)))
+
+
 def touchdown_tilt_deg(log) -> float:
     """The T-WIP tilt at the switcher's touchdown [deg] (NaN without one)."""
-    t_td = float(log.event_times[2])
-    if math.isnan(t_td):
-        return math.nan
-    return float(math.degrees(log.twip[0, int(np.argmin(np.abs(log.t - t_td)))]))
+    i = _event_sample(log, 2)
+    return math.nan if i is None else float(math.degrees(log.twip[0, i]))
 
 
 def takeoff_speed_error(log, speed: float) -> float:
     """The whole-body CoM's forward speed at the switcher's take-off minus the
     commanded ``speed`` [m/s] (NaN without a take-off)."""
-    t_to = float(log.event_times[1])
-    if math.isnan(t_to):
-        return math.nan
-    i = int(np.argmin(np.abs(log.t - t_to)))
-    return float(log.com[3, i] - speed)
+    i = _event_sample(log, 1)
+    return math.nan if i is None else float(log.com[3, i] - speed)
 
 
 def takeoff_tracking(log) -> dict:
@@ -154,12 +156,9 @@ def takeoff_tracking(log) -> dict:
     robot's CoM (the plan's through the robot's mass distribution,
     targets.template_com_vz; the robot's from the plant). NaN without a
     take-off."""
-    achieved_ldot = achieved_vz = math.nan
-    t_to = float(log.event_times[1])
-    if not math.isnan(t_to):
-        i = int(np.argmin(np.abs(log.t - t_to)))
-        achieved_ldot = float(log.wslip[6, i])  # WslipState's Ldot
-        achieved_vz = float(log.com[5, i])
+    i = _event_sample(log, 1)
+    achieved_ldot = math.nan if i is None else float(log.wslip[6, i])  # WslipState's Ldot
+    achieved_vz = math.nan if i is None else float(log.com[5, i])
     return dict(planned_ldot_m_s=log.planned_takeoff_ldot, achieved_ldot_m_s=achieved_ldot,
                 planned_com_vz_m_s=log.planned_takeoff_com_vz,
                 achieved_com_vz_m_s=achieved_vz)

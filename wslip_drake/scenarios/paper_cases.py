@@ -37,12 +37,11 @@ def run_case(job):
         config = dataclasses.replace(config, station=dataclasses.replace(
             config.station, terrain=dataclasses.replace(config.station.terrain)))
         place_slope(config, slope)
-    note = None
-    if apex > config.apex_bound():
+    note, bound = None, config.apex_bound()
+    if apex > bound:
         # Beyond the leg-force energy bound (the paper's 1.4 m): the request is
         # refused by apps/jump.py; here it runs at the bound, which the take-off
         # planner then caps at its reach, and the row says so.
-        bound = config.apex_bound()
         note = (f"{apex:g} m is beyond the leg-force energy bound {bound:.3f} m; run at "
                 "the bound")
         config = dataclasses.replace(config, apex=math.floor(bound * 1e3) / 1e3)

@@ -271,6 +271,8 @@ class TaskSpaceController(LeafSystem):
         self._J_axles[[0, 1, 2, 3, 4], [b, b + 1, b + 2, b, b + 2]] = 1.0
         self._base_to_T = np.eye(nv)  # blockdiag(R_WB, R_WB, I), written each tick
         self._kkt = np.zeros((nv + 5, nv + 5), order="F")  # written each tick
+        self._full_model = config.inertia_model == "full"
+        self._no_bias = np.zeros(nv)
 
         # F_z of each wheel in the stance gravity model: m g / 2.
         self._half_weight = 0.5 * self._total_mass * self._gravity
@@ -414,10 +416,11 @@ class TaskSpaceController(LeafSystem):
         self._set_scratch(x)
         out = np.empty(_N_TICK)
         plant, ctx = self._plant, self._ctx
+        # h = C(q, v) v - tau_g(q): only the full model reads it.
+        h = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
+             if self._full_model else self._no_bias)
         finite = task_space_kernel(
-            x, wslip, plant.CalcMassMatrix(ctx),
-            plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx),
-            mode == ControlMode.STANCE,
+            x, wslip, plant.CalcMassMatrix(ctx), h, mode == ControlMode.STANCE,
             tilt_task, reference, D, self._legs.rows, self._legs.geometry, self._ints,
             self._params, self._base_to_T, self._J_axles, self._kkt, self._kkt_rhs,
             self._rhs_flight, np.empty(N_OUT), out)
