@@ -64,7 +64,7 @@ def evaluate(projection, q, v):
     projection.get_plant_state_input_port().FixValue(context, np.concatenate([q, v]))
     return {port: projection.GetOutputPort(port).Eval(context) for port in (
         "wslip_state", "twip_state", "com_state", "leg_lengths", "leg_length_rates",
-        "heading", "wheel_heights", "wheel_rates")}
+        "heading", "wheel_heights", "wheel_rates", "wheel_slip")}
 
 
 def reference_values(plant, q):
@@ -219,3 +219,35 @@ def test_height_above_terrain(station_plant):
     expected = R / math.cos(math.radians(10.0))
     assert WslipState(out["wslip_state"]).z == pytest.approx(expected, abs=1e-9)
     np.testing.assert_allclose(out["wheel_heights"], [expected] * 2, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_wheel_slip_is_minus_the_contact_points_forward_velocity(projection, ref, seed):
+    """wheel_slip against the plant: the velocity of the wheel body's material
+    point at the rim's bottom (axle - r z_W), Drake's spatial velocity shifted
+    there, along the heading, with the sign flipped; zero for a wheel rolling
+    on the ground without slip (the same state with the wheel rates set so)."""
+    rng = np.random.default_rng(40 + seed)
+    q, v = random_state(ref, rng)
+    slip = evaluate(projection, q, v)["wheel_slip"]
+    context = ref.CreateDefaultContext()
+    ref.SetPositions(context, q)
+    ref.SetVelocities(context, v)
+    psi = reference_values(ref, q)["psi"]
+    h = np.array([math.cos(psi), math.sin(psi), 0.0])
+    expected = []
+    for name in WHEELS:
+        body = ref.GetBodyByName(name)
+        p_BoC_W = np.array([0.0, 0.0, -R])  # the rim's bottom from the axle, in world
+        V_WC = ref.EvalBodySpatialVelocityInWorld(context, body).Shift(p_BoC_W)
+        expected.append(-V_WC.translational() @ h)
+    np.testing.assert_allclose(slip, expected, atol=1e-9)
+    # Wheel joint rates that roll each wheel without slip read zero (the
+    # state has no roll, so the wheel axle is the heading frame's y).
+    q = make_q(ref, hip=-0.4, knee=1.0, rpy=(0.0, 0.2, 1.0))
+    v_roll = v.copy()
+    v_roll[:3] = [0.0, 0.0, 0.0]
+    base = evaluate(projection, q, v_roll)["wheel_slip"]
+    for k, name in enumerate(WHEELS):
+        v_roll[ref.GetJointByName(name).velocity_start()] -= base[k] / R
+    np.testing.assert_allclose(evaluate(projection, q, v_roll)["wheel_slip"], 0.0, atol=1e-9)

@@ -515,13 +515,17 @@ def test_flight_mode_with_fixed_inputs(plant):
     h = plant.CalcBiasTerm(fctx) - plant.CalcGravityGeneralizedForces(fctx)
     free = np.linalg.solve(plant.CalcMassMatrix(fctx), -h)[_indices(plant)[1]]
     np.testing.assert_allclose(-qp.model.inertia_inverse @ qp.model.gravity, free, atol=1e-8)
-    # Independent: omega* = (CoM velocity . heading) / r is the wheel's spin
-    # about its axle in world = shank spin + joint rate.
+    # Independent: omega* = (the axles' mean velocity . heading) / r, from
+    # the plant's wheel frames, is the wheel's spin about its axle in world =
+    # shank spin + joint rate: the wheel meets the ground without slip.
     pctx = plant.CreateDefaultContext()
     plant.SetPositionsAndVelocities(pctx, x)
     yaw = RollPitchYaw(Quaternion(x[:4])).yaw_angle()
+    v_axles = np.mean([plant.EvalBodySpatialVelocityInWorld(
+        pctx, plant.GetBodyByName(name)).translational() for name in WHEEL_BODIES], axis=0)
+    omega = (v_axles[0] * math.cos(yaw) + v_axles[1] * math.sin(yaw)) / WHEEL_RADIUS
     c_dot = plant.CalcCenterOfMassTranslationalVelocityInWorld(pctx)
-    omega = (c_dot[0] * math.cos(yaw) + c_dot[1] * math.sin(yaw)) / WHEEL_RADIUS
+    assert abs(v_axles[:2] - c_dot[:2]).max() > 0.05  # (the CoM's would differ)
     command = tsc.get_wheel_speed_command_output_port().Eval(ctx)
     rates = []
     for i, name in enumerate(WHEEL_BODIES):
@@ -722,12 +726,13 @@ def test_flight_mode_tracks_leg_length_and_spins_wheels_up():
     print(f"flight: L RMS error {rms * 1e3:.3f} mm")
     assert rms < 5e-3
     assert np.ptp(loop.wslip[2]) > 0.09
-    # The wheels' world spin meets the ground speed c_xdot / r (independent).
+    # The wheels' world spin meets the ground speed: the axle's forward
+    # speed / r (independent: the plant's wheel velocities).
     pctx = loop.plant.GetMyContextFromRoot(loop.context)
-    c_dot = loop.plant.CalcCenterOfMassTranslationalVelocityInWorld(pctx)
     for name in WHEEL_BODIES:
         wheel = loop.plant.GetBodyByName(name)
         axis = loop.plant.EvalBodyPoseInWorld(pctx, wheel).rotation().matrix()[:, 1]
-        spin = loop.plant.EvalBodySpatialVelocityInWorld(pctx, wheel).rotational() @ axis
-        assert spin == pytest.approx(c_dot[0] / WHEEL_RADIUS, rel=0.05)
+        V = loop.plant.EvalBodySpatialVelocityInWorld(pctx, wheel)
+        assert V.rotational() @ axis == pytest.approx(
+            V.translational()[0] / WHEEL_RADIUS, rel=0.05)
     np.testing.assert_array_equal(loop.status(), [1.0, 0.0])

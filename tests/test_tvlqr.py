@@ -218,6 +218,30 @@ def test_saturates_each_wheel_and_models_the_applied_torque(controller):
     np.testing.assert_allclose(rate, A @ e + B @ (tau - 2.0), atol=1e-12)
 
 
+@pytest.mark.parametrize("slip", [(0.0, 0.0), (0.2, -0.2), (0.6, -0.6), (-0.04, 1.0)])
+def test_traction_control_bounds_the_slipping_side(plant, slip):
+    """With slip_gain k and tolerance s0 a wheel slipping forward (s > s0) may
+    apply at most limit - k (s - s0) (down to -limit), one slipping backward
+    at least -limit + k (|s| - s0); the other side keeps its limit. By hand
+    from the unlimited law's torques (a big lean each way: both saturate)."""
+    k, s0 = 20.0, 0.05
+    controller = TvlqrWheelController(plant, TvlqrConfig(slip_gain=k, slip_tolerance=s0))
+    ref = constant_reference(leg_length=L_NODE)
+    for lean in (0.5, -0.5):  # leaning forward: positive torques; backward: negative
+        context = _fixed_context(controller, [lean, 0.0, 0.0, 0.0], ref)
+        controller.get_wheel_slip_input_port().FixValue(context, np.asarray(slip, float))
+        Simulator(controller, context).Initialize()
+        tau, e, rate = _outputs(controller, context)
+        unlimited = -controller.gain_schedule(context).K[0] @ e
+        assert np.all(np.sign(unlimited) == np.sign(lean)) and np.all(np.abs(unlimited) > 10)
+        for i, s in enumerate(slip):
+            hi = max(10.0 - k * (s - s0), -10.0) if s > s0 else 10.0
+            lo = min(-10.0 + k * (-s - s0), 10.0) if s < -s0 else -10.0
+            assert tau[i] == pytest.approx(min(max(unlimited[i], lo), hi), abs=1e-12)
+        _, A, B, _ = controller.gain_schedule(context).at(0.0)
+        np.testing.assert_allclose(rate, A @ e + B @ tau, atol=1e-12)
+
+
 def test_flight_has_no_wheel_feedback(controller):
     ref = constant_reference(leg_length=L_NODE, wheel_torque=1.0, mode=ControlMode.FLIGHT)
     context = _fixed_context(controller, [0.2, 1.0, 0.5, 0.3], ref, D=[1.0, 1.0, 1.0, 1.0])

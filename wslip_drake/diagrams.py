@@ -79,7 +79,8 @@ def add_tilt_filter(builder, sensed: SensedState, config: TiltFilterConfig) -> S
     builder.Connect(sensed.wslip_state, tilt.get_wslip_state_input_port())
     builder.Connect(sensed.twip_state, tilt.get_twip_state_input_port())
     return SensedState(wslip_state=tilt.get_wslip_state_output_port(),
-                       twip_state=tilt.get_twip_state_output_port())
+                       twip_state=tilt.get_twip_state_output_port(),
+                       wheel_slip=sensed.wheel_slip)
 
 
 def add_stance_controllers(builder, station, projection, reference_port,
@@ -93,7 +94,8 @@ def add_stance_controllers(builder, station, projection, reference_port,
     ``actuation_input`` (default: the station's ``actuation``; e.g. an
     actuation delay's input).
 
-    Data path: projection.twip_state -> tvlqr -> (stance) task_space.wheel_torque;
+    Data path: projection.twip_state (and wheel_slip, with traction control)
+    -> tvlqr -> (stance) task_space.wheel_torque;
     task_space.joint_torque, task_space.wheel_torque -> mux -> station.actuation.
     The observers read the controllers' ``twip_error`` / ``observer_measured``
     and ``observer_model_rate`` and feed D_w, D_c back; they freeze in flight
@@ -103,13 +105,16 @@ def add_stance_controllers(builder, station, projection, reference_port,
     plant = station.GetSubsystemByName("plant")
     sensed = projection if isinstance(projection, SensedState) else SensedState(
         wslip_state=projection.GetOutputPort("wslip_state"),
-        twip_state=projection.GetOutputPort("twip_state"))
+        twip_state=projection.GetOutputPort("twip_state"),
+        wheel_slip=projection.GetOutputPort("wheel_slip"))
     if actuation_input is None:
         actuation_input = station.GetInputPort("actuation")
     tvlqr = builder.AddNamedSystem("tvlqr", TvlqrWheelController(plant, config.tvlqr))
     task = builder.AddNamedSystem("task_space", TaskSpaceController(plant, config.task_space))
     mux = builder.AddNamedSystem("actuation_mux", ActuationMux())
     builder.Connect(sensed.twip_state, tvlqr.GetInputPort("twip_state"))
+    if sensed.wheel_slip is not None and config.tvlqr.slip_gain > 0.0:
+        builder.Connect(sensed.wheel_slip, tvlqr.GetInputPort("wheel_slip"))
     builder.Connect(reference_port, tvlqr.GetInputPort("reference"))
     builder.Connect(reference_port, task.GetInputPort("reference"))
     builder.Connect(station.GetOutputPort("state"), task.GetInputPort("plant_state"))

@@ -255,20 +255,23 @@ class SensedState:
     wslip_state: OutputPort
     # T-WIP state (tilt, tilt_rate, forward_speed, yaw_rate).
     twip_state: OutputPort
+    # Wheel slip speeds (left, right) [m/s] for the traction control (None: none).
+    wheel_slip: OutputPort | None = None
 
 
 def add_sensors(builder, projection, config: PerturbationConfig) -> SensedState:
     """The sensed state: the projection's own ports without sensor
     perturbations (nothing is added), else a :class:`SensorModel` ("sensors")
-    fed by the projection."""
+    fed by the projection; the wheel slip is the projection's."""
+    slip = projection.GetOutputPort("wheel_slip")
     if not config.sensing_perturbed:
         return SensedState(wslip_state=projection.GetOutputPort("wslip_state"),
-                           twip_state=projection.GetOutputPort("twip_state"))
+                           twip_state=projection.GetOutputPort("twip_state"), wheel_slip=slip)
     sensors = builder.AddNamedSystem("sensors", SensorModel(config))
     for name in ("wslip_state", "twip_state"):
         builder.Connect(projection.GetOutputPort(name), sensors.GetInputPort(name))
     return SensedState(wslip_state=sensors.get_wslip_state_output_port(),
-                       twip_state=sensors.get_twip_state_output_port())
+                       twip_state=sensors.get_twip_state_output_port(), wheel_slip=slip)
 
 
 # ---------------------------------------------------------------------------

@@ -34,7 +34,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
-from wslip_drake.compiled import INDICES, MATRIX, OUT_VECTOR, VECTOR, FlatLayout
+from wslip_drake.compiled import FLOAT, INDICES, MATRIX, OUT_VECTOR, VECTOR, FlatLayout
 from wslip_drake.config_loader import bounded
 from wslip_drake.leg_kinematics import (
     N_OUT,
@@ -48,6 +48,7 @@ from wslip_drake.station import (
     BASE_BODY,
     LEG_JOINT_NAMES,
     WHEEL_JOINT_NAMES,
+    WHEEL_RADIUS,
     StationConfig,
     add_nezha,
     nezha_instance,
@@ -76,9 +77,10 @@ OUTPUTS = FlatLayout(
     ("heading", 1),
     ("wheel_heights", 2),
     ("wheel_rates", 2),
+    ("wheel_slip", 2),
 )
 (_WSLIP, _TWIP, _COM, _LEG_LENGTHS, _LEG_RATES, _HEADING, _WHEEL_HEIGHTS, _WHEEL_RATES,
- _N_ALL) = OUTPUTS.offsets()
+ _WHEEL_SLIP, _N_ALL) = OUTPUTS.offsets()
 
 
 @njit(cache=True)
@@ -108,14 +110,15 @@ def _rotate(R, a, b, c):
             R[2, 0] * a + R[2, 1] * b + R[2, 2] * c)
 
 
-@njit(void(VECTOR, INDICES, VECTOR, INDICES, VECTOR, MATRIX, OUT_VECTOR, OUT_VECTOR),
+@njit(void(VECTOR, INDICES, VECTOR, INDICES, VECTOR, MATRIX, FLOAT, OUT_VECTOR, OUT_VECTOR),
       cache=True)
-def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, out):
+def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, radius, legs, out):
     """All outputs (:data:`OUTPUTS`) at the plant state ``x``; the module
     doc's formulas. ``legs``: scratch for the leg kinematics (N_OUT); rows:
     the state rows of the base pose and velocity, of the leg joint rates (4)
     and of the wheel joint rates (2); hips: the hip points' (x, z) in T,
-    left then right; segments: the terrain profile (n, 4), or none (flat).
+    left then right; segments: the terrain profile (n, 4), or none (flat);
+    radius: the wheels' radius [m].
 
     The closed-form leg kinematics give the points in the torso frame T and
     their rates relative to T (J qdot_c); a point at p_T moving with u_T
@@ -123,7 +126,7 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
     v_WB + w x r + R u_T. Compiled (numba).
     """
     leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
-    R, axle, axle_J, _, mb, mb_J, _, _, com, com_velocity, _ = leg_views(legs)
+    R, axle, axle_J, _, mb, mb_J, _, _, com, com_velocity, shank_spin = leg_views(legs)
     r00, r10, r20 = R[0, 0], R[1, 0], R[2, 0]
     qb, vb = rows[0], rows[1]
     wx, wy, wz = x[vb], x[vb + 1], x[vb + 2]
@@ -191,6 +194,16 @@ def _projection_kernel(x, leg_rows, leg_geometry, rows, hips, segments, legs, ou
     out[_HEADING] = psi
     out[_WHEEL_HEIGHTS], out[_WHEEL_HEIGHTS + 1] = height_l, height_r
     out[_WHEEL_RATES], out[_WHEEL_RATES + 1] = x[rows[6]], x[rows[7]]
+    # Slip: minus the forward velocity of the wheel's point below the axle
+    # (axle - r z_W), r (w_wheel . y_H) - v_axle . x_H. The wheel turns with
+    # the torso's w plus the hip, knee and wheel rates about T's y axis (the
+    # shank spin less the torso's own spin about it).
+    w_yT = R[0, 1] * wx + R[1, 1] * wy + R[2, 1] * wz
+    w_yH, yT_yH = -s * wx + c * wy, -s * R[0, 1] + c * R[1, 1]
+    for i in range(2):
+        spin = w_yH + (shank_spin[i] - w_yT + x[rows[6 + i]]) * yT_yH
+        v_axle = vlx * c + vly * s if i == 0 else vrx * c + vry * s
+        out[_WHEEL_SLIP + i] = radius * spin - v_axle
 
 
 class StateProjection(LeafSystem):
@@ -210,6 +223,7 @@ class StateProjection(LeafSystem):
         - heading
         - wheel_heights
         - wheel_rates
+        - wheel_slip
 
     - ``plant_state``: the robot's state, as the station's ``state`` port.
     - ``wslip_state`` (8): :data:`WslipState` (x, z, L, theta, xdot, zdot,
@@ -223,6 +237,10 @@ class StateProjection(LeafSystem):
     - ``wheel_heights`` (2): (left, right) axle height above the terrain [m].
     - ``wheel_rates`` (2): (left, right) wheel joint rates [rad/s]
       (positive rolls forward).
+    - ``wheel_slip`` (2): (left, right) slip speed [m/s]: minus the forward
+      velocity (along the heading) of the wheel's material point r below its
+      axle; zero when rolling without slip, positive when the wheel spins
+      faster forward than it travels.
 
     All outputs are pure functions of ``plant_state``; they are computed
     together once per input value (a cache entry), from the closed-form leg
@@ -313,10 +331,14 @@ class StateProjection(LeafSystem):
     def get_wheel_rates_output_port(self):
         return self._outputs["wheel_rates"]
 
+    def get_wheel_slip_output_port(self):
+        return self._outputs["wheel_slip"]
+
     def _calc_all(self, context, value) -> None:
         out = np.empty(_N_ALL)
         _projection_kernel(self._plant_state.Eval(context), self._legs.rows, self._legs.geometry,
-                           self._rows, self._hips, self._segments, np.empty(N_OUT), out)
+                           self._rows, self._hips, self._segments, WHEEL_RADIUS,
+                           np.empty(N_OUT), out)
         value.set_value(out)
 
 

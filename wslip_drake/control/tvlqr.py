@@ -159,6 +159,12 @@ class TvlqrConfig:
     horizon: float = bounded(2.0, 0.0, 60.0, lo_open=True)
     # Torque limit of each wheel [N m] (URDF effort limit, paper: 10 N m).
     wheel_torque_limit: float = bounded(10.0, 0.0, None, lo_open=True)
+    # Traction control (extension; 0 = off, the paper): beyond slip_tolerance a
+    # wheel's torque bound on the slipping side shrinks by this much per m/s of
+    # slip, and turns into a braking bound (docs/design.md) [N m / (m/s)].
+    slip_gain: float = bounded(0.0, 0.0, None)
+    # Slip speed below which a wheel's torque is not limited [m/s].
+    slip_tolerance: float = bounded(0.05, 0.0, None)
     # Track the whole pendulum's CoM at theta* (theta_ref = theta* - com_offset_angle).
     track_pendulum_com: bool = True
     # Extension (False = the paper's -B_c^+ D_w): also cancel the part of D_w
@@ -289,15 +295,34 @@ def reference_rows_kernel(samples, track_com, table_L, table_offset, x_ref, tau)
             x_ref[i, k] = column[i]
 
 
+@njit(cache=True, inline="always")
+def traction_bounds(slip, limit, tolerance, gain):
+    """(lo, hi) of one wheel's torque at slip speed ``slip`` [m/s]: +-limit
+    within the tolerance; beyond it the bound on the slipping side (positive
+    slip: the upper one) moves by gain per m/s of slip past the tolerance,
+    down to the opposite limit, so a spinning wheel is braked back to the
+    ground's speed. gain 0: no traction control."""
+    lo, hi = -limit, limit
+    excess = abs(slip) - tolerance
+    if gain > 0.0 and excess > 0.0:
+        if slip > 0.0:
+            hi = max(limit - gain * excess, -limit)
+        else:
+            lo = min(-limit + gain * excess, limit)
+    return lo, hi
+
+
 @njit(BOOL(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, VECTOR, INT, BOOL,
-           FLOAT, FLOAT, OUT_VECTOR), cache=True)
+           FLOAT, FLOAT, VECTOR, FLOAT, FLOAT, OUT_VECTOR), cache=True)
 def wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_offset, D,
-                         feedback, compensate_unmatched, limit, max_lean, out):
+                         feedback, compensate_unmatched, limit, max_lean, slip,
+                         slip_tolerance, slip_gain, out):
     """TvlqrWheelController's output (CONTROL) into ``out``, eq. (wheelcontrol),
     with the gains of the schedule (times, packed) at t and the reference of
-    the sample vector ``sample`` (:func:`reference_into`). Returns False (out
-    unset) if x has a non-finite entry; a D with one counts as zero (guards).
-    Compiled (numba)."""
+    the sample vector ``sample`` (:func:`reference_into`), each wheel's torque
+    within :func:`traction_bounds` of its ``slip`` (non-finite: +-limit).
+    Returns False (out unset) if x has a non-finite entry; a D with one counts
+    as zero (guards). Compiled (numba)."""
     for i in range(4):
         if not math.isfinite(x[i]):
             return False
@@ -322,7 +347,11 @@ def wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_
     tau0, tau1 = tau_ff + dtau[0], tau_ff + dtau[1]
     if not math.isfinite(tau0 + tau1):  # (a last guard; finite inputs give finite torques)
         tau0 = tau1 = tau_ff if math.isfinite(tau_ff) else 0.0
-    tau0, tau1 = min(max(tau0, -limit), limit), min(max(tau1, -limit), limit)
+    gain0 = slip_gain if math.isfinite(slip[0]) else 0.0
+    gain1 = slip_gain if math.isfinite(slip[1]) else 0.0
+    lo0, hi0 = traction_bounds(slip[0], limit, slip_tolerance, gain0)
+    lo1, hi1 = traction_bounds(slip[1], limit, slip_tolerance, gain1)
+    tau0, tau1 = min(max(tau0, lo0), hi0), min(max(tau1, lo1), hi1)
     out[_C_TORQUE], out[_C_TORQUE + 1] = tau0, tau1
     # The model rate A_c e_c + B_c dtau_w with the applied (saturated) dtau_w.
     rate = matvec(A, e) + matvec(B, np.array([tau0 - tau_ff, tau1 - tau_ff]))
@@ -359,6 +388,7 @@ class TvlqrWheelController(LeafSystem):
         - reference
         - wheel_disturbance (optional)
         - safe_mode (optional)
+        - wheel_slip (optional)
         output_ports:
         - wheel_torque
         - twip_error
@@ -370,6 +400,8 @@ class TvlqrWheelController(LeafSystem):
     - ``wheel_disturbance`` (4): D_w from the T-WIP observer; zero when unconnected.
     - ``safe_mode`` (1): nonzero = the safe balance mode (module docstring);
       unconnected: off.
+    - ``wheel_slip`` (2): (left, right) slip speeds [m/s] (the projection's
+      ``wheel_slip``) for the traction control; unconnected: none.
     - ``wheel_torque`` (2): (left, right) wheel torques [N m], saturated.
     - ``twip_error`` (4): e_c = x_c - x_c^ref (the observer's ``measured``).
     - ``observer_model_rate`` (4): A_c e_c + B_c dtau_w (the observer's ``model_rate``).
@@ -405,6 +437,9 @@ class TvlqrWheelController(LeafSystem):
         self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(model_ref))
         self._disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
+        self._wheel_slip = self.DeclareVectorInputPort("wheel_slip", 2)
+        self._no_slip = np.zeros(2)
+        self._no_slip.flags.writeable = False
 
         # Discrete state, the four groups of CONTROL: the wheel torque, e_c,
         # the model rate and the last finite x_c. The first three are the
@@ -436,6 +471,9 @@ class TvlqrWheelController(LeafSystem):
 
     def get_safe_mode_input_port(self):
         return self._safe_mode
+
+    def get_wheel_slip_input_port(self):
+        return self._wheel_slip
 
     def get_wheel_torque_output_port(self):
         return self._wheel_torque
@@ -567,8 +605,11 @@ class TvlqrWheelController(LeafSystem):
                 D = self._disturbance.Eval(context)  # (non-finite: zero, in the kernel)
         out = np.empty(_N_CONTROL)
         c = self._config
+        slip = (self._wheel_slip.Eval(context) if self._wheel_slip.HasValue(context)
+                else self._no_slip)
         args = (c.track_pendulum_com, self._table_L, self._table_offset, D, feedback,
-                c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, out)
+                c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, slip,
+                c.slip_tolerance, c.slip_gain, out)
         if not wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args):
             # Guards: hold the last finite measurement of each entry (zero
             # before any); a non-finite reference entry counts as zero

@@ -47,7 +47,7 @@ from wslip_drake.control.task_space.joint_model import (
     joint_model_kernel,
     task_kinematics_kernel,
 )
-from wslip_drake.leg_kinematics import heading, leg_kinematics_kernel, leg_views
+from wslip_drake.leg_kinematics import leg_kinematics_kernel, leg_views
 from wslip_drake.linalg import block, matmul, matvec
 
 #: The tick's flat output: the task kinematics and joint model, then the QP
@@ -74,13 +74,12 @@ def task_space_kernel(x, wslip, M, h, stance, tilt_task, reference, D, leg_rows,
     scratch for the leg kinematics."""
     leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
     task_kinematics_kernel(x, legs, ints, out)
-    R, _, _, _, _, _, _, _, _, com_velocity, shank_spin = leg_views(legs)
-    # The flight wheel joint-rate command: a wheel meets the ground at its
-    # speed when its spin about its axle in world is omega* = c_xdot / r; the
-    # joint rate is that minus the shank's spin about the same axis.
-    psi = heading(R)
-    omega = ((com_velocity[0] * math.cos(psi) + com_velocity[1] * math.sin(psi))
-             / params[_P_RADIUS])
+    shank_spin = leg_views(legs)[10]
+    # The flight wheel joint-rate command: a wheel meets the ground without
+    # slip when its spin about its axle in world is omega* = xdot / r, xdot
+    # the axles' forward speed (not the CoM's: a turning leg moves the axles
+    # relative to it); the joint rate is that minus the shank's spin.
+    omega = wslip[4] / params[_P_RADIUS]
     out[_W_COMMAND], out[_W_COMMAND + 1] = omega - shank_spin[0], omega - shank_spin[1]
     joint_model_kernel(x, M, h, legs, stance, ints, params, Tb, J, kkt, kkt_rhs, rhs_flight, out)
     jac, bias = out[_K_JAC:_K_BIAS].reshape(4, 4), out[_K_BIAS:_M_H]
