@@ -69,21 +69,32 @@ def _parse_workers_list(text: str) -> list[int]:
 
 def _describe(condition) -> str:
     parts = []
+    pushed = condition.push_newtons.lo != 0.0 or condition.push_newtons.hi != 0.0
     for name in ("torso_mass_scale", "torso_com_offset_x", "wheel_friction", "push_newtons",
-                 "slope_deg"):
+                 "push_after_touchdown_s", "push_after_takeoff_s", "slope_deg"):
         interval = getattr(condition, name)
-        nominal = {"torso_mass_scale": 1.0, "wheel_friction": 1.0}.get(name, 0.0)
+        nominal = {"torso_mass_scale": 1.0, "wheel_friction": 1.0,
+                   "push_after_touchdown_s": -1.0, "push_after_takeoff_s": -1.0}.get(name, 0.0)
         if interval.lo != interval.hi:
             parts.append(f"{name} U[{interval.lo:g}, {interval.hi:g}]")
         elif interval.lo != nominal:
             parts.append(f"{name} {interval.lo:g}")
+        if name == "push_newtons" and pushed:
+            parts.append(f"for {condition.push_duration:g} s")
+            t = condition.push_time
+            if condition.push_after_touchdown_s.lo < 0 and condition.push_after_takeoff_s.lo < 0:
+                parts.append(f"push_time U[{t.lo:g}, {t.hi:g}]" if t.lo != t.hi
+                             else f"push_time {t.lo:g}")
     for name, unit in (("tilt_noise_deg", "deg"), ("tilt_rate_noise_deg_s", "deg/s"),
                        ("speed_noise_m_s", "m/s")):
         if getattr(condition, name):
             parts.append(f"{name.rsplit('_noise', 1)[0]} noise sigma "
                          f"{getattr(condition, name):g} {unit}")
-    if condition.latency:
-        parts.append(f"latency {1e3 * condition.latency:g} ms")
+    latency = condition.latency
+    if latency.lo != latency.hi:
+        parts.append(f"latency U[{1e3 * latency.lo:g}, {1e3 * latency.hi:g}] ms")
+    elif latency.lo:
+        parts.append(f"latency {1e3 * latency.lo:g} ms")
     return ", ".join(parts) or "nominal"
 
 

@@ -16,6 +16,7 @@ from wslip_drake.scenarios.monte_carlo import (
     ConditionConfig,
     Interval,
     MonteCarloConfig,
+    jump_config_for,
     make_cases,
     sample_perturbations,
     wilson_interval,
@@ -70,12 +71,52 @@ def test_every_perturbation_field_has_a_column():
     ("conditions: [{name: a}, {name: a}]", "conditions: two conditions share a name"),
     ("runs_per_condition: 0", "runs_per_condition: 0 is outside the allowed range"),
     ("jump: {apex: 3.0}", "jump.apex: 3 m cannot be reached (leg force limit)"),
+    ("conditions: [{name: a, latency: 0.0025}]",
+     "conditions[0].latency: 0.0025 s is not a whole number of plant time steps"),
+    ("conditions: [{name: a, latency: {lo: 0, hi: 0.005}}]",
+     "conditions[0].latency.hi: 0.005 is outside the allowed range [0, 0.004]"),
+    ("conditions: [{name: a, push_after_touchdown_s: {lo: -1, hi: 0.5}}]",
+     "conditions[0].push_after_touchdown_s: both ends negative (off) or both >= 0"),
+    ("conditions: [{name: a, push_after_touchdown_s: 0.1, push_after_takeoff_s: 0.1}]",
+     "conditions[0].push_after_takeoff_s: give one push start"),
+    ("conditions: [{name: a, latency: true}]", "conditions[0].latency: expected a number or a mapping"),
 ])
 def test_bad_config_names_the_field(text, needle):
     with pytest.raises(ConfigError) as info:
         load_config(MonteCarloConfig, text=text)
     assert needle in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_latency_is_a_number_or_an_interval_drawn_in_whole_plant_steps():
+    """``latency: 0.003`` keeps its meaning (U[0.003, 0.003]); {lo, hi} draws
+    are uniform and rounded to whole 1 ms plant steps, so all of 0-4 ms occur
+    (the ends half as often) and nothing in between."""
+    config = load_config(MonteCarloConfig, text=(
+        "runs_per_condition: 400\n"
+        "conditions: [{name: fixed, latency: 0.003}, {name: drawn, latency: {lo: 0, hi: 0.004}}]"))
+    fixed, drawn = config.conditions
+    assert (fixed.latency.lo, fixed.latency.hi) == (0.003, 0.003)
+    values = np.array([c["values"]["latency"] for c in make_cases(config)])
+    assert set(np.round(values[:400] * 1e3, 9)) == {3.0}
+    steps = values[400:] * 1e3
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    counts = np.array([np.sum(np.round(steps) == k) for k in range(5)])
+    assert counts.sum() == 400 and np.all(counts > 0)
+    # Rounding U[0, 4] ms: P(0) = P(4) = 1/8, P(1..3) = 1/4 (binomial 99.9% bounds).
+    for k, p in enumerate([0.125, 0.25, 0.25, 0.25, 0.125]):
+        assert binomtest(int(counts[k]), 400, p).pvalue > 1e-3
+
+
+def test_a_push_after_the_touchdown_reaches_the_jump():
+    config = load_config(MonteCarloConfig, text=(
+        "runs_per_condition: 2\nconditions: [{name: a, push_newtons: {lo: -80, hi: 80}, "
+        "push_after_touchdown_s: {lo: 0, hi: 0.6}}]"))
+    for case in make_cases(config):
+        perturbations = jump_config_for(case).perturbations
+        assert 0.0 <= perturbations.push_after_touchdown_s <= 0.6
+        assert perturbations.push_event == ("touchdown", perturbations.push_after_touchdown_s)
+        assert perturbations.push_after_takeoff_s < 0.0
 
 
 @pytest.mark.parametrize("k, n", [(19, 20), (0, 10), (10, 10), (37, 50)])
@@ -121,7 +162,7 @@ def test_same_seed_same_rows_different_seed_different_rows(tmp_path):
     expected = sample_perturbations(ConditionConfig(
         torso_mass_scale=Interval(0.9, 1.1), torso_com_offset_x=Interval(-0.01, 0.01),
         wheel_friction=Interval(0.7, 1.0), push_newtons=Interval(-10, 10),
-        push_time=Interval(0.5, 1.0)), 3)
+        push_time=Interval(0.5, 1.0), latency=Interval(0.001, 0.001)), 3)
     for name in SAMPLED_FIELDS:
         assert float(row_a[name]) == pytest.approx(expected[name], rel=0, abs=0)
     assert np.isfinite(float(row_a["max_abs_tilt_deg"]))

@@ -397,3 +397,53 @@ def test_no_push_is_a_constant_that_depends_on_nothing():
         assert CountingPush.calls == (1 if newtons == 0.0 else len(times))
         # plant_state -> spatial_forces only with a push.
         assert push.HasDirectFeedthrough(0, 0) == (newtons != 0.0)
+
+
+def test_push_after_touchdown_starts_at_the_free_falls_touchdown():
+    """The robot, unactuated and at rest 0.2 m above the ground, falls as one
+    rigid body: its wheels touch after sqrt(2 h / g) (closed form). A push
+    ``push_after_touchdown_s`` after that acts for its duration, and not
+    before or after."""
+    h, delay, duration, newtons = 0.2, 0.05, 0.05, 50.0
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", make_nezha_station())
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(zero.get_output_port(), station.GetInputPort("actuation"))
+    push = add_torso_push(builder, station, PerturbationConfig(
+        push_newtons=newtons, push_after_touchdown_s=delay, push_duration=duration))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    plant = station.GetSubsystemByName("plant")
+    context = plant.GetMyMutableContextFromRoot(root)
+    q = plant.GetPositions(context)
+    q[6] += h
+    plant.SetPositions(context, q)
+    simulator.AdvanceTo(0.35)
+    t_takeoff, t_touchdown = push.event_times(push.GetMyContextFromRoot(root))
+    assert t_takeoff == pytest.approx(0.0, abs=1e-9)  # airborne from the start
+    assert t_touchdown == pytest.approx(math.sqrt(2 * h / G), abs=2e-3)
+    probe = root.Clone()
+    for dt, expected in ((0.5 * delay, 0.0), (delay + 0.5 * duration, newtons),
+                         (delay + 1.5 * duration, 0.0)):
+        probe.SetTime(t_touchdown + dt)
+        assert push.get_force_output_port().Eval(push.GetMyContextFromRoot(probe))[0] \
+            == expected
+
+
+@pytest.mark.slow
+def test_event_timed_push_sees_the_switchers_takeoff_and_touchdown():
+    """In a jump the push's own events (from the simulator's contacts) and the
+    phase switcher's (from the estimates) agree within a few ticks."""
+    config = load_config(JumpConfig, text=(
+        "perturbations: {push_newtons: 5, push_after_takeoff_s: 0.1, push_duration: 0.1}"))
+    diagram = make_jump_diagram(config).diagram
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(3.3)  # past the touchdown (about 2.95 s)
+    root = simulator.get_context()
+    push = diagram.GetSubsystemByName("torso_push")
+    _, t_takeoff, t_touchdown = diagram.GetOutputPort("event_times").Eval(root)
+    assert np.isfinite(t_touchdown)
+    seen = push.event_times(push.GetMyContextFromRoot(root))
+    assert seen[0] == pytest.approx(t_takeoff, abs=0.01)
+    assert seen[1] == pytest.approx(t_touchdown, abs=0.01)

@@ -17,6 +17,7 @@ Every message is one line, so an app can print it and exit with status 2.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -104,8 +105,13 @@ def _check_raw(raw: Any, tp, path: str) -> None:
             return
         raise ConfigError(f"{path}: a value is required (got null)")
     if dataclasses.is_dataclass(tp):
+        if hasattr(tp, "scalar_form") and isinstance(raw, int | float) \
+                and not isinstance(raw, bool):
+            _check_raw(raw, float, path)  # a number for the whole (e.g. U[x, x])
+            return
         if not isinstance(raw, dict):
-            raise ConfigError(f"{path or 'config'}: expected a mapping, got {raw!r}")
+            expected = "a number or a mapping" if hasattr(tp, "scalar_form") else "a mapping"
+            raise ConfigError(f"{path or 'config'}: expected {expected}, got {raw!r}")
         hints = typing.get_type_hints(tp)
         names = [f.name for f in dataclasses.fields(tp)]
         for key, value in raw.items():
@@ -143,6 +149,23 @@ def _check_raw(raw: Any, tp, path: str) -> None:
             raise ConfigError(f"{path}: expected a string, got {raw!r}")
         return
     # Any other annotation: leave it to yaml_load_typed.
+
+
+def _expand_scalar_forms(raw: Any, tp) -> Any:
+    """``raw`` with each number given for a dataclass that has a
+    ``scalar_form`` classmethod replaced by its mapping (checked raw)."""
+    tp, _ = _strip_optional(tp)
+    if raw is None:
+        return raw
+    if dataclasses.is_dataclass(tp):
+        if hasattr(tp, "scalar_form") and not isinstance(raw, dict):
+            return tp.scalar_form(raw)
+        hints = typing.get_type_hints(tp)
+        return {k: _expand_scalar_forms(v, hints[k]) for k, v in raw.items()}
+    if typing.get_origin(tp) in (list, tuple) and isinstance(raw, list):
+        (item_tp, *_) = typing.get_args(tp) or (Any,)
+        return [_expand_scalar_forms(item, item_tp) for item in raw]
+    return raw
 
 
 def validate(obj: Any, path: str = "") -> None:
@@ -189,7 +212,10 @@ def load_config(
             p = Path(source)
             if not p.is_file():
                 raise ConfigError(f"--config: file not found: {p}")
-            data = p.read_text()
+            try:
+                data = p.read_text(encoding="utf-8")
+            except UnicodeDecodeError:
+                raise ConfigError(f"--config: {p} is not UTF-8 text (a YAML file)") from None
             where = str(p)
         else:
             data = source
@@ -204,6 +230,9 @@ def load_config(
         if raw is None:
             continue
         _check_raw(raw, schema, "")
+        expanded = _expand_scalar_forms(raw, schema)
+        if expanded != raw:  # (JSON is YAML: the expanded mapping, re-read typed)
+            data = json.dumps(expanded)
         try:
             result = yaml_load_typed(schema=schema, data=data, defaults=result)
         except Exception as e:

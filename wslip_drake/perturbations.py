@@ -18,7 +18,8 @@ planners keep the nominal model.
   plant's time step between the controllers' actuation and the station
   (:func:`add_actuation_delay`).
 - A push: :class:`TorsoPush` ("torso_push") on the station's
-  ``applied_spatial_force`` (:func:`add_torso_push`).
+  ``applied_spatial_force`` (:func:`add_torso_push`), at a time or a delay
+  after the touchdown or the take-off that the simulator's contacts show.
 
 No ``from __future__ import annotations``: pydrake's ``yaml_load_typed``
 reads the config dataclass's field types.
@@ -32,7 +33,7 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
 from pydrake.math import RotationMatrix
 from pydrake.multibody.math import SpatialForce
-from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.multibody.plant import ContactResults, ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, LeafSystem, OutputPort
 from pydrake.systems.primitives import DiscreteTimeDelay
 
@@ -41,6 +42,7 @@ from wslip_drake.leg_kinematics import heading
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
+    WHEEL_BODIES,
     nezha_instance,
     wheel_material_friction,
 )
@@ -85,6 +87,12 @@ class PerturbationConfig:
     push_time: float = bounded(1.0, 0.0, 60.0)
     # Push duration [s]. Default 0.1 s (a short shove, like the drive's 0.2 s).
     push_duration: float = bounded(0.1, 0.0, 2.0, lo_open=True)
+    # Push start this long after the robot's touchdown [s] (the wheels' first contact after a
+    # flight, from the simulator's contacts) instead of at push_time; negative: off.
+    push_after_touchdown_s: float = bounded(-1.0, -1.0, 10.0)
+    # Push start this long after the robot's take-off [s] (the wheels' last contact before a
+    # flight) instead of at push_time; negative: off.
+    push_after_takeoff_s: float = bounded(-1.0, -1.0, 10.0)
     # Start of a sensor fault [s]: the sensed tilt and tilt rate are NaN over
     # [sensor_fault_time, sensor_fault_time + sensor_fault_duration); negative: no fault.
     sensor_fault_time: float = bounded(-1.0, -1.0, 60.0)
@@ -93,6 +101,21 @@ class PerturbationConfig:
 
     def validate(self, path: str = "") -> None:
         """Cross-field checks of this block alone (see :meth:`check_station`)."""
+        if self.push_after_touchdown_s >= 0.0 and self.push_after_takeoff_s >= 0.0:
+            prefix = f"{path}." if path else ""
+            raise ConfigError(
+                f"{prefix}push_after_takeoff_s: give one push start, after the touchdown or "
+                f"after the take-off; got both (push_after_touchdown_s "
+                f"{self.push_after_touchdown_s:g} s); allowed: negative (off) for one of them")
+
+    @property
+    def push_event(self) -> tuple[str, float] | None:
+        """("touchdown" or "takeoff", delay [s]) of an event-timed push, or None."""
+        if self.push_after_touchdown_s >= 0.0:
+            return "touchdown", self.push_after_touchdown_s
+        if self.push_after_takeoff_s >= 0.0:
+            return "takeoff", self.push_after_takeoff_s
+        return None
 
     def check_station(self, station, path: str = "") -> None:
         """Checks against the simulated station (a StationConfig): the wheel
@@ -303,6 +326,10 @@ def add_actuation_delay(builder, station, config: PerturbationConfig, time_step:
 # The push.
 
 
+#: Wheel contact lost for this long is a take-off (brief bounces are not) [s].
+AIRBORNE_AFTER = 0.02
+
+
 class TorsoPush(LeafSystem):
     """A horizontal push on the torso, along the robot's heading.
 
@@ -311,6 +338,7 @@ class TorsoPush(LeafSystem):
         name: TorsoPush
         input_ports:
         - plant_state
+        - contact_results (optional)
         output_ports:
         - spatial_forces
         - force
@@ -321,12 +349,21 @@ class TorsoPush(LeafSystem):
     ``applied_spatial_force`` input: empty outside [start, start + duration),
     else ``newtons`` along the torso's heading (its x axis projected on the
     ground) applied at the torso's CoM. ``force`` (1) is the applied force [N].
-    Both are functions of time (and the state), without state of their own.
+
+    ``start`` is a time, or with ``after`` = ("touchdown" or "takeoff",
+    delay) that long after the event, seen in the station's
+    ``contact_results`` (connect it): take-off is the last wheel contact
+    before a loss of all wheel contact lasting :data:`AIRBORNE_AFTER`,
+    touchdown the first wheel contact after a take-off. A periodic update at
+    ``period`` (the plant's step) keeps (take-off, touchdown) times in
+    discrete state; without ``after`` there is no state.
     """
 
-    def __init__(self, plant, *, newtons: float, start: float, duration: float):
+    def __init__(self, plant, *, newtons: float, start: float, duration: float,
+                 after: tuple[str, float] | None = None, period: float = 1e-3):
         super().__init__()
         self._newtons, self._start, self._end = float(newtons), float(start), start + duration
+        self._duration = float(duration)
         instance = nezha_instance(plant)
         torso = plant.GetBodyByName(BASE_BODY, instance)
         self._body_index = torso.index()
@@ -334,6 +371,17 @@ class TorsoPush(LeafSystem):
         self._q_torso = torso.floating_positions_start()
         self._plant_state = self.DeclareVectorInputPort(
             "plant_state", plant.num_multibody_states(instance))
+        self._after = after
+        self._contacts = None
+        if after is not None:
+            if after[0] not in ("touchdown", "takeoff"):
+                raise ValueError(f"after: 'touchdown' or 'takeoff', got {after[0]!r}")
+            self._wheels = {plant.GetBodyByName(n, instance).index() for n in WHEEL_BODIES}
+            self._contacts = self.DeclareAbstractInputPort(
+                "contact_results", AbstractValue.Make(ContactResults()))
+            # (last wheel contact, take-off, touchdown) times [s], NaN: not yet.
+            self._events = self.DeclareDiscreteState(np.array([0.0, np.nan, np.nan]))
+            self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update_events)
         # Without a push both outputs are constants (no force, an empty
         # list): they depend on nothing, so the plant's every step and the
         # 500 Hz logger do not call back into Python for them.
@@ -343,6 +391,9 @@ class TorsoPush(LeafSystem):
             forces_depend_on = {
                 self.time_ticket(), self.input_port_ticket(self._plant_state.get_index())}
             force_depends_on = {self.time_ticket()}
+            if after is not None:
+                forces_depend_on.add(self.xd_ticket())
+                force_depends_on.add(self.xd_ticket())
         self._spatial_forces = self.DeclareAbstractOutputPort(
             "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
             self._calc_forces, prerequisites_of_calc=forces_depend_on)
@@ -352,20 +403,58 @@ class TorsoPush(LeafSystem):
     def get_plant_state_input_port(self):
         return self._plant_state
 
+    def get_contact_results_input_port(self):
+        return self._contacts
+
     def get_spatial_forces_output_port(self):
         return self._spatial_forces
 
     def get_force_output_port(self):
         return self._force
 
-    def _active(self, t: float) -> bool:
-        return self._newtons != 0.0 and self._start <= t < self._end
+    def event_times(self, context) -> tuple[float, float]:
+        """(take-off, touchdown) times seen so far [s], NaN: not yet (or no ``after``)."""
+        if self._after is None:
+            return math.nan, math.nan
+        x = context.get_discrete_state(self._events).get_value()
+        return float(x[1]), float(x[2])
+
+    def _update_events(self, context, discrete_state):
+        t = context.get_time()
+        last, t_takeoff, t_touchdown = context.get_discrete_state(self._events).get_value()
+        results = self._contacts.Eval(context)
+        touching = any(
+            {c.bodyA_index(), c.bodyB_index()} & self._wheels
+            for c in (results.point_pair_contact_info(i)
+                      for i in range(results.num_point_pair_contacts())))
+        if touching:
+            if not math.isnan(t_takeoff) and math.isnan(t_touchdown) and t > t_takeoff:
+                t_touchdown = t
+            last = t
+        elif math.isnan(t_takeoff) and t - last >= AIRBORNE_AFTER - 1e-9:
+            t_takeoff = last
+        discrete_state.get_mutable_vector(self._events).SetFromVector(
+            [last, t_takeoff, t_touchdown])
+
+    def _window(self, context) -> tuple[float, float]:
+        if self._after is None:
+            return self._start, self._end
+        t_takeoff, t_touchdown = self.event_times(context)
+        t_event = t_touchdown if self._after[0] == "touchdown" else t_takeoff
+        start = t_event + self._after[1]  # (NaN before the event: never active)
+        return start, start + self._duration
+
+    def _active(self, context) -> bool:
+        if self._newtons == 0.0:
+            return False
+        start, end = self._window(context)
+        return start <= context.get_time() < end
 
     def _calc_force(self, context, output):
-        output.SetAtIndex(0, self._newtons if self._active(context.get_time()) else 0.0)
+        output.SetAtIndex(0, self._newtons if self._active(context) else 0.0)
 
     def _calc_forces(self, context, output):
-        if not self._active(context.get_time()):
+        if not self._active(context):
             output.set_value([])
             return
         q = self._plant_state.Eval(context)[self._q_torso:self._q_torso + 4]
@@ -386,8 +475,12 @@ def add_torso_push(builder, station, config: PerturbationConfig):
     plant = station.GetSubsystemByName("plant")
     push = builder.AddNamedSystem("torso_push", TorsoPush(
         plant, newtons=config.push_newtons, start=config.push_time,
-        duration=config.push_duration))
+        duration=config.push_duration, after=config.push_event,
+        period=plant.time_step()))
     builder.Connect(station.GetOutputPort("state"), push.get_plant_state_input_port())
+    if config.push_event is not None:
+        builder.Connect(station.GetOutputPort("contact_results"),
+                        push.get_contact_results_input_port())
     builder.Connect(push.get_spatial_forces_output_port(),
                     station.GetInputPort("applied_spatial_force"))
     return push

@@ -29,7 +29,7 @@ import numpy as np
 
 from wslip_drake.config import JumpConfig, check_slope_friction
 from wslip_drake.config_loader import ConfigError, bounded, check_range
-from wslip_drake.perturbations import PerturbationConfig
+from wslip_drake.perturbations import PerturbationConfig, latency_steps
 
 
 @dataclass
@@ -40,6 +40,11 @@ class Interval:
     lo: float = 0.0
     # Upper end (>= lo).
     hi: float = 0.0
+
+    @classmethod
+    def scalar_form(cls, value: float) -> dict:
+        """A plain number x in the YAML means the fixed value U[x, x]."""
+        return {"lo": value, "hi": value}
 
     def sample(self, rng: np.random.Generator) -> float:
         # Always draw, so every field uses the same stream position whatever
@@ -52,11 +57,14 @@ def _fixed(value: float):
     return field(default_factory=lambda: Interval(value, value))
 
 
-#: Condition fields drawn from intervals, and the PerturbationConfig field each sets.
+#: Condition fields drawn from intervals, and the PerturbationConfig field each sets
+#: (in the order of the draws: fields added later come last, so a seed's earlier
+#: draws stay the same).
 SAMPLED_FIELDS = ("torso_mass_scale", "torso_com_offset_x", "wheel_friction",
-                  "push_newtons", "push_time", "slope_deg")
+                  "push_newtons", "push_time", "slope_deg", "latency",
+                  "push_after_touchdown_s", "push_after_takeoff_s")
 #: Condition fields copied as they are into PerturbationConfig.
-FIXED_FIELDS = ("tilt_noise_deg", "tilt_rate_noise_deg_s", "speed_noise_m_s", "latency",
+FIXED_FIELDS = ("tilt_noise_deg", "tilt_rate_noise_deg_s", "speed_noise_m_s",
                 "push_duration")
 
 
@@ -77,8 +85,13 @@ class ConditionConfig:
     wheel_friction: Interval = _fixed(1.0)
     # Push on the torso along the heading [N] (0: none).
     push_newtons: Interval = _fixed(0.0)
-    # Start of the push [s].
+    # Start of the push [s] (simulated time).
     push_time: Interval = _fixed(1.0)
+    # Push start after the touchdown instead [s] (PerturbationConfig.push_after_touchdown_s;
+    # negative: off, push_time applies).
+    push_after_touchdown_s: Interval = _fixed(-1.0)
+    # Push start after the take-off instead [s] (negative: off).
+    push_after_takeoff_s: Interval = _fixed(-1.0)
     # Duration of the push [s].
     push_duration: float = bounded(0.2, 0.0, 2.0, lo_open=True)
     # Landing-ground slope [deg], upward positive, placed by jump.place_slope (0: flat).
@@ -89,8 +102,9 @@ class ConditionConfig:
     tilt_rate_noise_deg_s: float = bounded(0.0, 0.0, 100.0)
     # See tilt_noise_deg [m/s].
     speed_noise_m_s: float = bounded(0.0, 0.0, 1.0)
-    # Actuation latency [s] (a whole number of plant steps).
-    latency: float = bounded(0.0, 0.0, 0.004)
+    # Actuation latency [s]: a fixed value (a whole number of plant steps) or {lo, hi},
+    # each draw rounded to whole plant steps.
+    latency: Interval = _fixed(0.0)
 
     def validate(self, path: str) -> None:
         prefix = f"{path}." if path else ""
@@ -109,6 +123,14 @@ class ConditionConfig:
             if interval.hi < interval.lo:
                 raise ConfigError(f"{prefix}{name}.hi: must be >= lo ({interval.lo:g}); "
                                   f"got {interval.hi:g}")
+        for name in ("push_after_touchdown_s", "push_after_takeoff_s"):
+            interval = getattr(self, name)
+            if (interval.lo < 0.0) != (interval.hi < 0.0):
+                raise ConfigError(f"{prefix}{name}: both ends negative (off) or both >= 0; "
+                                  f"got [{interval.lo:g}, {interval.hi:g}]")
+        if self.push_after_touchdown_s.lo >= 0.0 and self.push_after_takeoff_s.lo >= 0.0:
+            raise ConfigError(f"{prefix}push_after_takeoff_s: give one push start, after the "
+                              f"touchdown or after the take-off, not both")
         # The steepest slope on the least friction of the intervals.
         steepest = max(self.slope_deg.lo, self.slope_deg.hi, key=abs)
         check_slope_friction(steepest, self.wheel_friction.lo, name=f"{prefix}slope_deg",
@@ -125,7 +147,7 @@ def default_conditions() -> list:
     for observers in (True, False):
         conditions.append(ConditionConfig(
             name="friction_noise_latency", observers=observers,
-            wheel_friction=Interval(0.5, 1.0), tilt_noise_deg=0.5, latency=0.002))
+            wheel_friction=Interval(0.5, 1.0), tilt_noise_deg=0.5, latency=Interval(0.002, 0.002)))
     return conditions
 
 
@@ -146,6 +168,10 @@ class MonteCarloConfig:
         prefix = f"{path}." if path else ""
         if not self.conditions:
             raise ConfigError(f"{prefix}conditions: give at least one condition")
+        step = self.jump.station.time_step
+        for i, c in enumerate(self.conditions):
+            if c.latency.lo == c.latency.hi:  # a fixed latency: whole plant steps
+                latency_steps(c.latency.lo, step, name=f"{prefix}conditions[{i}].latency")
         keys = [(c.name, c.observers) for c in self.conditions]
         if len(set(keys)) != len(keys):
             raise ConfigError(f"{prefix}conditions: two conditions share a name and an "
@@ -156,10 +182,13 @@ def run_id(condition: ConditionConfig, seed: int) -> str:
     return f"{condition.name}-obs_{'on' if condition.observers else 'off'}-{seed:06d}"
 
 
-def sample_perturbations(condition: ConditionConfig, seed: int) -> dict:
-    """The perturbation values of run ``seed`` of ``condition`` (plain floats)."""
+def sample_perturbations(condition: ConditionConfig, seed: int,
+                         time_step: float = 1e-3) -> dict:
+    """The perturbation values of run ``seed`` of ``condition`` (plain floats);
+    the latency rounded to whole plant steps of ``time_step``."""
     rng = np.random.default_rng(seed)
     values = {name: getattr(condition, name).sample(rng) for name in SAMPLED_FIELDS}
+    values["latency"] = round(values["latency"] / time_step) * time_step
     values.update({name: float(getattr(condition, name)) for name in FIXED_FIELDS})
     return values
 
@@ -172,7 +201,9 @@ def make_cases(config: MonteCarloConfig) -> list[dict]:
             seed = config.first_seed + k
             cases.append(dict(run_id=run_id(condition, seed), condition=condition.name,
                               observers=condition.observers, seed=seed,
-                              values=sample_perturbations(condition, seed), jump=config.jump))
+                              values=sample_perturbations(condition, seed,
+                                                          config.jump.station.time_step),
+                              jump=config.jump))
     return cases
 
 
