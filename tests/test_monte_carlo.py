@@ -79,7 +79,8 @@ def test_every_perturbation_field_has_a_column():
      "conditions[0].push_after_touchdown_s: both ends negative (off) or both >= 0"),
     ("conditions: [{name: a, push_after_touchdown_s: 0.1, push_after_takeoff_s: 0.1}]",
      "conditions[0].push_after_takeoff_s: give one push start"),
-    ("conditions: [{name: a, latency: true}]", "conditions[0].latency: expected a number or a mapping"),
+    ("conditions: [{name: a, latency: true}]",
+     "conditions[0].latency: expected a number or a mapping"),
 ])
 def test_bad_config_names_the_field(text, needle):
     with pytest.raises(ConfigError) as info:
