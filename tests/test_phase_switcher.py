@@ -348,3 +348,44 @@ def test_a_tick_that_changes_nothing_leaves_the_phase_outputs_cached():
     values = log.FindLog(sim.get_context()).data()[0]
     assert values[-1] == float(Phase.TAKEOFF_STANCE)
     assert len(probe.calls) <= 4
+
+
+@pytest.mark.parametrize("tilt_of_t, rate, expect_stop_at", [
+    # Leaning out through 45 deg (growing): stopped at the first tick past it.
+    (lambda t: np.radians(40.0 + 20.0 * t), np.radians(20.0), 0.25),
+    # Past 45 deg but coming back (shrinking): caught, no stop until 55 deg.
+    (lambda t: np.radians(50.0 - 10.0 * t), np.radians(-10.0), None),
+    # Past 55 deg whatever the rate: stopped.
+    (lambda t: np.radians(-(50.0 + 10.0 * t)), np.radians(5.0), 0.5),
+])
+def test_unavoidable_fall_latches_the_protective_stop(tilt_of_t, rate, expect_stop_at):
+    """FALL_DETECTED: |tilt| >= fall_tilt_deg (45) and still growing, or >=
+    fall_tilt_hard_deg (55), latches protective_stop for good; by hand from
+    the scripted tilt (the tick at which the rule first holds)."""
+    switcher = PhaseSwitcher(PhaseSwitcherConfig(jump_start_time=10.0))
+    context = switcher.CreateDefaultContext()
+    sim = Simulator(switcher, context)
+    stops = []
+    for k in range(int(round(1.0 / H)) + 1):
+        t = k * H
+        x = np.zeros(8)
+        x[3], x[7] = tilt_of_t(t), rate
+        switcher.get_wslip_state_input_port().FixValue(context, x)
+        switcher.get_wheel_load_input_port().FixValue(context, [150.0])
+        sim.AdvanceTo(t + 0.5 * H)
+        stops.append(switcher.get_protective_stop_output_port().Eval(context)[0])
+    stops = np.array(stops)
+    times = np.arange(len(stops)) * H
+    if expect_stop_at is None:
+        assert not stops.any()
+        return
+    first = times[np.argmax(stops > 0)]
+    assert first == pytest.approx(expect_stop_at, abs=1.01 * H)
+    assert np.all(stops[times >= first] == 1.0)  # latched
+    faults = Fault(int(switcher.get_faults_output_port().Eval(context)[0]))
+    assert faults & Fault.FALL_DETECTED
+    t_fault = switcher.get_fault_times_output_port().Eval(context)[
+        FAULT_ORDER.index(Fault.FALL_DETECTED)]
+    assert t_fault == pytest.approx(first, abs=1e-9)
+    tilt, tilt_rate = switcher.protective_stop(context)
+    assert tilt == pytest.approx(np.degrees(tilt_of_t(first)), abs=1e-6)

@@ -411,3 +411,32 @@ def test_nan_tilt_during_balance_latches_safe_mode_and_the_robot_stands():
     assert summary["fallback"]["safe_mode"] and summary["fallback"]["from_phase"] == "BALANCE"
     assert [p["name"] for p in summary["phases"]] == ["BALANCE"]  # the jump never started
     _assert_standing(log)
+
+
+def test_protective_stop_passes_the_command_then_damps_every_joint():
+    """ProtectiveStop: the command while not stopped; once stopped -d qdot per
+    actuated joint, clipped to the effort limits, by hand from the plant's
+    joint rates."""
+    from wslip_drake.control.protective import ProtectiveStop, ProtectiveStopConfig
+    from wslip_drake.station import ACTUATOR_NAMES, make_nezha_station
+
+    plant = make_nezha_station().GetSubsystemByName("plant")
+    config = ProtectiveStopConfig(leg_damping=6.0, wheel_damping=0.5)
+    stop = ProtectiveStop(plant, config)
+    context = stop.CreateDefaultContext()
+    x = plant.GetPositionsAndVelocities(plant.CreateDefaultContext())
+    rng = np.random.default_rng(3)
+    v = rng.uniform(-15.0, 15.0, plant.num_velocities())
+    x[plant.num_positions():] = v
+    command = rng.uniform(-5, 5, len(ACTUATOR_NAMES))
+    stop.get_actuation_input_port().FixValue(context, command)
+    stop.get_plant_state_input_port().FixValue(context, x)
+    stop.get_protective_stop_input_port().FixValue(context, [0.0])
+    np.testing.assert_array_equal(stop.get_actuation_output_port().Eval(context), command)
+    stop.get_protective_stop_input_port().FixValue(context, [1.0])
+    out = stop.get_actuation_output_port().Eval(context)
+    for k, name in enumerate(ACTUATOR_NAMES):
+        joint = plant.GetJointByName(name)
+        rate = v[joint.velocity_start()]
+        d, limit = (0.5, 10.0) if "wheel" in name else (6.0, 60.0)
+        assert out[k] == pytest.approx(np.clip(-d * rate, -limit, limit), abs=1e-12)

@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 
 from wslip_drake.config_loader import ConfigError, bounded, field_bounds, load_config
 from wslip_drake.control.observers import SuperTwistingGains
+from wslip_drake.control.protective import ProtectiveStopConfig
 from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
+from wslip_drake.payload import PayloadEstimatorConfig
 from wslip_drake.perturbations import PerturbationConfig
 from wslip_drake.projection import TiltFilterConfig
 from wslip_drake.robot_wslip import robot_wslip_params, wheel_speed_limit
@@ -56,6 +58,10 @@ class ControllerConfig:
         default_factory=lambda: SuperTwistingGains(k1=10.0, k2=100.0))
     # Use the disturbance observers (False: D_w = D_c = 0, for comparisons).
     use_observers: bool = True
+    # Extension (False = the paper's f with this tick's command): the observers' model rates
+    # use the torques the joints apply (the station's net_actuation, what the motor drivers
+    # measure), so an actuation latency is not taken for a disturbance (docs/design.md).
+    observers_use_applied_torque: bool = False
 
 
 def whole_plan_controllers() -> ControllerConfig:
@@ -152,6 +158,10 @@ class JumpConfig:
     # Runtime faults: the plausible estimates' ranges (beyond them: safe balance
     # mode) and, for tests, injected stance-planner failures (off by default).
     faults: FaultConfig = field(default_factory=FaultConfig)
+    # The torso's mass weighed before the jump (a payload), for the measured leg angle.
+    payload_estimator: PayloadEstimatorConfig = field(default_factory=PayloadEstimatorConfig)
+    # The joint damping once a fall cannot be caught (the switcher's FALL_DETECTED).
+    protective_stop: ProtectiveStopConfig = field(default_factory=ProtectiveStopConfig)
     # The phase switcher; its jump_start_time and takeoff_horizon set the jump's timing.
     switcher: PhaseSwitcherConfig = field(
         default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))

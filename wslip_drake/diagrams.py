@@ -120,6 +120,10 @@ def add_stance_controllers(builder, station, projection, reference_port,
     builder.Connect(station.GetOutputPort("state"), task.GetInputPort("plant_state"))
     builder.Connect(sensed.wslip_state, task.GetInputPort("wslip_state"))
     builder.Connect(tvlqr.GetOutputPort("wheel_torque"), task.GetInputPort("stance_wheel_torque"))
+    if config.observers_use_applied_torque:
+        for ctrl in (tvlqr, task):
+            builder.Connect(station.GetOutputPort("net_actuation"),
+                            ctrl.GetInputPort("applied_actuation"))
     builder.Connect(task.GetOutputPort("joint_torque"), mux.GetInputPort("joint_torque"))
     builder.Connect(task.GetOutputPort("wheel_torque"), mux.GetInputPort("wheel_torque"))
     builder.Connect(mux.GetOutputPort("actuation"), actuation_input)

@@ -118,6 +118,17 @@ GEOMETRY = FlatLayout(("left_leg", _LEG_SIZE), ("right_leg", _LEG_SIZE), ("torso
 _, _, _TORSO_COM, _TORSO_MASS, _M_B, _TOTAL_MASS, _G, _N_GEOMETRY = GEOMETRY.offsets()
 
 
+def with_torso_mass(geometry, mass: float) -> np.ndarray:
+    """A copy of a :data:`GEOMETRY` vector with the torso's mass ``mass``
+    (m_b and the total mass follow; the torso's CoM stays)."""
+    out = np.array(geometry, dtype=float)
+    change = float(mass) - out[_TORSO_MASS]
+    out[_TORSO_MASS] += change
+    out[_M_B] += change
+    out[_TOTAL_MASS] += change
+    return out
+
+
 @njit(cache=True, inline="always")
 def leg_views(legs):
     """Named views of a :data:`LEGS` vector, for the kernels that read it:

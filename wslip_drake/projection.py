@@ -42,6 +42,7 @@ from wslip_drake.leg_kinematics import (
     heading,
     leg_kinematics_kernel,
     leg_views,
+    with_torso_mass,
 )
 from wslip_drake.station import (
     ACTUATOR_NAMES,
@@ -214,6 +215,7 @@ class StateProjection(LeafSystem):
         name: StateProjection
         input_ports:
         - plant_state
+        - torso_mass (optional)
         output_ports:
         - wslip_state
         - twip_state
@@ -226,6 +228,8 @@ class StateProjection(LeafSystem):
         - wheel_slip
 
     - ``plant_state``: the robot's state, as the station's ``state`` port.
+    - ``torso_mass`` (1): the torso's mass to use [kg] (an estimate, e.g. a
+      payload's: :mod:`wslip_drake.payload`); unconnected: the plant's.
     - ``wslip_state`` (8): :data:`WslipState` (x, z, L, theta, xdot, zdot,
       Ldot, thetadot) [m, rad, m/s, rad/s].
     - ``twip_state`` (4): :data:`TwipState` (tilt, tilt_rate, forward_speed,
@@ -283,7 +287,10 @@ class StateProjection(LeafSystem):
 
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
-        ticket = {self.input_port_ticket(self._plant_state.get_index())}
+        self._torso_mass = self.DeclareVectorInputPort("torso_mass", 1)
+        self._torso_mass_geometry = (math.nan, self._legs.geometry)  # (mass, its geometry)
+        ticket = {self.input_port_ticket(self._plant_state.get_index()),
+                  self.input_port_ticket(self._torso_mass.get_index())}
         self._cache = self.DeclareCacheEntry(
             "all projected outputs",
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(_N_ALL)),
@@ -306,6 +313,9 @@ class StateProjection(LeafSystem):
     # Port getters.
     def get_plant_state_input_port(self):
         return self._plant_state
+
+    def get_torso_mass_input_port(self):
+        return self._torso_mass
 
     def get_wslip_state_output_port(self):
         return self._outputs["wslip_state"]
@@ -334,11 +344,23 @@ class StateProjection(LeafSystem):
     def get_wheel_slip_output_port(self):
         return self._outputs["wheel_slip"]
 
+    def _geometry(self, context) -> np.ndarray:
+        """The leg geometry, with the ``torso_mass`` input's mass when it is
+        connected and positive (an estimate; kept while it does not change)."""
+        if not self._torso_mass.HasValue(context):
+            return self._legs.geometry
+        mass = float(self._torso_mass.Eval(context)[0])
+        if not mass > 0.0:
+            return self._legs.geometry
+        if mass != self._torso_mass_geometry[0]:
+            self._torso_mass_geometry = (mass, with_torso_mass(self._legs.geometry, mass))
+        return self._torso_mass_geometry[1]
+
     def _calc_all(self, context, value) -> None:
         out = np.empty(_N_ALL)
-        _projection_kernel(self._plant_state.Eval(context), self._legs.rows, self._legs.geometry,
-                           self._rows, self._hips, self._segments, WHEEL_RADIUS,
-                           np.empty(N_OUT), out)
+        _projection_kernel(self._plant_state.Eval(context), self._legs.rows,
+                           self._geometry(context), self._rows, self._hips, self._segments,
+                           WHEEL_RADIUS, np.empty(N_OUT), out)
         value.set_value(out)
 
 

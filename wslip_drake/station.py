@@ -419,6 +419,7 @@ def make_nezha_station(config: StationConfig | None = None, *, meshcat=None,
     builder.ExportInput(plant.get_actuation_input_port(instance), "actuation")
     builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")
     builder.ExportOutput(plant.get_state_output_port(instance), "state")
+    builder.ExportOutput(plant.get_net_actuation_output_port(instance), "net_actuation")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")

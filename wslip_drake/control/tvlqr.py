@@ -129,7 +129,13 @@ from wslip_drake.control.references import (
 from wslip_drake.control.riccati import lqr_gain, riccati_backward
 from wslip_drake.control.twip import TwipConfig, TwipModel
 from wslip_drake.linalg import dot, matvec
-from wslip_drake.station import M_B_BODIES, WHEEL_BODIES, nezha_instance
+from wslip_drake.station import (
+    ACTUATOR_NAMES,
+    M_B_BODIES,
+    WHEEL_BODIES,
+    WHEEL_JOINT_NAMES,
+    nezha_instance,
+)
 
 #: Largest steady lean the unmatched compensation may add [rad]. A torso 20%
 #: heavier with its CoM 2 cm forward needs about 3 deg at 1 m/s; 2 deg left a
@@ -313,14 +319,16 @@ def traction_bounds(slip, limit, tolerance, gain):
 
 
 @njit(BOOL(VECTOR, MATRIX, FLOAT, VECTOR, VECTOR, BOOL, VECTOR, VECTOR, VECTOR, INT, BOOL,
-           FLOAT, FLOAT, VECTOR, FLOAT, FLOAT, OUT_VECTOR), cache=True)
+           FLOAT, FLOAT, VECTOR, FLOAT, FLOAT, VECTOR, BOOL, OUT_VECTOR), cache=True)
 def wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_offset, D,
                          feedback, compensate_unmatched, limit, max_lean, slip,
-                         slip_tolerance, slip_gain, out):
+                         slip_tolerance, slip_gain, applied, use_applied, out):
     """TvlqrWheelController's output (CONTROL) into ``out``, eq. (wheelcontrol),
     with the gains of the schedule (times, packed) at t and the reference of
     the sample vector ``sample`` (:func:`reference_into`), each wheel's torque
     within :func:`traction_bounds` of its ``slip`` (non-finite: +-limit).
+    The observer's model rate uses the ``applied`` wheel torques when
+    ``use_applied`` (and they are finite), else this tick's.
     Returns False (out unset) if x has a non-finite entry; a D with one counts
     as zero (guards). Compiled (numba)."""
     for i in range(4):
@@ -353,8 +361,13 @@ def wheel_control_kernel(times, packed, t, x, sample, track_com, table_L, table_
     lo1, hi1 = traction_bounds(slip[1], limit, slip_tolerance, gain1)
     tau0, tau1 = min(max(tau0, lo0), hi0), min(max(tau1, lo1), hi1)
     out[_C_TORQUE], out[_C_TORQUE + 1] = tau0, tau1
-    # The model rate A_c e_c + B_c dtau_w with the applied (saturated) dtau_w.
-    rate = matvec(A, e) + matvec(B, np.array([tau0 - tau_ff, tau1 - tau_ff]))
+    # The model rate A_c e_c + B_c dtau_w with the dtau_w the wheels apply: the
+    # drivers' measurement, or this tick's saturated command.
+    if use_applied and math.isfinite(applied[0] + applied[1]):
+        dtau_applied = np.array([applied[0] - tau_ff, applied[1] - tau_ff])
+    else:
+        dtau_applied = np.array([tau0 - tau_ff, tau1 - tau_ff])
+    rate = matvec(A, e) + matvec(B, dtau_applied)
     for r in range(4):
         out[_C_ERROR + r] = e[r]
         out[_C_RATE + r] = rate[r]
@@ -438,6 +451,8 @@ class TvlqrWheelController(LeafSystem):
         self._disturbance = self.DeclareVectorInputPort("wheel_disturbance", 4)
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
         self._wheel_slip = self.DeclareVectorInputPort("wheel_slip", 2)
+        self._applied = self.DeclareVectorInputPort("applied_actuation", len(ACTUATOR_NAMES))
+        self._applied_rows = np.array([ACTUATOR_NAMES.index(n) for n in WHEEL_JOINT_NAMES])
         self._no_slip = np.zeros(2)
         self._no_slip.flags.writeable = False
 
@@ -474,6 +489,9 @@ class TvlqrWheelController(LeafSystem):
 
     def get_wheel_slip_input_port(self):
         return self._wheel_slip
+
+    def get_applied_actuation_input_port(self):
+        return self._applied
 
     def get_wheel_torque_output_port(self):
         return self._wheel_torque
@@ -607,9 +625,12 @@ class TvlqrWheelController(LeafSystem):
         c = self._config
         slip = (self._wheel_slip.Eval(context) if self._wheel_slip.HasValue(context)
                 else self._no_slip)
+        use_applied = self._applied.HasValue(context)
+        applied = (self._applied.Eval(context)[self._applied_rows] if use_applied
+                   else self._no_slip)
         args = (c.track_pendulum_com, self._table_L, self._table_offset, D, feedback,
                 c.compensate_unmatched, c.wheel_torque_limit, MAX_LEAN, slip,
-                c.slip_tolerance, c.slip_gain, out)
+                c.slip_tolerance, c.slip_gain, applied, use_applied, out)
         if not wheel_control_kernel(gains.times, gains.packed, t, x, sample, *args):
             # Guards: hold the last finite measurement of each entry (zero
             # before any); a non-finite reference entry counts as zero

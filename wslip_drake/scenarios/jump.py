@@ -18,6 +18,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.config_loader import validate as validate_config
+from wslip_drake.control.protective import ProtectiveStop
 from wslip_drake.control.references import (
     TrackingReference,
     constant_reference,
@@ -32,13 +33,14 @@ from wslip_drake.logging import (
     read_logs,
     seed_log_samples,
 )
+from wslip_drake.payload import PayloadEstimator, nominal_standing_load
 from wslip_drake.perturbations import (
     add_actuation_delay,
     add_sensors,
     add_torso_push,
     apply_plant_perturbations,
 )
-from wslip_drake.projection import WheelLoadEstimator, standing_leg_length
+from wslip_drake.projection import StateProjection, WheelLoadEstimator, standing_leg_length
 from wslip_drake.safety import SafetyMonitor
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
 from wslip_drake.station import BASE_BODY, nezha_instance
@@ -92,6 +94,9 @@ class JumpPlan:
     # None, or the limit that capped the request ("leg_force", "wheel_torque",
     # "normal_force" or "planner"): see planned_apex.
     capped_by: str | None = None
+    # The wheel load estimator's reading for the nominal robot standing [N]
+    # (the payload estimate's reference).
+    nominal_load: float = math.nan
 
     def landing_target(self, t_touchdown: float) -> StanceTarget:
         """The landing stance's target for a touchdown at ``t_touchdown``."""
@@ -151,7 +156,20 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
             switcher, landing_duration=stance_config.landing_horizon),
         takeoff_target=takeoff.target, standing_leg_length=L_stand, approach=approach,
         after=after, duration=duration, speed=c.speed,
-        planned_apex=takeoff.template_apex, capped_by=takeoff.capped_by)
+        planned_apex=takeoff.template_apex, capped_by=takeoff.capped_by,
+        nominal_load=_nominal_load(c.station) if c.payload_estimator.enabled else math.nan)
+
+
+def _nominal_load(station) -> float:
+    """payload.nominal_standing_load of the station's robot (its own plant)."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from wslip_drake.station import add_nezha
+
+    plant = MultibodyPlant(station.time_step)
+    add_nezha(plant, model=station.model)
+    plant.Finalize()
+    return nominal_standing_load(plant, station)
 
 
 @dataclass
@@ -248,9 +266,20 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
         fallback_duration=plan.switcher_config.fallback_duration))
     safety = builder.AddNamedSystem("safety_monitor", SafetyMonitor(c.faults))
 
-    # What the planners, switcher and controllers sense (the projection's
-    # ports, through the sensor perturbations and the tilt filter).
-    sensed = add_tilt_filter(builder, add_sensors(builder, projection, perturbations),
+    # What the planners, switcher and controllers sense: the projection's
+    # ports (with the weighed torso mass, when estimated), through the sensor
+    # perturbations and the tilt filter.
+    measured = projection
+    if c.payload_estimator.enabled:
+        measured = builder.AddNamedSystem("estimated_projection", StateProjection(plant, c.station))
+        builder.Connect(station.GetOutputPort("state"), measured.GetInputPort("plant_state"))
+        payload = builder.AddNamedSystem("payload_estimator", PayloadEstimator(
+            plant, c.payload_estimator, t_end=plan.switcher_config.jump_start_time,
+            nominal_load=plan.nominal_load))
+        builder.Connect(load.GetOutputPort("wheel_load"), payload.get_wheel_load_input_port())
+        builder.Connect(payload.get_torso_mass_output_port(),
+                        measured.get_torso_mass_input_port())
+    sensed = add_tilt_filter(builder, add_sensors(builder, measured, perturbations),
                              c.tilt_filter)
     builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
     builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
@@ -269,11 +298,17 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     builder.Connect(switcher.GetOutputPort("fallback"), selector.GetInputPort("fallback"))
     builder.Connect(safety.GetOutputPort("estimate_fault"),
                     switcher.GetInputPort("estimate_fault"))
+    # The actuation path: mux -> protective stop -> (latency) -> station.
+    stop = builder.AddNamedSystem("protective_stop", ProtectiveStop(plant, c.protective_stop))
+    builder.Connect(stop.get_actuation_output_port(), add_actuation_delay(
+        builder, station, perturbations, c.station.time_step))
+    builder.Connect(station.GetOutputPort("state"), stop.get_plant_state_input_port())
+    builder.Connect(switcher.GetOutputPort("protective_stop"),
+                    stop.get_protective_stop_input_port())
     controllers = add_stance_controllers(
         builder, station, sensed, selector.GetOutputPort("reference"), c.controllers,
-        actuation_input=add_actuation_delay(builder, station, perturbations,
-                                            c.station.time_step))
-    actuation = controllers.mux.GetOutputPort("actuation")
+        actuation_input=stop.get_actuation_input_port())
+    actuation = stop.get_actuation_output_port()
     builder.Connect(actuation, load.GetInputPort("actuation"))
     safe_mode = switcher.GetOutputPort("safe_mode")
     for ctrl in (controllers.tvlqr, controllers.task_space):
@@ -296,7 +331,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     for name, port in truth.items():
         builder.ExportOutput(port, name)
     for name in ("event_times", "faults", "takeoff_state", "fault_times", "fallback",
-                 "safe_mode"):
+                 "safe_mode", "protective_stop"):
         builder.ExportOutput(switcher.GetOutputPort(name), name)
     builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
     builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
@@ -365,13 +400,15 @@ class JumpLog:
     # The W-SLIP parameters the planners used (None: not a planned jump).
     params: WslipParams | None = None
     # First time of each fault of phase_switcher.FAULT_ORDER [s] (NaN: never).
-    fault_times: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    fault_times: np.ndarray = field(default_factory=lambda: np.full(5, np.nan))
     # The switcher's fallback to BALANCE: (time [s], index of the Phase left), NaN: none.
     fallback: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     # Whether the safe balance mode was latched, and the SafetyMonitor bits
     # (safety.EstimateFault) that latched it.
     safe_mode: bool = False
     estimate_fault: int = 0
+    # The sensed (tilt [deg], tilt rate [deg/s]) that latched the protective stop (None: not).
+    protective_stop: tuple | None = None
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -482,7 +519,8 @@ def _fault_record(diagram, context) -> dict:
         fault_times=diagram.GetOutputPort("fault_times").Eval(context).copy(),
         fallback=diagram.GetOutputPort("fallback").Eval(context).copy(),
         safe_mode=bool(diagram.GetOutputPort("safe_mode").Eval(context)[0]),
-        estimate_fault=switcher.estimate_fault_code(switcher.GetMyContextFromRoot(context)))
+        estimate_fault=switcher.estimate_fault_code(switcher.GetMyContextFromRoot(context)),
+        protective_stop=switcher.protective_stop(switcher.GetMyContextFromRoot(context)))
 
 
 

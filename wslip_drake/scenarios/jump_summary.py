@@ -66,7 +66,9 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
             tilt, speed = float(tilt_deg[i]), float(log.twip[2, i])
             check = dict(time_s=float(t[i]), tilt_deg=tilt, speed_m_s=speed)
             balanced = abs(tilt) < MAX_TILT_DEG and abs(speed - config.speed) < MAX_SPEED_ERROR
-    success = bool(airborne and not other_contacts and balanced and not fell)
+    # A fall caught by the protective stop is a failure too.
+    stopped = log.protective_stop is not None
+    success = bool(airborne and not other_contacts and balanced and not fell and not stopped)
     limits = {name: float(np.max(np.abs(log.u[k]))) for k, name in enumerate(actuator_names)}
     records = log.plans
     _, first = np.unique(records[0], return_index=True)
@@ -83,6 +85,8 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         k = int(over[0])
         reasons.insert(0, f"fell: |tilt| > {FALL_TILT_DEG:g} deg in "
                           f"{Phase(int(log.phase[k])).name}")
+    if stopped:
+        reasons.insert(0, "protective stop: " + protective_stop_summary(log)["reason"])
     if not airborne:
         reasons.append(f"no flight with both wheels >= {100 * CLEARANCE:.0f} cm up for "
                        f">= {1e3 * MIN_AIRTIME:.0f} ms")
@@ -122,6 +126,7 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         phases=phases,
         faults=fault_list(log),
         fallback=fallback_summary(log),
+        protective_stop=protective_stop_summary(log),
         sim_time_s=log.sim_time,
         wall_time_s=log.wall_time,
         realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
@@ -178,6 +183,18 @@ def fault_list(log) -> list[dict]:
                                if f and log.estimate_fault & f]
         faults.append(entry)
     return sorted(faults, key=lambda f: math.inf if f["time_s"] is None else f["time_s"])
+
+
+def protective_stop_summary(log) -> dict | None:
+    """summary.json ``protective_stop``: when and why the joints were damped
+    (an unavoidable fall, FALL_DETECTED), None if they never were."""
+    if log.protective_stop is None:
+        return None
+    i = FAULT_ORDER.index(Fault.FALL_DETECTED)
+    tilt, rate = log.protective_stop
+    return dict(time_s=float(log.fault_times[i]),
+                reason=f"fall: tilt {tilt:.1f} deg, tilt rate {rate:.0f} deg/s",
+                action="every joint damped (tau = -d qdot); the jump failed")
 
 
 def fallback_summary(log) -> dict | None:

@@ -40,6 +40,12 @@ recorded with the time it first happened (``fault_times``):
   take-off or landing stance the phase returns to BALANCE at once; in flight
   it stays until touchdown and then goes straight to BALANCE.
 
+- FALL_DETECTED: out of flight, the sensed |tilt| reached ``fall_tilt_deg``
+  while still growing, or ``fall_tilt_hard_deg``: the fall cannot be
+  caught. This latches the protective stop (``protective_stop`` = 1, for
+  good; a :class:`~wslip_drake.control.protective.ProtectiveStop` then damps
+  every joint instead of fighting the fall) and records the tilt and its rate.
+
 Every return to BALANCE for a fault is a *fallback*: ``fallback`` gives its
 time and the phase it left, from which the
 :class:`ReferenceSelector` returns the reference smoothly (over
@@ -79,10 +85,12 @@ class Fault(enum.IntFlag):
     ABORTED = 2  # the abort input was raised during take-off stance
     PLANNER_FAILED = 4  # the stance planner failed for longer than the grace
     ESTIMATE_INVALID = 8  # a non-finite or out-of-range estimate: safe balance mode
+    FALL_DETECTED = 16  # an unavoidable fall: the protective stop (joints damped)
 
 
 #: The faults in the order of the ``fault_times`` output.
-FAULT_ORDER = (Fault.TAKEOFF_LOST, Fault.ABORTED, Fault.PLANNER_FAILED, Fault.ESTIMATE_INVALID)
+FAULT_ORDER = (Fault.TAKEOFF_LOST, Fault.ABORTED, Fault.PLANNER_FAILED, Fault.ESTIMATE_INVALID,
+               Fault.FALL_DETECTED)
 
 
 @dataclass
@@ -121,6 +129,11 @@ class PhaseSwitcherConfig:
     # Duration of the reference's smooth return to standing after a fallback [s]: long
     # enough to keep the leg force and the lean small (docs/design.md).
     fallback_duration: float = bounded(1.0, 0.1, 10.0)
+    # A fall is unavoidable once |tilt| reaches this while still growing [deg]: the robot
+    # recovered from at most 37.5 deg in 939 Monte Carlo landings (docs/robustness.md).
+    fall_tilt_deg: float = bounded(45.0, 5.0, 90.0)
+    # ... or reaches this at all [deg].
+    fall_tilt_hard_deg: float = bounded(55.0, 5.0, 90.0)
     # Update period [s] (500 Hz, the controllers' rate).
     period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
 
@@ -130,6 +143,10 @@ class PhaseSwitcherConfig:
         return self.jump_start_time + self.takeoff_horizon
 
     def validate(self, path: str) -> None:
+        if self.fall_tilt_hard_deg < self.fall_tilt_deg:
+            name = f"{path}.fall_tilt_hard_deg" if path else "fall_tilt_hard_deg"
+            raise ConfigError(f"{name}: must be >= fall_tilt_deg ({self.fall_tilt_deg:g} deg); "
+                              f"got {self.fall_tilt_hard_deg:g}")
         if self.takeoff_early >= self.takeoff_horizon:
             name = f"{path}.takeoff_early" if path else "takeoff_early"
             raise ConfigError(f"{name}: must be smaller than takeoff_horizon "
@@ -139,10 +156,11 @@ class PhaseSwitcherConfig:
 # Discrete state layout.
 _PHASE_START, _T_JUMP, _T_TAKEOFF, _T_TOUCHDOWN, _ARMED, _HOLD, _JUMP_DONE, _FAULTS = range(8)
 _TAKEOFF_STATE = slice(8, 16)  # the W-SLIP state latched at take-off
-# Fallback (time, phase left), safe-mode latch, EstimateFault bits first seen.
-_T_FALLBACK, _FALLBACK_FROM, _SAFE, _ESTIMATE_CODE = range(16, 20)
-_FAULT_TIMES = slice(20, 20 + len(FAULT_ORDER))  # first time of each fault
-_N_STATE = 20 + len(FAULT_ORDER)
+# Fallback (time, phase left), safe-mode latch, EstimateFault bits first seen,
+# protective-stop latch, the tilt and tilt rate that set it.
+_T_FALLBACK, _FALLBACK_FROM, _SAFE, _ESTIMATE_CODE, _STOP, _STOP_TILT, _STOP_RATE = range(16, 23)
+_FAULT_TIMES = slice(23, 23 + len(FAULT_ORDER))  # first time of each fault
+_N_STATE = 23 + len(FAULT_ORDER)
 #: Length of the stance planner's ``status`` vector (stance_planner.STATUS_NAMES).
 _PLANNER_STATUS_SIZE = 5
 #: Planner ``status`` kind codes of the two stances.
@@ -170,6 +188,7 @@ class PhaseSwitcher(LeafSystem):
         - fault_times
         - fallback
         - safe_mode
+        - protective_stop
 
     - ``wslip_state`` (8): (x, z, L, theta, xdot, zdot, Ldot, thetadot); the
       switcher uses zdot, the wheel point's vertical velocity.
@@ -187,11 +206,12 @@ class PhaseSwitcher(LeafSystem):
     - ``takeoff_state`` (9): (take-off time, W-SLIP state at take-off), NaN
       before the take-off; a new take-off time triggers the flight planner.
     - ``faults`` (1): the :class:`Fault` bits so far.
-    - ``fault_times`` (4): the first time of each fault of :data:`FAULT_ORDER`
+    - ``fault_times`` (5): the first time of each fault of :data:`FAULT_ORDER`
       [s], NaN if it never happened.
     - ``fallback`` (2): (time of the fallback to BALANCE, the :class:`Phase`
       it left), NaN before any.
     - ``safe_mode`` (1): 1 once ESTIMATE_INVALID latched the safe balance mode.
+    - ``protective_stop`` (1): 1 once FALL_DETECTED latched the protective stop.
 
     All outputs depend only on the switcher's state.
     """
@@ -207,7 +227,8 @@ class PhaseSwitcher(LeafSystem):
         self._estimate_fault = self.DeclareVectorInputPort("estimate_fault", 1)
         self._phase_state = self.DeclareAbstractState(AbstractValue.Make(Phase.BALANCE))
         initial = np.full(_N_STATE, np.nan)
-        initial[[_PHASE_START, _ARMED, _HOLD, _JUMP_DONE, _FAULTS, _SAFE, _ESTIMATE_CODE]] = 0
+        initial[[_PHASE_START, _ARMED, _HOLD, _JUMP_DONE, _FAULTS, _SAFE, _ESTIMATE_CODE,
+                 _STOP]] = 0
         self._times = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update)
         state_ticket = {self.all_state_ticket()}
@@ -233,6 +254,9 @@ class PhaseSwitcher(LeafSystem):
             prerequisites_of_calc=state_ticket)
         self._safe_mode = self.DeclareVectorOutputPort(
             "safe_mode", BasicVector(1), self._make_copy(slice(_SAFE, _SAFE + 1)),
+            prerequisites_of_calc=state_ticket)
+        self._protective_stop = self.DeclareVectorOutputPort(
+            "protective_stop", BasicVector(1), self._make_copy(slice(_STOP, _STOP + 1)),
             prerequisites_of_calc=state_ticket)
 
     # Port getters.
@@ -274,6 +298,9 @@ class PhaseSwitcher(LeafSystem):
 
     def get_safe_mode_output_port(self):
         return self._safe_mode
+
+    def get_protective_stop_output_port(self):
+        return self._protective_stop
 
     @property
     def config(self) -> PhaseSwitcherConfig:
@@ -322,7 +349,15 @@ class PhaseSwitcher(LeafSystem):
                 s[_T_FALLBACK], s[_FALLBACK_FROM] = t, float(phase)
             return Phase.BALANCE
 
-        if estimate_fault != 0.0 and not s[_SAFE]:
+        tilt, tilt_rate = math.degrees(float(wslip[3])), math.degrees(float(wslip[7]))
+        falling = (abs(tilt) >= c.fall_tilt_hard_deg
+                   or (abs(tilt) >= c.fall_tilt_deg and tilt * tilt_rate >= 0.0))
+        if falling and not s[_STOP] and phase != Phase.FLIGHT:
+            # The fall cannot be caught: the protective stop, for good.
+            s[_STOP], s[_STOP_TILT], s[_STOP_RATE] = 1, tilt, tilt_rate
+            record(Fault.FALL_DETECTED)
+            new_phase = fall_back(None)
+        elif estimate_fault != 0.0 and not s[_SAFE]:
             s[_SAFE], s[_ESTIMATE_CODE] = 1, estimate_fault
             record(Fault.ESTIMATE_INVALID)
             if phase != Phase.FLIGHT:  # in flight: balance from the touchdown on
@@ -390,6 +425,11 @@ class PhaseSwitcher(LeafSystem):
 
     def _calc_faults(self, context, output):
         output.SetAtIndex(0, float(context.get_discrete_state(self._times).get_value()[_FAULTS]))
+
+    def protective_stop(self, context) -> tuple[float, float] | None:
+        """(tilt [deg], tilt rate [deg/s]) that latched the protective stop, or None."""
+        s = context.get_discrete_state(self._times).get_value()
+        return (float(s[_STOP_TILT]), float(s[_STOP_RATE])) if s[_STOP] else None
 
     def estimate_fault_code(self, context) -> int:
         """The SafetyMonitor bits that latched the safe mode (0: none)."""

@@ -109,6 +109,7 @@ from wslip_drake.control.task_space.tick import (
 )
 from wslip_drake.leg_kinematics import N_OUT, LegKinematics
 from wslip_drake.station import (
+    ACTUATOR_NAMES,
     BASE_BODY,
     LEG_JOINT_NAMES,
     WHEEL_BODIES,
@@ -312,6 +313,8 @@ class TaskSpaceController(LeafSystem):
         self._disturbance = self.DeclareVectorInputPort("upper_body_disturbance", 4)
         self._stance_wheel = self.DeclareVectorInputPort("stance_wheel_torque", 2)
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
+        self._applied = self.DeclareVectorInputPort("applied_actuation", len(ACTUATOR_NAMES))
+        self._applied_rows = np.array([ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES])
         self._standing_L = float(standing_L)
 
         # The discrete state (the _XD_* layout, in the four groups of
@@ -374,6 +377,9 @@ class TaskSpaceController(LeafSystem):
 
     def get_safe_mode_input_port(self):
         return self._safe_mode
+
+    def get_applied_actuation_input_port(self):
+        return self._applied
 
     def get_joint_torque_output_port(self):
         return self._joint_torque
@@ -524,6 +530,14 @@ class TaskSpaceController(LeafSystem):
             tau = self._fallback(H, TICK.view(out, "qp_f"), finite, self._limit, gravity)
             new[_XD_TORQUE] = tau
             new[_XD_MODEL_RATE] = TICK.view(out, "inertia_inverse") @ (tau - gravity)
+        if self._applied.HasValue(context):
+            # The observer's model with the torques the joints apply (the
+            # drivers' measurement), not this tick's command: they differ by
+            # the actuation latency.
+            tau = self._applied.Eval(context)[self._applied_rows]
+            if math.isfinite(tau.sum()):
+                new[_XD_MODEL_RATE] = TICK.view(out, "inertia_inverse") @ (
+                    tau - TICK.view(out, "gravity"))
         new[_XD_STATUS] = flag, old[_REST_STATUS][1] + (0.0 if flag >= QP_OK else 1.0)
         flight = reference.mode == ControlMode.FLIGHT
         # (The scratch context holds x since _calc_qp.)
