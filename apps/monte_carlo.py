@@ -7,10 +7,14 @@
     python apps/monte_carlo.py --executor dask --scheduler tcp://HOST:8786 --out DIR
     python apps/monte_carlo.py --out DIR --resume       # finish an interrupted sweep
 
-The default conditions (``wslip_drake/monte_carlo.py``), each with the
-disturbance observers on and off: ``torso_mass`` (simulated torso mass
-scaled by U[0.8, 1.2]) and ``friction_noise_latency`` (wheel friction
-U[0.5, 1.0], tilt noise sigma 0.5 deg, 2 ms actuation latency); the nominal
+The default conditions (``wslip_drake/scenarios/monte_carlo.py``):
+``torso_mass`` (simulated torso mass scaled by U[0.8, 1.2]) and
+``friction_noise_latency`` (wheel friction U[0.5, 1.0], tilt noise sigma
+0.5 deg, 2 ms actuation latency), each with the disturbance observers on and
+off; and, observers on, ``payload`` (torso x U[0.6, 1.4]),
+``slippery_and_late`` (friction U[0.35, 0.6], latency U[0, 4] ms, tilt noise
+0.5 deg), ``landing_push`` (+-80 N for 0.2 s from touchdown to 0.6 s after,
+torso x U[0.7, 1.3]) and ``combined`` (all of these at once); the nominal
 jump is 1.0 m at 0.5 m/s. Change them with ``--config`` / ``--config-text``
 (the tree is ``MonteCarloConfig``).
 
@@ -51,7 +55,8 @@ from wslip_drake.sweep import (  # noqa: E402
 from wslip_drake.visualization import write_atomic  # noqa: E402
 
 #: The targets: condition -> minimum success rate with observers on.
-TARGETS = {"torso_mass": 0.95, "friction_noise_latency": 0.90}
+TARGETS = {"torso_mass": 0.95, "friction_noise_latency": 0.90, "payload": 0.95,
+           "slippery_and_late": 0.95, "landing_push": 0.90, "combined": 0.85}
 
 
 def _parse_workers_list(text: str) -> list[int]:

@@ -36,8 +36,14 @@ def test_sampling_is_seeded_within_intervals_and_paired():
         for name in SAMPLED_FIELDS:
             interval = getattr(condition, name)
             assert interval.lo <= case["values"][name] <= interval.hi
-    # Observers on and off see the same perturbations for the same seed.
-    for pair in by_id.values():
+    # Observers on and off see the same perturbations for the same seed (the
+    # conditions that run both).
+    paired = {c.name for c in config.conditions if not c.observers}
+    assert paired == {"torso_mass", "friction_noise_latency"}
+    for (name, _), pair in by_id.items():
+        if name not in paired:
+            assert len(pair) == 1
+            continue
         assert len(pair) == 2 and pair[0]["values"] == pair[1]["values"]
         assert {p["observers"] for p in pair} == {True, False}
     masses = [c["values"]["torso_mass_scale"] for c in cases

@@ -180,8 +180,12 @@ def test_no_sensor_perturbation_inserts_nothing():
     inputs = _jump_inputs(diagram)
     # (The estimator's tilt filter is the robot's, not a perturbation.)
     assert inputs[("tvlqr", "twip_state")] == "tilt_filter"
-    assert inputs[("tilt_filter", "twip_state")] == "projection"
-    assert inputs[("station", "actuation")] == "actuation_mux"
+    # (The robot's own estimate: the projection with the weighed torso mass.)
+    assert inputs[("tilt_filter", "twip_state")] == "estimated_projection"
+    assert inputs[("estimated_projection", "torso_mass")] == "payload_estimator"
+    # (The protective stop passes the mux's actuation through until a fall.)
+    assert inputs[("station", "actuation")] == "protective_stop"
+    assert inputs[("protective_stop", "actuation")] == "actuation_mux"
 
 
 def test_every_consumer_reads_the_sensed_state_and_the_logs_the_truth():
@@ -193,7 +197,7 @@ def test_every_consumer_reads_the_sensed_state_and_the_logs_the_truth():
         assert inputs[consumer] == "tilt_filter", consumer
     for port in ("wslip_state", "twip_state"):
         assert inputs[("tilt_filter", port)] == "sensors"
-        assert inputs[("sensors", port)] == "projection"
+        assert inputs[("sensors", port)] == "estimated_projection"
     # The logs record the truth (each through its sample-and-hold).
     for name in ("wslip_state", "twip_state"):
         assert inputs[(f"{name}_sample", "u")] == "projection"

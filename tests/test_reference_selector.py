@@ -106,7 +106,7 @@ def test_switcher_latches_the_takeoff_state():
     switcher = PhaseSwitcher(config)
     context = switcher.CreateDefaultContext()
     sim = Simulator(switcher, context)
-    x = np.arange(8.0)
+    x = np.arange(8.0) / 100.0  # (a small tilt and rate: no fall detected)
     x[5] = 0.0  # wheel not rising (zdot)
     switcher.get_wheel_load_input_port().FixValue(context, [100.0])
     switcher.get_wslip_state_input_port().FixValue(context, x)

@@ -7,11 +7,13 @@ the torso mass x1.2; one on low wheel friction after a tilted touchdown).
 """
 
 import numpy as np
+import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import LinearQuadraticRegulator
 
 from wslip_drake.config import JumpConfig
+from wslip_drake.config_loader import load_config
 from wslip_drake.control.references import ControlMode, constant_reference
 from wslip_drake.control.tvlqr import TvlqrConfig, TvlqrWheelController, default_leg_length
 from wslip_drake.robot_wslip import nezha_plant
@@ -106,3 +108,21 @@ def test_tilted_touchdown_on_low_friction_lands():
     # No runaway wheel spin: within 2.5x the motors' 60 rad/s (measured 101).
     wheels = [log.velocity_names.index(n) for n in ("left_wheel_w", "right_wheel_w")]
     assert np.max(np.abs(log.v[wheels])) < 150.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("newtons", [100.0, -100.0])
+def test_balance_survives_a_100_n_push_forward_and_backward(newtons):
+    """After the landing (the landing stance ends 0.4 s after touchdown), a
+    100 N push for 0.2 s along the heading, forward or backward, 0.6 s after
+    touchdown: the jump still succeeds by the simulator's ground truth, and
+    the push did tip the robot (|tilt| well past the unpushed landing's 5 deg)."""
+    config = load_config(JumpConfig, text=(
+        f"perturbations: {{push_newtons: {newtons}, push_after_touchdown_s: 0.6, "
+        f"push_duration: 0.2}}"))
+    summary = summarize_jump(simulate_jump(config), config, ACTUATOR_NAMES)
+    print(f"push {newtons:+.0f} N x 0.2 s in balance: max |tilt| "
+          f"{summary['max_abs_tilt_deg']:.1f} deg, {summary['balance_check']}")
+    assert summary["success"], summary["failure_reasons"]
+    assert summary["max_abs_tilt_deg"] > 10.0
+    assert summary["protective_stop"] is None

@@ -736,3 +736,25 @@ def test_flight_mode_tracks_leg_length_and_spins_wheels_up():
         assert V.rotational() @ axis == pytest.approx(
             V.translational()[0] / WHEEL_RADIUS, rel=0.05)
     np.testing.assert_array_equal(loop.status(), [1.0, 0.0])
+
+
+def test_observer_model_rate_uses_the_applied_torques_when_given(plant):
+    """With ``applied_actuation`` connected the model rate is
+    H_c^-1 (tau_applied - G_c) (by hand from the QP's model); the joint
+    torques are the command's, unchanged."""
+    from wslip_drake.station import ACTUATOR_NAMES, LEG_JOINT_NAMES
+
+    tsc = TaskSpaceController(plant)
+    x = _random_state(plant, np.random.default_rng(21), speed=1.0)
+    ctx = _fixed_context(plant, tsc, x)
+    Simulator(tsc, ctx).Initialize()
+    tau_cmd = tsc.get_joint_torque_output_port().Eval(ctx).copy()
+    applied = np.arange(1.0, 7.0)
+    tsc.get_applied_actuation_input_port().FixValue(ctx, applied)
+    Simulator(tsc, ctx).Initialize()
+    np.testing.assert_allclose(tsc.get_joint_torque_output_port().Eval(ctx), tau_cmd)
+    model = tsc.CalcQp(ctx).model
+    tau_applied = applied[[ACTUATOR_NAMES.index(n) for n in LEG_JOINT_NAMES]]
+    np.testing.assert_allclose(tsc.get_observer_model_rate_output_port().Eval(ctx),
+                               np.linalg.solve(model.inertia, tau_applied - model.gravity),
+                               rtol=1e-9, atol=1e-9)

@@ -221,9 +221,10 @@ def test_saturates_each_wheel_and_models_the_applied_torque(controller):
 @pytest.mark.parametrize("slip", [(0.0, 0.0), (0.2, -0.2), (0.6, -0.6), (-0.04, 1.0)])
 def test_traction_control_bounds_the_slipping_side(plant, slip):
     """With slip_gain k and tolerance s0 a wheel slipping forward (s > s0) may
-    apply at most limit - k (s - s0) (down to -limit), one slipping backward
-    at least -limit + k (|s| - s0); the other side keeps its limit. By hand
-    from the unlimited law's torques (a big lean each way: both saturate)."""
+    apply at most limit - k (s - s0) (down to zero), one slipping backward
+    at least -limit + k (|s| - s0) (up to zero); the other side keeps its
+    limit. By hand from the unlimited law's torques (a big lean each way:
+    both saturate)."""
     k, s0 = 20.0, 0.05
     controller = TvlqrWheelController(plant, TvlqrConfig(slip_gain=k, slip_tolerance=s0))
     ref = constant_reference(leg_length=L_NODE)
@@ -235,8 +236,8 @@ def test_traction_control_bounds_the_slipping_side(plant, slip):
         unlimited = -controller.gain_schedule(context).K[0] @ e
         assert np.all(np.sign(unlimited) == np.sign(lean)) and np.all(np.abs(unlimited) > 10)
         for i, s in enumerate(slip):
-            hi = max(10.0 - k * (s - s0), -10.0) if s > s0 else 10.0
-            lo = min(-10.0 + k * (-s - s0), 10.0) if s < -s0 else -10.0
+            hi = max(10.0 - k * (s - s0), 0.0) if s > s0 else 10.0
+            lo = min(-10.0 + k * (-s - s0), 0.0) if s < -s0 else -10.0
             assert tau[i] == pytest.approx(min(max(unlimited[i], lo), hi), abs=1e-12)
         _, A, B, _ = controller.gain_schedule(context).at(0.0)
         np.testing.assert_allclose(rate, A @ e + B @ tau, atol=1e-12)
@@ -345,3 +346,24 @@ def test_closed_loop_drives_at_one_meter_per_second():
     assert np.max(np.abs(x[2, late] - 1.0)) < 0.05  # measured: 0.4 %
     assert np.max(np.abs(x[0])) < math.radians(10.0)  # measured: 5.5 deg while accelerating
     assert np.max(np.abs(tau)) <= 10.0
+
+
+def test_model_rate_uses_the_applied_torques_when_given(plant, controller):
+    """With ``applied_actuation`` connected the observer's model rate is
+    A_c e_c + B_c (tau_applied - tau*), by hand; the torque output is unchanged."""
+    from wslip_drake.station import ACTUATOR_NAMES
+
+    ref = constant_reference(leg_length=L_NODE, wheel_torque=2.0)
+    x = [0.05, 0.1, 0.2, 0.0]
+    context = _fixed_context(controller, x, ref)
+    Simulator(controller, context).Initialize()
+    tau_cmd, e, _ = _outputs(controller, context)
+    applied = np.zeros(len(ACTUATOR_NAMES))
+    applied[ACTUATOR_NAMES.index("left_wheel")] = -3.0
+    applied[ACTUATOR_NAMES.index("right_wheel")] = 4.0
+    controller.get_applied_actuation_input_port().FixValue(context, applied)
+    Simulator(controller, context).Initialize()
+    tau, e2, rate = _outputs(controller, context)
+    np.testing.assert_allclose(tau, tau_cmd)
+    _, A, B, _ = controller.gain_schedule(context).at(0.0)
+    np.testing.assert_allclose(rate, A @ e2 + B @ (np.array([-3.0, 4.0]) - 1.0), atol=1e-12)

@@ -107,10 +107,12 @@ def _jump_controllers() -> ControllerConfig:
     # In flight the wheels act as reaction wheels and bring the leg tilt upright
     # by touchdown, which the hips cannot (see docs/design.md).
     config.task_space.flight_wheel_tilt = True
-    # Traction: the TV-LQR's wheel torques are capped at 6 N m each (the motors
-    # give 10), what friction lets a landing wheel push with; torque beyond it
-    # spins the wheel (see docs/design.md). The flight's wheel torques keep 10.
-    config.tvlqr.wheel_torque_limit = 6.0
+    # Traction control: a slipping wheel's torque bound shrinks with the slip, so
+    # the motors' 10 N m push only as far as the floor lets them (docs/robustness.md).
+    config.tvlqr.slip_gain = 20.0
+    # The observers' models use the torques the joints apply: an actuation latency
+    # is not taken for a disturbance (docs/robustness.md).
+    config.observers_use_applied_torque = True
     return config
 
 
@@ -142,9 +144,10 @@ class JumpConfig:
     # is off (in a jump it leans against transients and lost landings).
     controllers: ControllerConfig = field(default_factory=lambda: _jump_controllers())
     # The stance planner (take-off and landing); its force margin is 3% (see
-    # leg_force_margin).
+    # leg_force_margin); the landing stance plans 0.4 s, then the balance LQR takes
+    # over (docs/robustness.md).
     stance_planner: StancePlannerConfig = field(
-        default_factory=lambda: StancePlannerConfig(force_margin=0.03))
+        default_factory=lambda: StancePlannerConfig(force_margin=0.03, landing_horizon=0.4))
     # The flight planner: L_max 5 cm short of the straight leg (a knee in its
     # stop kicks the torso); L_des 0.78 m keeps the tilt inertia high (docs/design.md).
     flight_planner: FlightPlannerConfig = field(

@@ -18,7 +18,15 @@ takeoff:
 flight_planner:
   L_max: 0.84
   L_des: 0.40
-# No flight wheel tilt: in flight the wheels only match the ground speed.
+# No flight wheel tilt: in flight the wheels only match the ground speed. No
+# traction control, and the observers' model rates with the commanded torques
+# (eq. dob as written).
 controllers:
+  observers_use_applied_torque: false
+  tvlqr:
+    slip_gain: 0.0
   task_space:
     flight_wheel_tilt: false
+# The planners and controllers measure the leg angle with the nominal torso.
+payload_estimator:
+  enabled: false

@@ -33,8 +33,11 @@ Timing (all state in the Context)
 ---------------------------------
 - A 500 Hz periodic *discrete* update (``period``) computes the wheel torques
   (saturated at +-``wheel_torque_limit`` each: the plant would clamp them
-  silently), e_c and the observer's model rate A_c e_c + B_c dtau_w (with the
-  applied, saturated dtau_w), and holds them in discrete state; every output
+  silently; with traction control, ``slip_gain`` > 0, also within
+  :func:`traction_bounds` of the ``wheel_slip`` input), e_c and the
+  observer's model rate A_c e_c + B_c dtau_w (with the saturated dtau_w, or
+  the ``applied_actuation`` input's when connected), and holds them in
+  discrete state; every output
   reads only that state. With the station's 1 ms discrete plant the torque
   computed from the state at t_k is first applied by the plant step at
   t_k + 1 ms and held until t_k + 3 ms (simultaneous events see the
@@ -305,16 +308,18 @@ def reference_rows_kernel(samples, track_com, table_L, table_offset, x_ref, tau)
 def traction_bounds(slip, limit, tolerance, gain):
     """(lo, hi) of one wheel's torque at slip speed ``slip`` [m/s]: +-limit
     within the tolerance; beyond it the bound on the slipping side (positive
-    slip: the upper one) moves by gain per m/s of slip past the tolerance,
-    down to the opposite limit, so a spinning wheel is braked back to the
-    ground's speed. gain 0: no traction control."""
+    slip: the upper one) moves towards zero by gain per m/s of slip past the
+    tolerance, and stops there: no torque drives the slip further, and none
+    is forced against it (the floor's friction takes the spin back; a forced
+    brake would only pitch the legs while a wheel has no grip). gain 0: no
+    traction control."""
     lo, hi = -limit, limit
     excess = abs(slip) - tolerance
     if gain > 0.0 and excess > 0.0:
         if slip > 0.0:
-            hi = max(limit - gain * excess, -limit)
+            hi = max(limit - gain * excess, 0.0)
         else:
-            lo = min(-limit + gain * excess, limit)
+            lo = min(-limit + gain * excess, 0.0)
     return lo, hi
 
 
@@ -402,6 +407,7 @@ class TvlqrWheelController(LeafSystem):
         - wheel_disturbance (optional)
         - safe_mode (optional)
         - wheel_slip (optional)
+        - applied_actuation (optional)
         output_ports:
         - wheel_torque
         - twip_error
@@ -415,6 +421,9 @@ class TvlqrWheelController(LeafSystem):
       unconnected: off.
     - ``wheel_slip`` (2): (left, right) slip speeds [m/s] (the projection's
       ``wheel_slip``) for the traction control; unconnected: none.
+    - ``applied_actuation`` (6): the torques the joints apply (the station's
+      ``net_actuation``), for the observer's model rate; unconnected: this
+      tick's command.
     - ``wheel_torque`` (2): (left, right) wheel torques [N m], saturated.
     - ``twip_error`` (4): e_c = x_c - x_c^ref (the observer's ``measured``).
     - ``observer_model_rate`` (4): A_c e_c + B_c dtau_w (the observer's ``model_rate``).

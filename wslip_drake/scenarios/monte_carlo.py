@@ -138,7 +138,8 @@ class ConditionConfig:
 
 
 def default_conditions() -> list:
-    """The two target conditions, each with observers on and off."""
+    """The target conditions: two with observers on and off, and the landing
+    robustness conditions (observers on; docs/robustness.md)."""
     conditions = []
     for observers in (True, False):
         conditions.append(ConditionConfig(
@@ -147,7 +148,19 @@ def default_conditions() -> list:
     for observers in (True, False):
         conditions.append(ConditionConfig(
             name="friction_noise_latency", observers=observers,
-            wheel_friction=Interval(0.5, 1.0), tilt_noise_deg=0.5, latency=Interval(0.002, 0.002)))
+            wheel_friction=Interval(0.5, 1.0), tilt_noise_deg=0.5,
+            latency=Interval(0.002, 0.002)))
+    payload = dict(torso_mass_scale=Interval(0.6, 1.4))
+    slippery_and_late = dict(wheel_friction=Interval(0.35, 0.6), latency=Interval(0.0, 0.004),
+                             tilt_noise_deg=0.5)
+    push = dict(push_newtons=Interval(-80.0, 80.0), push_after_touchdown_s=Interval(0.0, 0.6),
+                push_duration=0.2)
+    conditions += [
+        ConditionConfig(name="payload", **payload),
+        ConditionConfig(name="slippery_and_late", **slippery_and_late),
+        ConditionConfig(name="landing_push", torso_mass_scale=Interval(0.7, 1.3), **push),
+        ConditionConfig(name="combined", **payload, **slippery_and_late, **push),
+    ]
     return conditions
 
 
@@ -295,8 +308,11 @@ def condition_stats(rows: list[dict]) -> list[dict]:
         for r in members:
             if not r["success"]:
                 for reason in str(r["failure_reason"]).split("; "):
-                    # One key per kind of reason: drop the times ("at 3.442 s").
+                    # One key per kind of reason: drop the times ("at 3.442 s")
+                    # and the protective stop's tilt figures.
                     reason = re.sub(r" at -?[0-9.]+ s\b", "", reason)
+                    reason = re.sub(r"^protective stop: fall: .*", "protective stop: fall",
+                                    reason)
                     if reason:
                         reasons[reason] = reasons.get(reason, 0) + 1
         lo, hi = wilson_interval(ok, n)

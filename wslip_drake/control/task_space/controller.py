@@ -183,6 +183,7 @@ class TaskSpaceController(LeafSystem):
         - upper_body_disturbance (optional)
         - stance_wheel_torque (optional)
         - safe_mode (optional)
+        - applied_actuation (optional)
         output_ports:
         - joint_torque
         - observer_measured
@@ -198,7 +199,10 @@ class TaskSpaceController(LeafSystem):
     ``upper_body_disturbance`` (4) D_c from the upper-body observer (zero if
     unconnected); ``stance_wheel_torque`` (2) the stance wheel torques
     (left, right) passed to ``wheel_torque`` in stance (zero if unconnected);
-    ``safe_mode`` (1) nonzero = the safe balance mode (module docstring).
+    ``safe_mode`` (1) nonzero = the safe balance mode (module docstring);
+    ``applied_actuation`` (6) the torques the joints apply (the station's
+    ``net_actuation``): when connected the observer's model rate is
+    H_c^-1 (tau_applied - G_c) instead of the command's.
 
     Outputs: ``joint_torque`` (4) tau_c (left_hip, left_knee, right_hip,
     right_knee) [N m]; ``observer_measured`` (4) qdot_c and
