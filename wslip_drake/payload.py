@@ -31,6 +31,8 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from wslip_drake.config_loader import bounded
+from wslip_drake.control.task_space import TaskSpaceController
+from wslip_drake.projection import WheelLoadEstimator
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -58,9 +60,6 @@ def nominal_standing_load(plant, station: StationConfig | None = None) -> float:
     """The wheel load estimator's reading [N] for the nominal robot standing as
     in ``station``: the hip and knee torques that hold it still with the
     axles held (the task-space controller's static joint model)."""
-    from wslip_drake.control.task_space import TaskSpaceController
-    from wslip_drake.projection import WheelLoadEstimator
-
     x = np.concatenate([standing_positions(plant, station or StationConfig()),
                         np.zeros(plant.num_velocities())])
     torques = TaskSpaceController(plant).CalcJointModel(x).gravity

@@ -288,7 +288,6 @@ class StateProjection(LeafSystem):
         n_state = plant.num_multibody_states(self._instance)
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
         self._torso_mass = self.DeclareVectorInputPort("torso_mass", 1)
-        self._torso_mass_geometry = (math.nan, self._legs.geometry)  # (mass, its geometry)
         ticket = {self.input_port_ticket(self._plant_state.get_index()),
                   self.input_port_ticket(self._torso_mass.get_index())}
         self._cache = self.DeclareCacheEntry(
@@ -346,15 +345,11 @@ class StateProjection(LeafSystem):
 
     def _geometry(self, context) -> np.ndarray:
         """The leg geometry, with the ``torso_mass`` input's mass when it is
-        connected and positive (an estimate; kept while it does not change)."""
+        connected and positive (an estimate)."""
         if not self._torso_mass.HasValue(context):
             return self._legs.geometry
         mass = float(self._torso_mass.Eval(context)[0])
-        if not mass > 0.0:
-            return self._legs.geometry
-        if mass != self._torso_mass_geometry[0]:
-            self._torso_mass_geometry = (mass, with_torso_mass(self._legs.geometry, mass))
-        return self._torso_mass_geometry[1]
+        return with_torso_mass(self._legs.geometry, mass) if mass > 0.0 else self._legs.geometry
 
     def _calc_all(self, context, value) -> None:
         out = np.empty(_N_ALL)

@@ -42,6 +42,7 @@ from wslip_drake.station import (
     BASE_BODY,
     LEG_JOINT_NAMES,
     M_B_BODIES,
+    NEZHA_URL,
     WHEEL_JOINT_NAMES,
     WHEEL_RADIUS,
     add_nezha,
@@ -50,10 +51,11 @@ from wslip_drake.station import (
 from wslip_drake.wslip.model import WslipParams
 
 
-def nezha_plant() -> MultibodyPlant:
-    """A continuous-time plant of the robot alone (no terrain), finalized."""
+def nezha_plant(model: str = NEZHA_URL) -> MultibodyPlant:
+    """A continuous-time plant of the robot alone (no terrain), finalized;
+    ``model`` as ``StationConfig.model``."""
     plant = MultibodyPlant(0.0)
-    add_nezha(plant)
+    add_nezha(plant, model=model)
     plant.Finalize()
     return plant
 

@@ -41,6 +41,7 @@ from wslip_drake.perturbations import (
     apply_plant_perturbations,
 )
 from wslip_drake.projection import StateProjection, WheelLoadEstimator, standing_leg_length
+from wslip_drake.robot_wslip import nezha_plant
 from wslip_drake.safety import SafetyMonitor
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
 from wslip_drake.station import BASE_BODY, nezha_instance
@@ -162,14 +163,7 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
 
 def _nominal_load(station) -> float:
     """payload.nominal_standing_load of the station's robot (its own plant)."""
-    from pydrake.multibody.plant import MultibodyPlant
-
-    from wslip_drake.station import add_nezha
-
-    plant = MultibodyPlant(station.time_step)
-    add_nezha(plant, model=station.model)
-    plant.Finalize()
-    return nominal_standing_load(plant, station)
+    return nominal_standing_load(nezha_plant(station.model), station)
 
 
 @dataclass

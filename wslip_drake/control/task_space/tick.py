@@ -74,7 +74,7 @@ def task_space_kernel(x, wslip, M, h, stance, tilt_task, reference, D, leg_rows,
     scratch for the leg kinematics."""
     leg_kinematics_kernel(x, leg_rows, leg_geometry, legs)
     task_kinematics_kernel(x, legs, ints, out)
-    shank_spin = leg_views(legs)[10]
+    _, _, _, _, _, _, _, _, _, _, shank_spin = leg_views(legs)
     # The flight wheel joint-rate command: a wheel meets the ground without
     # slip when its spin about its axle in world is omega* = xdot / r, xdot
     # the axles' forward speed (not the CoM's: a turning leg moves the axles
