@@ -10,13 +10,21 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from wslip_drake.config_loader import ConfigError, load_config
-from wslip_drake.switching import FAULT_ORDER, Fault, Phase, PhaseSwitcher, PhaseSwitcherConfig
+from wslip_drake.switching import (
+    FAULT_ORDER,
+    Fault,
+    JumpRequest,
+    JumpRequestSchedule,
+    Phase,
+    PhaseSwitcher,
+    PhaseSwitcherConfig,
+)
 
 H = 0.002
 
 
 def _run_full(config, zdot_of_t, load_of_t, t_end, abort_of_t=None, planner_status_of_t=None,
-              estimate_fault_of_t=None):
+              estimate_fault_of_t=None, request_of_t=None):
     """Step the switcher tick by tick with scripted inputs; return its logs and
     final outputs as a dict."""
     switcher = PhaseSwitcher(config)
@@ -35,6 +43,8 @@ def _run_full(config, zdot_of_t, load_of_t, t_end, abort_of_t=None, planner_stat
             switcher.get_planner_status_input_port().FixValue(context, planner_status_of_t(t))
         if estimate_fault_of_t is not None:
             switcher.get_estimate_fault_input_port().FixValue(context, [estimate_fault_of_t(t)])
+        if request_of_t is not None:
+            switcher.get_jump_request_input_port().FixValue(context, request_of_t(t))
         sim.AdvanceTo(t + 0.5 * H)  # processes the tick at t with these inputs
         times.append(t)
         phases.append(switcher.get_phase_output_port().Eval(context))
@@ -45,7 +55,8 @@ def _run_full(config, zdot_of_t, load_of_t, t_end, abort_of_t=None, planner_stat
         faults=Fault(int(switcher.get_faults_output_port().Eval(context)[0])),
         fault_times=dict(zip(FAULT_ORDER,
                              switcher.get_fault_times_output_port().Eval(context), strict=True)),
-        fallback=switcher.get_fallback_output_port().Eval(context).copy())
+        fallback=switcher.get_fallback_output_port().Eval(context).copy(),
+        jump=switcher.get_jump_output_port().Eval(context).copy())
 
 
 def _run(config, zdot_of_t, load_of_t, t_end, abort_of_t=None):
@@ -389,3 +400,64 @@ def test_unavoidable_fall_latches_the_protective_stop(tilt_of_t, rate, expect_st
     assert t_fault == pytest.approx(first, abs=1e-9)
     tilt, tilt_rate = switcher.protective_stop(context)
     assert tilt == pytest.approx(np.degrees(tilt_of_t(first)), abs=1e-6)
+
+
+def _two_flights(t_lifts, v_up=1.0):
+    """zdot of ballistic flights lifting off at each of t_lifts."""
+    flights = [_ballistic(t, v_up)[0] for t in t_lifts]
+    return lambda t: sum(f(t) for f in flights)
+
+
+def test_jump_requests_start_each_jump_and_refuse_outside_balance():
+    # Requests at 0.2 s (a jump), 0.5 s (refused: in take-off stance) and
+    # 1.6 s (a second jump, balancing again after the first landing).
+    t_requests = [(0.2, np.nan), (0.5, 0.9), (1.6, 0.8)]
+
+    def request(t):
+        n = sum(t >= tr - 1e-9 for tr, _ in t_requests)
+        return [n, t_requests[n - 1][1] if n else np.nan]
+
+    t_lift = [0.2 + 0.5, 1.6 + 0.5]
+    r = _run_full(CONFIG, _two_flights(t_lift), lambda t: 0.0 if any(
+        tl <= t < tl + 0.2 for tl in t_lift) else 100.0, 3.0, request_of_t=request)
+    starts = [t for k, (t, p) in enumerate(zip(r["times"], r["phases"], strict=True))
+              if p == Phase.TAKEOFF_STANCE and r["phases"][k - 1] == Phase.BALANCE]
+    assert starts == pytest.approx([0.2, 1.6])
+    # (jumps started, refused, the current jump's apex).
+    np.testing.assert_allclose(r["jump"], [2, 1, 0.8])
+    # The event times are the second jump's: its take-off is planned
+    # takeoff_horizon after its start.
+    assert r["events"][0] == pytest.approx(1.6)
+    assert r["events"][1] == pytest.approx(1.6 + CONFIG.takeoff_horizon, abs=CONFIG.takeoff_early)
+    assert r["events"][2] > r["events"][1]
+    assert r["faults"] == Fault.NONE
+
+
+def test_unconnected_jump_request_is_one_jump_at_jump_start_time():
+    zdot, _ = _ballistic(0.7, 1.0)
+    r = _run_full(CONFIG, zdot, lambda t: 0.0 if 0.7 <= t < 0.9 else 100.0, 2.0)
+    np.testing.assert_array_equal(r["jump"][:2], [1, 0])
+    assert r["events"][0] == pytest.approx(CONFIG.jump_start_time)
+
+
+def test_schedule_fires_by_time_and_by_position_in_order():
+    schedule = JumpRequestSchedule([JumpRequest(at_time=0.1), JumpRequest(at_x=1.0, apex=0.9),
+                                    JumpRequest(at_time=0.05)])
+    context = schedule.CreateDefaultContext()
+    sim = Simulator(schedule, context)
+    out = schedule.get_jump_request_output_port()
+    x = np.zeros(8)
+    schedule.get_wslip_state_input_port().FixValue(context, x)
+    assert out.Eval(context)[0] == 0
+    context.SetTime(0.1)
+    assert out.Eval(context)[0] == 1  # due now: counted before the latch
+    sim.AdvanceTo(0.5)
+    assert out.Eval(context)[0] == 1  # x < 1: the position request waits
+    x[0] = 1.0
+    schedule.get_wslip_state_input_port().FixValue(context, x)
+    np.testing.assert_array_equal(out.Eval(context), [2, 0.9])
+    sim.AdvanceTo(0.51)
+    x[0] = 0.0  # latched: rolling back does not undo it; the third follows in order
+    schedule.get_wslip_state_input_port().FixValue(context, x)
+    sim.AdvanceTo(0.52)
+    assert out.Eval(context)[0] == 3

@@ -36,14 +36,26 @@ def _landing(t_td):
     (Phase.LANDING_STANCE, _landing(1.7)),
 ])
 def test_target_per_phase(phase, expected):
-    selector = StanceTargetSelector(TAKEOFF, _landing)
+    asked = []
+
+    def takeoff(t_jump, apex):
+        asked.append((t_jump, apex))
+        return TAKEOFF
+
+    selector = StanceTargetSelector(takeoff, _landing)
     context = selector.CreateDefaultContext()
     selector.get_phase_input_port().FixValue(context, AbstractValue.Make(phase))
-    selector.get_event_times_input_port().FixValue(context, [0.0, 0.9, 1.7])
+    selector.get_event_times_input_port().FixValue(context, [0.25, 0.9, 1.7])
     target = selector.get_stance_target_output_port().Eval(context)
     assert target == expected
     if phase == Phase.LANDING_STANCE:
         assert target.kind == PlanKind.LANDING and target.t_end == pytest.approx(2.5)
+    if phase == Phase.TAKEOFF_STANCE:
+        # The target of the jump started at event_times[0], with the switcher's apex.
+        assert asked[0][0] == 0.25 and math.isnan(asked[0][1])
+        selector.get_jump_input_port().FixValue(context, [2.0, 0.0, 0.95])
+        selector.get_stance_target_output_port().Eval(context)
+        assert asked[-1] == (0.25, 0.95)
 
 
 @pytest.fixture(scope="module")

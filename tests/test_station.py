@@ -24,7 +24,13 @@ from wslip_drake.station import (
     sphere_rest_height,
     standing_positions,
 )
-from wslip_drake.terrain import TerrainConfig, terrain_height
+from wslip_drake.terrain import (
+    TerrainConfig,
+    terrain_edges,
+    terrain_height,
+    terrain_profile,
+    terrain_summary,
+)
 
 R = 0.08
 
@@ -199,6 +205,8 @@ TERRAINS = {
     "step": TerrainConfig(kind="step", step_height=0.15, start_x=0.5, step_length=1.0),
     "trench": TerrainConfig(kind="step", step_height=-0.15, start_x=0.5, step_length=1.0),
     "gap": TerrainConfig(kind="gap", gap_width=0.4, gap_depth=1.5, start_x=0.5),
+    "stairs": TerrainConfig(kind="stairs", stair_count=3, stair_rise=0.2, stair_run=0.6,
+                            start_x=0.5),
 }
 
 
@@ -209,6 +217,8 @@ def edges(t):
         return [t.start_x, t.start_x + t.step_length]
     if t.kind == "gap":
         return [t.start_x, t.start_x + t.gap_width]
+    if t.kind == "stairs":
+        return [t.start_x + k * t.stair_run for k in range(t.stair_count)]
     return []
 
 
@@ -250,6 +260,9 @@ def test_terrain_height_closed_forms():
     assert [terrain_height(step, x) for x in (0.4, 0.5, 1.4, 1.5)] == [0.0, 0.15, 0.15, 0.0]
     gap = TERRAINS["gap"]
     assert [terrain_height(gap, x) for x in (0.4, 0.6, 0.95)] == [0.0, -1.5, 0.0]
+    stairs = TERRAINS["stairs"]
+    assert [terrain_height(stairs, x) for x in (0.4, 0.5, 1.05, 1.15, 1.75, 9.0)] == pytest.approx(
+        [0.0, 0.2, 0.2, 0.4, 0.6, 0.6])
     # A sphere on a slope rests r / cos(angle) above the surface below its center.
     a = math.radians(10.0)
     assert sphere_rest_height(up, 2.0, R) == pytest.approx(
@@ -259,7 +272,7 @@ def test_terrain_height_closed_forms():
 
 
 @pytest.mark.parametrize("name,x", [("flat", 0.0), ("uphill", 1.5), ("downhill", 1.5),
-                                    ("step", 0.45), ("gap", 1.0)])
+                                    ("step", 0.45), ("gap", 1.0), ("stairs", 1.3)])
 def test_standing_state_wheels_touch_terrain(name, x):
     config = StationConfig(terrain=TERRAINS[name], x=x)
     station = make_nezha_station(config)
@@ -293,6 +306,28 @@ def test_standing_state_wheels_touch_terrain(name, x):
 def test_bad_config_names_the_field(text, path):
     with pytest.raises(ConfigError, match=rf"^{path.replace('.', '[.]')}:"):
         load_config(StationConfig, text=text)
+
+
+def test_terrain_profile_and_edges():
+    # The profile is (x, z) from x on; the edges are its vertical faces.
+    assert terrain_summary(TERRAINS["flat"]) == dict(kind="flat", profile=[])
+    assert terrain_summary(TERRAINS["uphill"]) == dict(
+        kind="slope", profile=[], slope_deg=10.0, start_x_m=0.5)
+    assert terrain_profile(TERRAINS["step"]) == [[0.5, 0.15], [1.5, 0.0]]
+    assert terrain_profile(TerrainConfig(kind="gap", start_x=1.0, gap_width=0.6)) == [
+        [1.0, -1.0], [1.6, 0.0]]  # the floor 1 m down by default
+    np.testing.assert_allclose(terrain_profile(TERRAINS["stairs"]),
+                               [[0.5, 0.2], [1.1, 0.4], [1.7, 0.6]])
+    assert terrain_edges(TERRAINS["trench"]) == [(0.5, -0.15, 0.0), (1.5, -0.15, 0.0)]
+    np.testing.assert_allclose(terrain_edges(TERRAINS["stairs"]),
+                               [(0.5, 0.0, 0.2), (1.1, 0.2, 0.4), (1.7, 0.4, 0.6)])
+    assert terrain_edges(TERRAINS["uphill"]) == []
+    # The profile reproduces terrain_height between the edges.
+    for name in ("step", "trench", "gap", "stairs"):
+        t, profile = TERRAINS[name], terrain_profile(TERRAINS[name])
+        for x in np.linspace(-1.0, 4.0, 51):
+            expected = [z for x0, z in profile if x >= x0]
+            assert terrain_height(t, x) == pytest.approx(expected[-1] if expected else 0.0)
 
 
 def test_good_config_loads():

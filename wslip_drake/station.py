@@ -40,6 +40,8 @@ Terrain (``TerrainConfig.kind``), a profile z = h(x) that is the same for all y:
   (a negative height is a trench).
 - ``gap``: z = 0 except a hole start_x <= x < start_x + gap_width whose floor
   is at z = -gap_depth.
+- ``stairs``: stair_count treads of stair_run, each stair_rise above the
+  one before, from start_x on; the top of the last one continues.
 
 Every terrain box reaches down to z = -TERRAIN_BOTTOM and spans
 |x|, |y| <= TERRAIN_EXTENT. The profile itself: :mod:`wslip_drake.terrain`.

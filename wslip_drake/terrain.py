@@ -1,6 +1,7 @@
 """The terrain: a ground profile z = h(x), the same for all y (kinds flat,
-slope, step and gap; :class:`TerrainConfig`), as straight segments
-(:func:`terrain_segments`). One formula for its height and slope
+slope, step, gap and stairs; :class:`TerrainConfig`), as straight segments
+(:func:`terrain_segments`), its edges (:func:`terrain_edges`) and its summary
+(:func:`terrain_summary`). One formula for its height and slope
 (:func:`profile_height`, :func:`profile_slope`, compiled), which the
 compiled state projection calls on the segments and Python code through
 :func:`terrain_height` and :func:`terrain_slope`. The station builds the
@@ -23,7 +24,7 @@ from wslip_drake.config_loader import ConfigError, bounded
 #: to z = -TERRAIN_BOTTOM.
 TERRAIN_EXTENT = 50.0
 TERRAIN_BOTTOM = 20.0
-TERRAIN_KINDS = ("flat", "slope", "step", "gap")
+TERRAIN_KINDS = ("flat", "slope", "step", "gap", "stairs")
 
 
 @njit(FLOAT(MATRIX, FLOAT), cache=True)
@@ -53,11 +54,11 @@ def profile_slope(segments, x):
 class TerrainConfig:
     """The ground profile z = h(x); see the module docstring."""
 
-    # One of "flat", "slope", "step", "gap".
+    # One of "flat", "slope", "step", "gap", "stairs".
     kind: str = "flat"
     # Slope angle [deg], positive uphill along +x (kind "slope").
     slope_deg: float = bounded(5.0, -30.0, 30.0)
-    # World x [m] where the slope, step or gap begins.
+    # World x [m] where the slope, step, gap or the first stair begins.
     start_x: float = bounded(1.0, -20.0, 20.0)
     # Step height [m] (kind "step"); negative for a trench.
     step_height: float = bounded(0.1, -0.5, 0.5)
@@ -66,7 +67,13 @@ class TerrainConfig:
     # Gap width along x [m] (kind "gap").
     gap_width: float = bounded(0.3, 0.0, 5.0, lo_open=True)
     # Depth of the gap's floor below the ground [m] (kind "gap").
-    gap_depth: float = bounded(2.0, 0.2, 10.0)
+    gap_depth: float = bounded(1.0, 0.2, 10.0)
+    # Number of stairs (kind "stairs"); the top of the last one continues.
+    stair_count: int = bounded(3, 1, 20)
+    # Height of each stair's riser [m] (kind "stairs"); negative: stairs down.
+    stair_rise: float = bounded(0.2, -0.5, 0.5)
+    # Length of each stair's tread along x [m] (kind "stairs").
+    stair_run: float = bounded(1.5, 0.0, 10.0, lo_open=True)
     # Coulomb friction coefficient of the terrain (the robot's is 1.0; Drake
     # combines the two as 2 mu1 mu2 / (mu1 + mu2)).
     friction: float = bounded(1.0, 0.0, 5.0, lo_open=True)
@@ -82,6 +89,8 @@ class TerrainConfig:
             raise ConfigError(f"{prefix}slope_deg: a slope needs a nonzero angle (or kind: flat)")
         if self.kind == "step" and self.step_height == 0.0:
             raise ConfigError(f"{prefix}step_height: a step needs a nonzero height (or kind: flat)")
+        if self.kind == "stairs" and self.stair_rise == 0.0:
+            raise ConfigError(f"{prefix}stair_rise: stairs need a nonzero rise (or kind: flat)")
 
 
 
@@ -112,7 +121,45 @@ def terrain_segments(config) -> list[tuple[float, float, float, float]]:
         e = s + t.gap_width
         d = -t.gap_depth
         return [(-far, s, 0.0, 0.0), (s, e, d, d), (e, far, 0.0, 0.0)]
+    if t.kind == "stairs":
+        segments, x = [(-far, s, 0.0, 0.0)], s
+        for k in range(1, t.stair_count + 1):
+            end = x + t.stair_run if k < t.stair_count else far
+            segments.append((x, end, k * t.stair_rise, k * t.stair_rise))
+            x = end
+        return segments
     raise ConfigError(f"terrain.kind: {t.kind!r} is not one of {', '.join(TERRAIN_KINDS)}")
+
+
+def terrain_profile(config) -> list[list[float]]:
+    """The piecewise-constant profile [[x, z], ...]: the ground is z from x
+    on (0 before the first x). Empty for flat ground and for a slope (whose
+    inclined part is not piecewise constant; see :func:`terrain_summary`)."""
+    t = _terrain_of(config)
+    if t.kind in ("flat", "slope"):
+        return []
+    return [[x0, z0] for x0, _, z0, _ in terrain_segments(t)[1:]]
+
+
+def terrain_summary(config) -> dict:
+    """``summary.json``'s ``terrain``: kind, profile (:func:`terrain_profile`)
+    and, for a slope, its angle [deg] and start x [m]."""
+    t = _terrain_of(config)
+    out = dict(kind=t.kind, profile=terrain_profile(t))
+    if t.kind == "slope":
+        out.update(slope_deg=t.slope_deg, start_x_m=t.start_x)
+    return out
+
+
+def terrain_edges(config) -> list[tuple[float, float, float]]:
+    """The vertical faces of the profile as (x, z_low, z_high), ordered in x:
+    each face's top corner is (x, z_high). None for flat ground or a slope."""
+    edges = []
+    segments = terrain_segments(config)
+    for (_, x1, _, z_a), (_, _, z_b, _) in zip(segments[:-1], segments[1:], strict=True):
+        if z_a != z_b:
+            edges.append((x1, min(z_a, z_b), max(z_a, z_b)))
+    return edges
 
 
 def terrain_height(config, x: float) -> float:

@@ -46,6 +46,8 @@ from wslip_drake.safety import SafetyMonitor
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
 from wslip_drake.station import BASE_BODY, nezha_instance
 from wslip_drake.switching import (
+    JumpRequest,
+    JumpRequestSchedule,
     PhaseSwitcher,
     PhaseSwitcherConfig,
     ReferenceSelector,
@@ -59,6 +61,7 @@ from wslip_drake.wslip.plans import StancePlan, StanceTarget
 from wslip_drake.wslip.stance_planner import StancePlanner, StancePlannerConfig
 from wslip_drake.wslip.stance_planner_system import StancePlannerSystem
 from wslip_drake.wslip.targets import (
+    TakeoffRule,
     landing_target,
     reachable_takeoff_target,
     takeoff_state,
@@ -98,6 +101,36 @@ class JumpPlan:
     # The wheel load estimator's reading for the nominal robot standing [N]
     # (the payload estimate's reference).
     nominal_load: float = math.nan
+    # The apex the plan was made for (the config's request) [m].
+    requested_apex: float = math.nan
+    # The jumps asked for, in order (default: one at the switcher's jump_start_time).
+    requests: tuple = ()
+    # How the take-off state follows from apex and speed (for other apexes).
+    takeoff_rule: TakeoffRule | None = None
+    # The W-SLIP state at the jump start, relative to its x (rolling at speed).
+    start_state: np.ndarray | None = None
+    # Take-off targets of other apexes, relative to the jump start (apex -> target).
+    _other_targets: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def takeoff_target_for(self, t_jump: float, apex: float = math.nan) -> StanceTarget:
+        """The take-off target of a jump started at ``t_jump`` asking for
+        ``apex`` (NaN: the planned apex), capped at the planner's reach."""
+        horizon = self.stance_config.takeoff_horizon
+        start = self.switcher_config.jump_start_time
+        if math.isnan(apex) or apex == self.requested_apex:
+            target = self.takeoff_target
+        else:
+            if apex not in self._other_targets:
+                self._other_targets[apex] = reachable_takeoff_target(
+                    self.params, StancePlanner(self.params, self.stance_config), apex,
+                    self.speed, start + horizon, self.takeoff_rule, horizon=horizon,
+                    t_start=start, start_state=self.start_state).target
+            target = self._other_targets[apex]
+        return dataclasses.replace(target, t_end=t_jump + horizon)
+
+    @property
+    def last_request(self) -> JumpRequest:
+        return self.requests[-1]
 
     def landing_target(self, t_touchdown: float) -> StanceTarget:
         """The landing stance's target for a touchdown at ``t_touchdown``."""
@@ -115,8 +148,11 @@ class JumpPlan:
                 f"{self.planned_apex:.3f} m")
 
 
-def plan_jump(config: JumpConfig) -> JumpPlan:
+def plan_jump(config: JumpConfig, requests=None) -> JumpPlan:
     """Check the request and plan what the diagram needs (nothing is built).
+
+    ``requests``: the :class:`JumpRequest` s in order (default: one at the
+    switcher's ``jump_start_time``).
 
     Raises ConfigError (one line) for out-of-range fields and requests beyond
     the robot, and ``targets.InfeasibleTargetError`` (naming the limit) if
@@ -158,7 +194,10 @@ def plan_jump(config: JumpConfig) -> JumpPlan:
         takeoff_target=takeoff.target, standing_leg_length=L_stand, approach=approach,
         after=after, duration=duration, speed=c.speed,
         planned_apex=takeoff.template_apex, capped_by=takeoff.capped_by,
-        nominal_load=_nominal_load(c.station) if c.payload_estimator.enabled else math.nan)
+        nominal_load=_nominal_load(c.station) if c.payload_estimator.enabled else math.nan,
+        requests=tuple(requests) if requests is not None else (
+            JumpRequest(at_time=switcher.jump_start_time),),
+        requested_apex=c.apex, takeoff_rule=rule, start_state=start_state)
 
 
 def _nominal_load(station) -> float:
@@ -243,7 +282,10 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     switcher = builder.AddNamedSystem("phase_switcher", PhaseSwitcher(plan.switcher_config))
     load = builder.AddNamedSystem("wheel_load_estimator", WheelLoadEstimator(plant))
     targets = builder.AddNamedSystem(
-        "stance_target_selector", StanceTargetSelector(plan.takeoff_target, plan.landing_target))
+        "stance_target_selector", StanceTargetSelector(plan.takeoff_target_for,
+                                                       plan.landing_target))
+    requests = builder.AddNamedSystem("jump_requests", JumpRequestSchedule(
+        plan.requests, period=plan.switcher_config.period))
     # The planners' inputs come from the switcher's state, which changes only
     # at its ticks: they check for a change one plant step after each tick.
     check = _one_step_after(plan.switcher_config.period, c.station.time_step)
@@ -276,6 +318,10 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     sensed = add_tilt_filter(builder, add_sensors(builder, measured, perturbations),
                              c.tilt_filter)
     builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
+    builder.Connect(sensed.wslip_state, requests.get_wslip_state_input_port())
+    builder.Connect(requests.get_jump_request_output_port(),
+                    switcher.get_jump_request_input_port())
+    builder.Connect(switcher.get_jump_output_port(), targets.get_jump_input_port())
     builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
     builder.Connect(sensed.wslip_state, safety.GetInputPort("wslip_state"))
     builder.Connect(sensed.twip_state, safety.GetInputPort("twip_state"))
@@ -325,7 +371,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     for name, port in truth.items():
         builder.ExportOutput(port, name)
     for name in ("event_times", "faults", "takeoff_state", "fault_times", "fallback",
-                 "safe_mode", "protective_stop"):
+                 "safe_mode", "protective_stop", "jump"):
         builder.ExportOutput(switcher.GetOutputPort(name), name)
     builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
     builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
@@ -343,7 +389,8 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
         builder.Connect(station.GetOutputPort("contact_results"), monitor.get_input_port())
         add_loggers(builder, dict(truth, reference=sampler.get_output_port(),
                                   contacts=monitor.get_output_port(),
-                                  plans=record.get_output_port()))
+                                  plans=record.get_output_port(),
+                                  event_times=switcher.get_event_times_output_port()))
     diagram = builder.Build()
     diagram.set_name("jump")
     return JumpDiagram(diagram=diagram, plan=plan)
@@ -378,7 +425,7 @@ class JumpLog:
     contacts: np.ndarray
     # Stance plan records (t_start, solve ms, success, kind) at 25 Hz.
     plans: np.ndarray
-    # (jump start, take-off, touchdown) times from the switcher (NaN: none).
+    # (jump start, take-off, touchdown) times of the last jump from the switcher (NaN: none).
     event_times: np.ndarray
     # Fault bits (Fault).
     faults: int
@@ -403,6 +450,10 @@ class JumpLog:
     estimate_fault: int = 0
     # The sensed (tilt [deg], tilt rate [deg/s]) that latched the protective stop (None: not).
     protective_stop: tuple | None = None
+    # The switcher's (jump start, take-off, touchdown) times per sample (3, n).
+    event_log: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
+    # Jump requests (jumps started, refused) at the end.
+    requests: tuple = (0, 0)
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -433,14 +484,19 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         visualizer.StartRecording(set_transforms_while_recording=True)
     t_max = max_time if max_time is not None else jump.duration
     events_port = diagram.GetOutputPort("event_times")
+    jump_port = diagram.GetOutputPort("jump")
     twip_port = diagram.GetOutputPort("twip_state")
+    n_requests = len(jump.plan.requests)
     wall = time.perf_counter()
     t = 0.0
     while t < t_max - 1e-9:
         t = min(t + 0.05, t_max)
         simulator.AdvanceTo(t)
+        # Every request handled (jumped or refused), and the last jump balanced on.
+        started, refused, _ = jump_port.Eval(context)
         t_td = events_port.Eval(context)[2]
-        if not math.isnan(t_td) and t >= t_td + config.balance_after + 0.1:
+        if (started + refused >= n_requests and not math.isnan(t_td)
+                and t >= t_td + config.balance_after + 0.1):
             break
         if abs(math.degrees(twip_port.Eval(context)[0])) > FALL_TILT_DEG:
             break
@@ -459,6 +515,8 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         wheel_load=logs["wheel_load"].data()[0], reference=logs["reference"].data(),
         contacts=logs["contacts"].data(), plans=logs["plans"].data(),
         event_times=events_port.Eval(context).copy(),
+        event_log=logs["event_times"].data(),
+        requests=tuple(int(n) for n in jump_port.Eval(context)[:2]),
         faults=int(diagram.GetOutputPort("faults").Eval(context)[0]),
         position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),
         velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)),

@@ -1,6 +1,8 @@
 """Phase switching (paper Fig. control framework): the phase switcher, and what
-each phase selects, the stance planner's target and the controllers' reference."""
+each phase selects, the stance planner's target and the controllers' reference;
+scripted jump requests."""
 
+from wslip_drake.switching.jump_requests import JumpRequest, JumpRequestSchedule
 from wslip_drake.switching.phase_switcher import (
     FAULT_ORDER,
     Fault,
@@ -15,6 +17,6 @@ from wslip_drake.switching.reference_selector import (
 )
 from wslip_drake.switching.target_selector import IDLE_TARGET, StanceTargetSelector
 
-__all__ = ["FAULT_ORDER", "IDLE_TARGET", "Fault", "Phase", "PhaseSwitcher", "PhaseSwitcherConfig",
-           "ReferenceSelector", "StanceTargetSelector", "reference_from_flight_plan",
-           "reference_from_stance_plan"]
+__all__ = ["FAULT_ORDER", "IDLE_TARGET", "Fault", "JumpRequest", "JumpRequestSchedule", "Phase",
+           "PhaseSwitcher", "PhaseSwitcherConfig", "ReferenceSelector", "StanceTargetSelector",
+           "reference_from_flight_plan", "reference_from_stance_plan"]

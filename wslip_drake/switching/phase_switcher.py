@@ -4,8 +4,12 @@ Paper Sec. II (Fig. control framework) and Sec. VI-C. The switcher decides the
 phase from quantities a real robot estimates, never from the simulator's
 contact results:
 
-- **take-off**: at the planned take-off time (within ``takeoff_early`` before
-  it) *and* the estimated wheel load has dropped below
+- **jump start**: a new request on ``jump_request`` while balancing (or,
+  with that input unconnected, one request at ``jump_start_time``) starts
+  the take-off stance. A request in any other phase, in safe mode, after a
+  fallback or after the protective stop is refused (counted, nothing moves).
+- **take-off**: at the planned take-off time, ``takeoff_horizon`` after the
+  jump start (within ``takeoff_early`` before it) *and* the estimated wheel load has dropped below
   ``takeoff_load_threshold`` (the leg no longer pushes on the ground) or the
   wheel point already rises faster than ``takeoff_rise_speed``. If no lift-off
   is seen within ``takeoff_window`` after the planned time, the take-off is
@@ -97,10 +101,11 @@ FAULT_ORDER = (Fault.TAKEOFF_LOST, Fault.ABORTED, Fault.PLANNER_FAILED, Fault.ES
 class PhaseSwitcherConfig:
     """When the switcher changes phase."""
 
-    # Time at which the take-off stance (crouch and push) starts [s].
+    # Time at which the take-off stance (crouch and push) starts [s], when the
+    # jump_request input is unconnected (one jump).
     jump_start_time: float = bounded(1.0, 0.0, None)
-    # Planned duration of the take-off stance [s]; take-off is planned at
-    # jump_start_time + takeoff_horizon.
+    # Planned duration of the take-off stance [s]; take-off is planned this
+    # long after the jump start.
     takeoff_horizon: float = bounded(0.9, 0.1, 5.0)
     # Lift-off is accepted this long before the planned take-off time [s].
     takeoff_early: float = bounded(0.02, 0.0, 0.5)
@@ -139,7 +144,7 @@ class PhaseSwitcherConfig:
 
     @property
     def takeoff_time(self) -> float:
-        """The planned take-off time [s]."""
+        """The planned take-off time [s] of a jump started at jump_start_time."""
         return self.jump_start_time + self.takeoff_horizon
 
     def validate(self, path: str) -> None:
@@ -153,14 +158,17 @@ class PhaseSwitcherConfig:
                               f"({self.takeoff_horizon:g} s)")
 
 
-# Discrete state layout.
-_PHASE_START, _T_JUMP, _T_TAKEOFF, _T_TOUCHDOWN, _ARMED, _HOLD, _JUMP_DONE, _FAULTS = range(8)
+# Discrete state layout. _NO_JUMPS: set by a fallback, no further jump starts.
+_PHASE_START, _T_JUMP, _T_TAKEOFF, _T_TOUCHDOWN, _ARMED, _HOLD, _NO_JUMPS, _FAULTS = range(8)
 _TAKEOFF_STATE = slice(8, 16)  # the W-SLIP state latched at take-off
 # Fallback (time, phase left), safe-mode latch, EstimateFault bits first seen,
 # protective-stop latch, the tilt and tilt rate that set it.
 _T_FALLBACK, _FALLBACK_FROM, _SAFE, _ESTIMATE_CODE, _STOP, _STOP_TILT, _STOP_RATE = range(16, 23)
 _FAULT_TIMES = slice(23, 23 + len(FAULT_ORDER))  # first time of each fault
-_N_STATE = 23 + len(FAULT_ORDER)
+# Jump requests: the last request count seen, jumps started, requests refused,
+# the apex asked for by the current jump (NaN: the planned one).
+_REQUESTS_SEEN, _JUMPS, _REFUSED, _APEX = range(23 + len(FAULT_ORDER), 27 + len(FAULT_ORDER))
+_N_STATE = 27 + len(FAULT_ORDER)
 #: Length of the stance planner's ``status`` vector (stance_planner.STATUS_NAMES).
 _PLANNER_STATUS_SIZE = 5
 #: Planner ``status`` kind codes of the two stances.
@@ -179,6 +187,7 @@ class PhaseSwitcher(LeafSystem):
         - abort (optional)
         - planner_status (optional)
         - estimate_fault (optional)
+        - jump_request (optional)
         output_ports:
         - phase
         - phase_index
@@ -189,6 +198,7 @@ class PhaseSwitcher(LeafSystem):
         - fallback
         - safe_mode
         - protective_stop
+        - jump
 
     - ``wslip_state`` (8): (x, z, L, theta, xdot, zdot, Ldot, thetadot); the
       switcher uses zdot, the wheel point's vertical velocity.
@@ -199,17 +209,23 @@ class PhaseSwitcher(LeafSystem):
       injected); unconnected: no PLANNER_FAILED.
     - ``estimate_fault`` (1): nonzero = invalid estimates (a SafetyMonitor);
       unconnected: never.
+    - ``jump_request`` (2): (number of jumps requested so far, apex [m] of the
+      latest request above the take-off ground, NaN: the planned apex); a
+      rise of the count is a request. Unconnected: (1, NaN) from
+      ``jump_start_time`` on, (0, NaN) before.
     - ``phase``: the :class:`Phase` (abstract); ``phase_index`` (1) the same
       as a number, for loggers.
     - ``event_times`` (3): (take-off stance start, take-off, touchdown) times
-      [s], NaN until they happen.
+      [s] of the latest jump, NaN until they happen.
     - ``takeoff_state`` (9): (take-off time, W-SLIP state at take-off), NaN
       before the take-off; a new take-off time triggers the flight planner.
     - ``faults`` (1): the :class:`Fault` bits so far.
     - ``fault_times`` (5): the first time of each fault of :data:`FAULT_ORDER`
       [s], NaN if it never happened.
-    - ``fallback`` (2): (time of the fallback to BALANCE, the :class:`Phase`
-      it left), NaN before any.
+    - ``fallback`` (2): (time of the latest fallback to BALANCE, the
+      :class:`Phase` it left), NaN before any.
+    - ``jump`` (3): (jumps started, requests refused, the current jump's
+      apex request [m], NaN: the planned apex).
     - ``safe_mode`` (1): 1 once ESTIMATE_INVALID latched the safe balance mode.
     - ``protective_stop`` (1): 1 once FALL_DETECTED latched the protective stop.
 
@@ -225,10 +241,11 @@ class PhaseSwitcher(LeafSystem):
         self._planner_status = self.DeclareVectorInputPort(
             "planner_status", _PLANNER_STATUS_SIZE)
         self._estimate_fault = self.DeclareVectorInputPort("estimate_fault", 1)
+        self._jump_request = self.DeclareVectorInputPort("jump_request", 2)
         self._phase_state = self.DeclareAbstractState(AbstractValue.Make(Phase.BALANCE))
         initial = np.full(_N_STATE, np.nan)
-        initial[[_PHASE_START, _ARMED, _HOLD, _JUMP_DONE, _FAULTS, _SAFE, _ESTIMATE_CODE,
-                 _STOP]] = 0
+        initial[[_PHASE_START, _ARMED, _HOLD, _NO_JUMPS, _FAULTS, _SAFE, _ESTIMATE_CODE,
+                 _STOP, _REQUESTS_SEEN, _JUMPS, _REFUSED]] = 0
         self._times = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update)
         state_ticket = {self.all_state_ticket()}
@@ -258,6 +275,9 @@ class PhaseSwitcher(LeafSystem):
         self._protective_stop = self.DeclareVectorOutputPort(
             "protective_stop", BasicVector(1), self._make_copy(slice(_STOP, _STOP + 1)),
             prerequisites_of_calc=state_ticket)
+        self._jump = self.DeclareVectorOutputPort(
+            "jump", BasicVector(3), self._make_copy(slice(_JUMPS, _APEX + 1)),
+            prerequisites_of_calc=state_ticket)
 
     # Port getters.
     def get_wslip_state_input_port(self):
@@ -274,6 +294,12 @@ class PhaseSwitcher(LeafSystem):
 
     def get_estimate_fault_input_port(self):
         return self._estimate_fault
+
+    def get_jump_request_input_port(self):
+        return self._jump_request
+
+    def get_jump_output_port(self):
+        return self._jump
 
     def get_phase_output_port(self):
         return self._phase
@@ -344,10 +370,13 @@ class PhaseSwitcher(LeafSystem):
             """Back to BALANCE for good, the reference returning to standing."""
             if fault is not None:
                 record(fault)
-            s[_JUMP_DONE] = 1
-            if math.isnan(s[_T_FALLBACK]):
-                s[_T_FALLBACK], s[_FALLBACK_FROM] = t, float(phase)
+            s[_NO_JUMPS] = 1
+            s[_T_FALLBACK], s[_FALLBACK_FROM] = t, float(phase)
             return Phase.BALANCE
+
+        count, apex = self._request(context, t)
+        requested = count > s[_REQUESTS_SEEN]
+        s[_REQUESTS_SEEN] = max(count, s[_REQUESTS_SEEN])
 
         tilt, tilt_rate = math.degrees(float(wslip[3])), math.degrees(float(wslip[7]))
         falling = (abs(tilt) >= c.fall_tilt_hard_deg
@@ -362,20 +391,24 @@ class PhaseSwitcher(LeafSystem):
             record(Fault.ESTIMATE_INVALID)
             if phase != Phase.FLIGHT:  # in flight: balance from the touchdown on
                 new_phase = fall_back(None)
-        elif phase == Phase.BALANCE:
-            if s[_JUMP_DONE] == 0 and t >= c.jump_start_time - 1e-9:
-                new_phase, s[_T_JUMP] = Phase.TAKEOFF_STANCE, t
+        elif phase == Phase.BALANCE and requested and not (s[_NO_JUMPS] or s[_SAFE]
+                                                           or s[_STOP]):
+            new_phase, s[_T_JUMP], s[_JUMPS], s[_APEX] = (
+                Phase.TAKEOFF_STANCE, t, s[_JUMPS] + 1, apex)
+            s[_T_TAKEOFF] = s[_T_TOUCHDOWN] = np.nan
+            s[_TAKEOFF_STATE] = np.nan
+            requested = False
         elif phase == Phase.TAKEOFF_STANCE:
             lifted = load < c.takeoff_load_threshold or zdot > c.takeoff_rise_speed
             if abort:
                 new_phase = fall_back(Fault.ABORTED)
             elif self._planner_failed(context, phase, s, t):
                 new_phase = fall_back(Fault.PLANNER_FAILED)
-            elif t >= c.takeoff_time - c.takeoff_early and lifted:
+            elif t >= s[_T_JUMP] + c.takeoff_horizon - c.takeoff_early and lifted:
                 new_phase, s[_T_TAKEOFF] = Phase.FLIGHT, t
                 s[_TAKEOFF_STATE] = wslip
                 s[_ARMED], s[_HOLD] = 0, 0
-            elif t > c.takeoff_time + c.takeoff_window:
+            elif t > s[_T_JUMP] + c.takeoff_horizon + c.takeoff_window:
                 new_phase = fall_back(Fault.TAKEOFF_LOST)
         elif phase == Phase.FLIGHT:
             if zdot < c.touchdown_arm_speed:
@@ -393,7 +426,9 @@ class PhaseSwitcher(LeafSystem):
             if self._planner_failed(context, phase, s, t):
                 record(Fault.PLANNER_FAILED)  # the selector keeps the last valid plan
             if t >= s[_T_TOUCHDOWN] + c.landing_duration - 1e-9:
-                new_phase, s[_JUMP_DONE] = Phase.BALANCE, 1
+                new_phase = Phase.BALANCE
+        if requested:
+            s[_REFUSED] += 1  # not balancing, or no more jumps: nothing moves
 
         if new_phase != phase:
             s[_PHASE_START] = t
@@ -403,6 +438,13 @@ class PhaseSwitcher(LeafSystem):
         state.get_mutable_abstract_state(int(self._phase_state)).set_value(new_phase)
         state.get_mutable_discrete_state(self._times).SetFromVector(s)
         return EventStatus.Succeeded()
+
+    def _request(self, context, t: float) -> tuple[float, float]:
+        """(requests so far, latest apex) from the input, or the one scheduled jump."""
+        if self._jump_request.HasValue(context):
+            count, apex = self._jump_request.Eval(context)
+            return float(count), float(apex)
+        return (1.0 if t >= self._config.jump_start_time - 1e-9 else 0.0), math.nan
 
     def _make_copy(self, rows: slice):
         def calc(context, output):

@@ -14,9 +14,9 @@ IDLE_TARGET = StanceTarget(kind=PlanKind.TAKEOFF, t_end=-math.inf, L=0.79)
 
 
 class StanceTargetSelector(LeafSystem):
-    """The stance planner's mode: the take-off target in take-off stance, the
-    landing target (set at the estimated touchdown) in landing stance, idle
-    otherwise (paper Remark 1).
+    """The stance planner's mode: the take-off target (set at the jump start)
+    in take-off stance, the landing target (set at the estimated touchdown) in
+    landing stance, idle otherwise (paper Remark 1).
 
     .. pydrake_system::
 
@@ -24,24 +24,28 @@ class StanceTargetSelector(LeafSystem):
         input_ports:
         - phase
         - event_times
+        - jump (optional)
         output_ports:
         - stance_target
 
-    ``takeoff_target`` is a TAKEOFF :class:`StanceTarget` ending at the
-    planned take-off time; ``landing_target(t_touchdown)`` returns the
+    ``takeoff_target(t_jump, apex)`` returns the TAKEOFF :class:`StanceTarget`
+    of a jump started at ``t_jump`` asking for ``apex`` (NaN: the planned
+    apex), ending at its planned take-off time; the apex comes from the
+    switcher's ``jump`` output (unconnected: NaN). ``landing_target(t_touchdown)`` returns the
     LANDING target (steady rolling at the commanded speed and standing leg
     length) ending ``landing_horizon`` after the estimated touchdown. The
     output is a pure function of the switcher's state-only outputs; equal
     targets compare equal, so the planner replans only when it changes.
     """
 
-    def __init__(self, takeoff_target: StanceTarget,
+    def __init__(self, takeoff_target: Callable[[float, float], StanceTarget],
                  landing_target: Callable[[float], StanceTarget]):
         super().__init__()
         self._takeoff_target = takeoff_target
         self._landing_target = landing_target
         self._phase = self.DeclareAbstractInputPort("phase", AbstractValue.Make(Phase.BALANCE))
         self._event_times = self.DeclareVectorInputPort("event_times", 3)
+        self._jump = self.DeclareVectorInputPort("jump", 3)
         self._target = self.DeclareAbstractOutputPort(
             "stance_target", lambda: AbstractValue.Make(IDLE_TARGET), self._calc_target,
             prerequisites_of_calc={self.all_input_ports_ticket()})
@@ -52,13 +56,18 @@ class StanceTargetSelector(LeafSystem):
     def get_event_times_input_port(self):
         return self._event_times
 
+    def get_jump_input_port(self):
+        return self._jump
+
     def get_stance_target_output_port(self):
         return self._target
 
     def _calc_target(self, context, output):
         phase = self._phase.Eval(context)
         if phase == Phase.TAKEOFF_STANCE:
-            output.set_value(self._takeoff_target)
+            apex = self._jump.Eval(context)[2] if self._jump.HasValue(context) else math.nan
+            output.set_value(self._takeoff_target(float(self._event_times.Eval(context)[0]),
+                                                  float(apex)))
         elif phase == Phase.LANDING_STANCE:
             output.set_value(self._landing_target(float(self._event_times.Eval(context)[2])))
         else:
