@@ -25,7 +25,8 @@ from wslip_drake.wslip.plans import StancePlan
 
 #: Diagram ports logged by the jump, in order.
 LOGGED = ("state", "actuation", "phase", "wslip_state", "twip_state", "com_state",
-          "wheel_heights", "wheel_load", "reference", "contacts", "plans", "event_times")
+          "wheel_heights", "wheel_load", "reference", "contacts", "plans", "event_times",
+          "jump")
 #: Sample period of the loggers [s] (the controllers' 500 Hz) ...
 LOG_PERIOD = 0.002
 #: ... and of the stance plan records (the planner's 25 Hz).

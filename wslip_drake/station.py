@@ -270,13 +270,17 @@ def _terrain_properties(friction: float) -> ProximityProperties:
     return props
 
 
-def add_terrain(plant, config) -> None:
-    """Registers the terrain of ``config`` (Terrain- or StationConfig) on the world body."""
+def add_terrain(plant, config, *, half_space: bool = True) -> None:
+    """Registers the terrain of ``config`` (Terrain- or StationConfig) on the world body.
+
+    ``half_space=False`` makes flat ground a box like the other kinds' pieces
+    (SceneGraph computes no signed distance between a capsule and a half space).
+    """
     t = getattr(config, "terrain", config)
     world = plant.world_body()
     props = _terrain_properties(t.friction)
     pieces = []  # (name, X_WG, shape, color)
-    if t.kind == "flat":
+    if t.kind == "flat" and half_space:
         pieces.append(("ground", RigidTransform(), HalfSpace(), _TERRAIN_COLOR))
     else:
         segments = terrain_segments(t)

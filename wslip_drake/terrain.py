@@ -162,6 +162,19 @@ def terrain_edges(config) -> list[tuple[float, float, float]]:
     return edges
 
 
+def terrain_goal_x(config) -> float:
+    """World x [m] the wheels must end beyond to have crossed the terrain's
+    obstacle: a step's near edge, a gap's far edge, the last stair's riser;
+    NaN for flat ground and a slope (nothing to cross)."""
+    t = _terrain_of(config)
+    edges = terrain_edges(t)
+    if t.kind == "step":
+        return edges[0][0]
+    if t.kind in ("gap", "stairs"):
+        return edges[1][0] if t.kind == "gap" else edges[-1][0]
+    return math.nan
+
+
 def terrain_height(config, x: float) -> float:
     """Ground height h(x) [m] at world x (same for all y).
 

@@ -390,7 +390,8 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
         add_loggers(builder, dict(truth, reference=sampler.get_output_port(),
                                   contacts=monitor.get_output_port(),
                                   plans=record.get_output_port(),
-                                  event_times=switcher.get_event_times_output_port()))
+                                  event_times=switcher.get_event_times_output_port(),
+                                  jump=switcher.get_jump_output_port()))
     diagram = builder.Build()
     diagram.set_name("jump")
     return JumpDiagram(diagram=diagram, plan=plan)
@@ -452,6 +453,8 @@ class JumpLog:
     protective_stop: tuple | None = None
     # The switcher's (jump start, take-off, touchdown) times per sample (3, n).
     event_log: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
+    # The switcher's (jumps started, refused, apex asked) per sample (3, n).
+    jump_log: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
     # Jump requests (jumps started, refused) at the end.
     requests: tuple = (0, 0)
     # Plant coordinate names.
@@ -515,7 +518,7 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         wheel_load=logs["wheel_load"].data()[0], reference=logs["reference"].data(),
         contacts=logs["contacts"].data(), plans=logs["plans"].data(),
         event_times=events_port.Eval(context).copy(),
-        event_log=logs["event_times"].data(),
+        event_log=logs["event_times"].data(), jump_log=logs["jump"].data(),
         requests=tuple(int(n) for n in jump_port.Eval(context)[:2]),
         faults=int(diagram.GetOutputPort("faults").Eval(context)[0]),
         position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),

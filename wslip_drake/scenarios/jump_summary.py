@@ -12,12 +12,13 @@ import math
 
 import numpy as np
 
+from wslip_drake.clearance import TerrainClearance
 from wslip_drake.config import JumpConfig
 from wslip_drake.logging import LOG_PERIOD
 from wslip_drake.safety import EstimateFault
 from wslip_drake.station import WHEEL_RADIUS
 from wslip_drake.switching import FAULT_ORDER, Fault, Phase
-from wslip_drake.terrain import terrain_height
+from wslip_drake.terrain import terrain_goal_x, terrain_height, terrain_summary
 
 #: Wheel clearance the success rule asks for [m] and for how long [s].
 CLEARANCE, MIN_AIRTIME = 0.02, 0.05
@@ -42,22 +43,79 @@ def airborne_intervals(t, wheel_heights, clearance=CLEARANCE):
     return intervals
 
 
+def jump_windows(log) -> list[tuple[int, int]]:
+    """Sample ranges [i0, i1) of each jump: from its start (the switcher's
+    event_times) to the next jump's start or the end of the log."""
+    starts = log.event_log[0]
+    first = [k for k in range(len(starts)) if math.isfinite(starts[k]) and (
+        k == 0 or starts[k] != starts[k - 1])]
+    return [(i0, first[n + 1] if n + 1 < len(first) else len(log.t))
+            for n, i0 in enumerate(first)]
+
+
+def jump_records(log, config: JumpConfig, clearance: TerrainClearance) -> list[dict]:
+    """summary.json ``jumps``: one entry per jump started (see :func:`summarize_jump`)."""
+    t, records = log.t, []
+    tilt_deg = np.degrees(log.twip[0])
+    windows = jump_windows(log)
+    for n, (i0, i1) in enumerate(windows):
+        t_jump, t_to, t_td = (float(v) for v in log.event_log[:, i1 - 1])
+        window = slice(i0, i1)
+        flight = airborne_intervals(t[window], log.wheel_heights[:, window])
+        airtime = max((b - a for a, b in flight), default=0.0)
+        other_contacts = bool(np.any(log.contacts[1, window] > 0))
+        apex = ground = landing_ground = edge = math.nan
+        if math.isfinite(t_to):
+            i_to = min(int(np.searchsorted(t, t_to)), len(t) - 1)
+            ground = terrain_height(config.station, float(log.wslip[0, i_to]))
+            i_end = len(t) if math.isnan(t_td) else int(np.searchsorted(t, t_td)) + 1
+            in_flight = np.zeros(len(t), dtype=bool)
+            in_flight[i_to:i_end] = log.phase[i_to:i_end] == int(Phase.FLIGHT)
+            if np.any(in_flight):
+                apex = float(np.max(log.com[2, in_flight])) - ground
+                edge = clearance.least(log.q[:, in_flight])
+        if math.isfinite(t_td):
+            i_td = min(int(np.searchsorted(t, t_td)), len(t) - 1)
+            landing_ground = terrain_height(config.station, float(log.wslip[0, i_td]))
+        # Balanced when the next jump starts, or BALANCE_CHECK_DELAY after the last touchdown.
+        last = n == len(windows) - 1
+        i_check = i1 - 1
+        if last and math.isfinite(t_td):
+            i_check = min(int(np.searchsorted(t, t_td + BALANCE_CHECK_DELAY)), len(t) - 1)
+        balanced = (math.isfinite(t_td) and t[i_check] >= t_td
+                    and abs(tilt_deg[i_check]) < MAX_TILT_DEG
+                    and not np.any(np.abs(tilt_deg[window]) > FALL_TILT_DEG))
+        if last:
+            balanced = balanced and t[-1] >= t_td + BALANCE_CHECK_DELAY - LOG_PERIOD
+        asked = float(log.jump_log[2, i1 - 1]) if log.jump_log.shape[1] else math.nan
+        records.append(dict(
+            success=bool(airtime >= MIN_AIRTIME - 1e-9 and not other_contacts and balanced),
+            desired_apex_m=asked if math.isfinite(asked) else config.apex,
+            achieved_com_apex_m=apex,
+            jump_start_time_s=t_jump, takeoff_time_s=t_to, touchdown_time_s=t_td,
+            takeoff_ground_height_m=ground, landing_ground_height_m=landing_ground,
+            edge_clearance_m=edge))
+    return records
+
+
 def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
-    """The jump's summary (the keys of ``summary.json``) and its success."""
+    """The jump's summary (the keys of ``summary.json``) and its success.
+
+    With several jumps (``jumps``, one entry each), the top-level times,
+    apex and tracking are the last jump's; success needs every jump's, and
+    the wheels to end beyond the terrain's obstacle
+    (:func:`~wslip_drake.terrain.terrain_goal_x`).
+    """
     t = log.t
     t_jump, t_to, t_td = (float(x) for x in log.event_times)
+    jumps = jump_records(log, config, TerrainClearance(config.station))
     flight = airborne_intervals(t, log.wheel_heights)
     longest = max(flight, key=lambda ab: ab[1] - ab[0]) if flight else None
     airborne = longest is not None and longest[1] - longest[0] >= MIN_AIRTIME - 1e-9
     other_contacts = bool(np.any(log.contacts[1] > 0))
     tilt_deg = np.degrees(log.twip[0])
     fell = bool(np.max(np.abs(tilt_deg)) > FALL_TILT_DEG) or other_contacts
-    ground = terrain_height(config.station, float(log.wslip[0, 0]))
-    if not math.isnan(t_to):
-        i_to = np.searchsorted(t, t_to)
-        ground = terrain_height(config.station, float(log.wslip[0, i_to]))
-    in_flight = (log.phase == int(Phase.FLIGHT))
-    apex = float(np.max(log.com[2, in_flight])) - ground if np.any(in_flight) else math.nan
+    apex = jumps[-1]["achieved_com_apex_m"] if jumps else math.nan
     balanced, check = False, {}
     if not math.isnan(t_td):
         t_check = t_td + BALANCE_CHECK_DELAY
@@ -66,9 +124,12 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
             tilt, speed = float(tilt_deg[i]), float(log.twip[2, i])
             check = dict(time_s=float(t[i]), tilt_deg=tilt, speed_m_s=speed)
             balanced = abs(tilt) < MAX_TILT_DEG and abs(speed - config.speed) < MAX_SPEED_ERROR
+    goal_x = terrain_goal_x(config.station)
+    crossed = math.isnan(goal_x) or bool(np.all(log.wslip[0, -1] > goal_x))
     # A fall caught by the protective stop is a failure too.
     stopped = log.protective_stop is not None
-    success = bool(airborne and not other_contacts and balanced and not fell and not stopped)
+    success = bool(airborne and not other_contacts and balanced and not fell and not stopped
+                   and crossed and all(j["success"] for j in jumps) and not log.requests[1])
     limits = {name: float(np.max(np.abs(log.u[k]))) for k, name in enumerate(actuator_names)}
     records = log.plans
     _, first = np.unique(records[0], return_index=True)
@@ -95,6 +156,13 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
     if not balanced:
         reasons.append("not balanced 2 s after touchdown" if check else
                        "no touchdown, or the run ended before the balance check")
+    if not crossed:
+        reasons.append(f"the wheels did not end beyond x = {goal_x:.2f} m")
+    for n, j in enumerate(jumps[:-1]):
+        if not j["success"]:
+            reasons.append(f"jump {n + 1} of {len(jumps)} failed")
+    if log.requests[1]:
+        reasons.append(f"{log.requests[1]} jump request(s) refused")
     return dict(
         success=success,
         fell=fell,
@@ -111,6 +179,11 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         touchdown_tilt_deg=touchdown_tilt_deg(log),
         apex_error_m=apex - config.apex if not math.isnan(apex) else math.nan,
         speed_m_s=config.speed,
+        terrain=terrain_summary(config.station),
+        edge_clearance_m=min((j["edge_clearance_m"] for j in jumps
+                              if math.isfinite(j["edge_clearance_m"])), default=math.nan),
+        landing_ground_height_m=jumps[-1]["landing_ground_height_m"] if jumps else math.nan,
+        jumps=jumps,
         jump_start_time_s=t_jump,
         takeoff_time_s=t_to,
         touchdown_time_s=t_td,
