@@ -15,91 +15,33 @@ Exit status: 0 for a successful jump, 1 for a failed one, 2 for bad input
 (one line naming the argument and its allowed range; nothing written).
 """
 
-import json
-import math
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from wslip_drake.cli import (  # noqa: E402
+from wslip_drake.cli import (
     ArgumentParser,
+    UsageError,
     add_field_flag,
     check_flag,
     prepare_out_dir,
     run_app,
 )
-from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
-from wslip_drake.config_loader import add_config_arguments, describe_range  # noqa: E402
-from wslip_drake.scenarios.jump import (  # noqa: E402
+from wslip_drake.config import JumpConfig, load_app_config
+from wslip_drake.config_loader import add_config_arguments, describe_range
+from wslip_drake.jump_report import write_jump_outputs
+from wslip_drake.scenarios.jump import (
     SLOPE_RANGE_DEG,
-    make_jump_diagram,  # noqa: E402
+    make_jump_diagram,
     place_slope,
+    plan_jump,
     simulate_jump,
 )
-from wslip_drake.scenarios.jump_summary import summarize_jump  # noqa: E402
-from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
-from wslip_drake.switching import Phase  # noqa: E402
-from wslip_drake.visualization import (  # noqa: E402
-    save_recording,
-    set_default_camera,
-    start_meshcat,
-    write_atomic,
+from wslip_drake.scenarios.jump_summary import summarize_jump
+from wslip_drake.scenarios.terrain_jump import (
+    GAP_WIDTH_RANGE,
+    STEP_HEIGHT_RANGE,
+    draw_terrain_plan,
+    place_obstacle,
 )
-
-PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
-                Phase.LANDING_STANCE: "#d9f0d3"}
-
-
-def plot_jump(log, summary, config, path) -> None:
-    t = log.t
-    fig, axes = plt.subplots(5, 1, figsize=(9, 13), sharex=False)
-    ax = axes[0]
-    names = log.position_names
-    base = [names.index(f"torso_{k}") for k in ("x", "y", "z")]
-    ax.plot(log.q[base[0]], log.q[base[2]], label="floating base (torso origin)")
-    ax.plot(log.wslip[0], log.wslip[1], label="wheel centre (axle midpoint)")
-    ax.plot(log.com[0], log.com[2], "--", label="whole-body CoM")
-    ax.axhline(config.apex, color="k", lw=0.8, ls=":", label=f"desired apex {config.apex:g} m")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("z [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("paths in the sagittal plane")
-    for ax in axes[1:]:
-        start = 0
-        for k in range(1, len(t) + 1):
-            if k == len(t) or log.phase[k] != log.phase[start]:
-                color = PHASE_COLORS.get(Phase(int(log.phase[start])))
-                if color:
-                    ax.axvspan(t[start], t[min(k, len(t) - 1)], color=color, lw=0)
-                start = k
-        ax.grid(alpha=0.3)
-    axes[1].plot(t, np.degrees(log.twip[0]), label="tilt theta")
-    axes[1].plot(t, np.degrees(log.reference[1]), "--", label="reference")
-    axes[1].set_ylabel("tilt [deg]")
-    axes[2].plot(t, log.wslip[2], label="leg length L")
-    axes[2].plot(t, log.reference[0], "--", label="plan L*")
-    axes[2].set_ylabel("L [m]")
-    for k, name in enumerate(ACTUATOR_NAMES):
-        ax = axes[3] if "wheel" in name else axes[4]
-        ax.plot(t, log.u[k], lw=0.9, label=name)
-    for ax, limit in ((axes[3], 10.0), (axes[4], 60.0)):
-        ax.axhline(limit, color="k", lw=0.8, ls=":")
-        ax.axhline(-limit, color="k", lw=0.8, ls=":")
-    axes[3].set_ylabel("wheel torque [N m]")
-    axes[4].set_ylabel("hip/knee torque [N m]")
-    axes[4].set_xlabel("time [s] (bands: take-off stance, flight, landing stance)")
-    for ax in axes[1:]:
-        ax.legend(loc="upper left", fontsize=8, ncol=3)
-    verdict = "success" if summary["success"] else "FAILED"
-    fig.suptitle(f"jump: apex {summary['achieved_com_apex_m']:.3f} m (desired "
-                 f"{config.apex:g} m) at {config.speed:g} m/s, {verdict}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+from wslip_drake.station import ACTUATOR_NAMES
+from wslip_drake.visualization import set_default_camera, start_meshcat
 
 
 def main(argv=None) -> int:
@@ -113,6 +55,15 @@ def main(argv=None) -> int:
                         help="land on a ground inclined by this angle (upward positive), "
                              "starting between take-off and landing [deg], in "
                              f"{describe_range(*SLOPE_RANGE_DEG)}")
+    parser.add_argument("--step-height", type=float, default=None,
+                        help="jump onto (positive) or off (negative) a step of this height "
+                             f"[m], in {describe_range(*STEP_HEIGHT_RANGE)}, not 0")
+    parser.add_argument("--gap-width", type=float, default=None,
+                        help="jump across a gap of this width [m] (its floor 1 m down), in "
+                             f"{describe_range(*GAP_WIDTH_RANGE, lo_open=True)}")
+    parser.add_argument("--edge-at", type=float, default=None,
+                        help="world x of the step's or gap's (near) edge [m] (default: placed "
+                             "from the plan)")
     parser.add_argument("--meshcat", action="store_true",
                         help="also show the run live in Meshcat (prints its URL), at real time")
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
@@ -124,41 +75,64 @@ def main(argv=None) -> int:
         config.speed = check_flag(args.speed, "--speed")  # finite; the range below
     if args.apex is not None:
         config.apex = check_flag(args.apex, "--apex")  # finite; the range below
-    slope_at = None
+    terrain_flags = [f for f, v in (("--slope-deg", args.slope_deg),
+                                    ("--step-height", args.step_height),
+                                    ("--gap-width", args.gap_width)) if v is not None]
+    if len(terrain_flags) > 1:
+        raise UsageError(f"{terrain_flags[1]}: give one of --slope-deg, --step-height, "
+                         f"--gap-width (got {', '.join(terrain_flags)})")
+    if args.edge_at is not None and args.step_height is None and args.gap_width is None:
+        raise UsageError("--edge-at: needs --step-height or --gap-width")
+    slope_at = obstacle = None
     if args.slope_deg is not None:
         check_flag(args.slope_deg, "--slope-deg", *SLOPE_RANGE_DEG)
         slope_at = place_slope(config, args.slope_deg)
+    if args.step_height is not None:
+        check_flag(args.step_height, "--step-height", *STEP_HEIGHT_RANGE)
+        if args.step_height == 0.0:
+            raise UsageError("--step-height: a step needs a nonzero height (up positive, "
+                             f"in {describe_range(*STEP_HEIGHT_RANGE)})")
+    if args.gap_width is not None:
+        check_flag(args.gap_width, "--gap-width", *GAP_WIDTH_RANGE, lo_open=True)
+    if args.edge_at is not None:
+        check_flag(args.edge_at, "--edge-at", -20.0, 20.0)
     # What the robot can do (wheel speed and torque, leg force, friction on
     # the slope), then the configured ranges, with the flags' names.
     config.check_request(apex_name="--apex" if args.apex is not None else None,
                          speed_name="--speed" if args.speed is not None else None,
                          slope_name="--slope-deg" if args.slope_deg is not None else None)
+    if args.step_height is not None or args.gap_width is not None:
+        # Edge, jump start and (without --apex) the lowest apex that clears.
+        obstacle = place_obstacle(
+            config, step_height=args.step_height, gap_width=args.gap_width,
+            edge_at=args.edge_at, apex_name="--apex" if args.apex is not None else None,
+            speed_name="--speed" if args.speed is not None else "speed",
+            edge_name="--edge-at")
+    plan = plan_jump(config, requests=obstacle.requests if obstacle else None)
     out = prepare_out_dir(args.out, "jump")  # all input checked: now write
 
     meshcat = start_meshcat()
     set_default_camera(meshcat, target=(config.speed * 2.0, 0.0, 0.6), distance=3.2)
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    jump = make_jump_diagram(config, meshcat=meshcat, log=True)
+    jump = make_jump_diagram(config, meshcat=meshcat, log=True, plan=plan)
     note = jump.cap_note(config.apex)
     if note:
         print(note, flush=True)  # before anything moves
+    if obstacle is not None:
+        if args.apex is None:
+            print(f"apex {config.apex:.2f} m: the lowest that clears "
+                  f"{obstacle.description}", flush=True)
+        print(f"{obstacle.description}: edge at x = {config.station.terrain.start_x:.2f} m, "
+              f"take-off planned at x = {obstacle.takeoff_x:.2f} m", flush=True)
+        draw_terrain_plan(meshcat, obstacle)
     log = simulate_jump(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0,
                         jump=jump)
     summary = summarize_jump(log, config, ACTUATOR_NAMES)
     if slope_at is not None:
         summary["slope"] = dict(angle_deg=args.slope_deg, start_x_m=slope_at)
 
-    save_recording(meshcat, out / "jump.html")
-    plot_jump(log, summary, config, out / "trajectories.png")
-    tmp = out / ".log.tmp.npz"
-    np.savez_compressed(
-        tmp, t=log.t, q=log.q, v=log.v, u=log.u, phase=log.phase,
-        position_names=np.array(log.position_names), velocity_names=np.array(log.velocity_names),
-        actuator_names=np.array(ACTUATOR_NAMES), wslip=log.wslip, twip=log.twip, com=log.com,
-        wheel_heights=log.wheel_heights, reference=log.reference, event_times=log.event_times)
-    tmp.replace(out / "log.npz")
-    write_atomic(out / "summary.json", json.dumps(_finite(summary), indent=2))
+    write_jump_outputs(out, meshcat, log, summary, config)
     verdict = "success" if summary["success"] else "FAILED: " + "; ".join(
         summary["failure_reasons"])
     print(f"apex {summary['achieved_com_apex_m']:.3f} m (desired {config.apex:g} m), flight "
@@ -167,19 +141,6 @@ def main(argv=None) -> int:
         print(f"slope of {args.slope_deg:g} deg starts at x = {slope_at:.2f} m")
     print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
     return 0 if summary["success"] else 1
-
-
-def _finite(value):
-    """``value`` with NumPy scalars as Python numbers and NaN as null (valid JSON)."""
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 if __name__ == "__main__":

@@ -41,6 +41,27 @@ def test_estimate_is_the_extra_load_over_g_held_after_the_window(plant):
     assert mass == estimator.estimate(loads.mean())
 
 
+def test_window_ending_at_the_switchers_jump_start_is_the_scheduled_one(plant):
+    """Without t_end the window ends at the jump start read from the
+    switcher's event_times: the same estimate as a window scheduled to end then."""
+    config = PayloadEstimatorConfig(window=0.2)
+    loads = {0.25: 50.0, 0.35: 110.0, 0.45: 112.0, 0.5: 10.0, 0.6: 10.0, 1.0: 10.0}
+    masses = []
+    for t_end in (0.5, None):
+        estimator = PayloadEstimator(plant, config, t_end=t_end, nominal_load=90.0)
+        context = estimator.CreateDefaultContext()
+        simulator = Simulator(estimator, context)
+        for t, load in loads.items():
+            estimator.get_wheel_load_input_port().FixValue(context, [load])
+            # The switcher records the jump start 0.5 s from its tick at 0.5 s on.
+            estimator.get_event_times_input_port().FixValue(
+                context, [0.5 if t > 0.5 else np.nan, np.nan, np.nan])
+            simulator.AdvanceTo(t)
+        masses.append(estimator.get_torso_mass_output_port().Eval(context)[0])
+    assert masses[1] == pytest.approx(masses[0], rel=1e-12)
+    assert masses[0] != pytest.approx(estimator.nominal_mass, rel=1e-3)
+
+
 def test_nominal_standing_load_is_what_the_balancing_robot_reads(plant):
     """Independent: the robot balancing still in closed loop (the stance
     controllers) reads, through the wheel load estimator, the static model's

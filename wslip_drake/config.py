@@ -117,6 +117,24 @@ def _jump_controllers() -> ControllerConfig:
 
 
 @dataclass
+class TerrainJumpConfig:
+    """How a jump over an edge is planned."""
+
+    # Least planned distance between the wheels, shanks or thighs and an edge [m]
+    # (covers the side-view model's and the take-off point's errors).
+    clearance_margin: float = bounded(0.04, 0.0, 0.3)
+    # Least planned distance of the touchdown point beyond the last edge [m].
+    landing_margin: float = bounded(0.05, 0.0, 0.5)
+    # Error of the take-off point the plan allows [m]: the window of edge
+    # offsets that clear is at least twice this wide.
+    takeoff_tolerance: float = bounded(0.05, 0.0, 0.3)
+    # Step of the search for the lowest apex that clears [m].
+    apex_step: float = bounded(0.01, 0.001, 0.1)
+    # Time balancing after a landing before the next stair's jump may start [s].
+    settle_time: float = bounded(0.1, 0.0, 5.0)
+
+
+@dataclass
 class JumpConfig:
     """``apps/jump.py``: drive up to speed, jump, land, balance."""
 
@@ -130,6 +148,9 @@ class JumpConfig:
     approach_time: float = bounded(1.0, 0.1, 20.0)
     # Simulated time after the estimated touchdown [s]; success is judged 2 s after it.
     balance_after: float = bounded(2.0, 2.0, 30.0)
+    # Leg angle the flight turns the legs to for the touchdown [deg]: negative swings
+    # the wheels ahead of the CoM, a longer jump (the reference selector's landing tilt).
+    landing_tilt_deg: float = bounded(0.0, -20.0, 20.0)
     # Deepest crouch the planners may use [m] (W-SLIP L; overrides the stance
     # planner's and takeoff's): 1.5 cm above the knee stop, for the 1.4 m jump.
     min_leg_length: float = bounded(0.40, 0.38, 0.7)
@@ -165,6 +186,8 @@ class JumpConfig:
     payload_estimator: PayloadEstimatorConfig = field(default_factory=PayloadEstimatorConfig)
     # The joint damping once a fall cannot be caught (the switcher's FALL_DETECTED).
     protective_stop: ProtectiveStopConfig = field(default_factory=ProtectiveStopConfig)
+    # How jumps over terrain edges are planned (steps, gaps, stairs).
+    terrain_jump: TerrainJumpConfig = field(default_factory=TerrainJumpConfig)
     # The phase switcher; its jump_start_time and takeoff_horizon set the jump's timing.
     switcher: PhaseSwitcherConfig = field(
         default_factory=lambda: PhaseSwitcherConfig(jump_start_time=1.5))

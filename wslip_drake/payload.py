@@ -9,7 +9,7 @@ knee torques through the leg statics, :class:`~wslip_drake.projection.WheelLoadE
 exceeds what the nominal robot needs by the payload's weight.
 
 :class:`PayloadEstimator` averages the wheel load over a window that ends at
-the jump start and then holds
+the (first) jump start and then holds
 
     m_torso = m_torso_nominal + (mean load - nominal load) / g,
 
@@ -85,27 +85,40 @@ class PayloadEstimator(LeafSystem):
         - torso_mass
 
     ``wheel_load`` (1): the estimated wheel load [N]. ``torso_mass`` (1): the
-    nominal torso mass until ``t_end``, then the estimate (module doc). A
-    periodic update at ``period`` sums the load over [t_end - window, t_end)
-    in discrete state (sum, count, estimate).
+    nominal torso mass until the window ends, then the estimate (module doc).
+    The window ends at ``t_end`` or, with ``t_end`` None, at the first jump
+    start on the ``event_times`` input (a phase switcher's; for jumps
+    requested by position, whose start time is not known before). A periodic
+    update at ``period`` sums the load over [t_end - window, t_end) in
+    discrete state (sum, count, estimate) or, without ``t_end``, keeps the
+    last window of (time, load) samples in a ring buffer.
     """
 
-    def __init__(self, plant, config: PayloadEstimatorConfig, *, t_end: float,
+    def __init__(self, plant, config: PayloadEstimatorConfig, *, t_end: float | None,
                  nominal_load: float, period: float = 0.002):
         super().__init__()
         torso = plant.GetBodyByName(BASE_BODY, nezha_instance(plant))
         self._nominal = float(torso.default_mass())
         self._nominal_load = float(nominal_load)
         self._g = float(np.linalg.norm(plant.gravity_field().gravity_vector()))
-        self._window = (float(t_end) - config.window, float(t_end))
+        self._window_length = config.window
+        self._window = None if t_end is None else (float(t_end) - config.window, float(t_end))
         self._bounds = (self._nominal * max(0.0, 1.0 - config.max_relative_change),
                         self._nominal * (1.0 + config.max_relative_change))
         self._load = self.DeclareVectorInputPort("wheel_load", 1)
-        self._state = self.DeclareDiscreteState(np.array([0.0, 0.0, self._nominal]))
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self._event_times = self.DeclareVectorInputPort("event_times", 3)
+        # (sum, count, estimate), then a ring buffer of (time, load) for t_end None.
+        self._n = int(math.ceil(config.window / period)) + 1 if t_end is None else 0
+        initial = np.concatenate([[0.0, 0.0, self._nominal], np.full(2 * self._n, np.nan)])
+        self._state = self.DeclareDiscreteState(initial)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period, 0.0, self._update if t_end is not None else self._update_ring)
         self._mass = self.DeclareVectorOutputPort(
             "torso_mass", BasicVector(1), self._calc_mass,
             prerequisites_of_calc={self.xd_ticket()})
+
+    def get_event_times_input_port(self):
+        return self._event_times
 
     def get_wheel_load_input_port(self):
         return self._load
@@ -137,6 +150,25 @@ class PayloadEstimator(LeafSystem):
         else:
             count = -1.0  # no finite sample: the nominal mass stays
         discrete_state.get_mutable_vector(self._state).SetFromVector([total, count, mass])
+        return EventStatus.Succeeded()
+
+    def _update_ring(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value().copy()
+        if x[1] < 0:
+            return EventStatus.DidNothing()  # latched
+        t_jump = float(self._event_times.Eval(context)[0])
+        times, loads = x[3:3 + self._n], x[3 + self._n:]
+        if math.isfinite(t_jump):
+            use = (times < t_jump - 1e-9) & (times >= t_jump - self._window_length - 1e-9)
+            use &= np.isfinite(loads)
+            if np.any(use):
+                x[2] = self.estimate(float(np.mean(loads[use])))
+            x[1] = -1.0
+        else:
+            k = int(x[0]) % self._n  # x[0]: samples taken
+            times[k], loads[k] = context.get_time(), float(self._load.Eval(context)[0])
+            x[0] += 1
+        discrete_state.get_mutable_vector(self._state).SetFromVector(x)
         return EventStatus.Succeeded()
 
     def _calc_mass(self, context, output):

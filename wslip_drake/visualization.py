@@ -16,7 +16,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Meshcat, MeshcatVisualizer, StartMeshcat
+from pydrake.geometry import Meshcat, MeshcatVisualizer, Rgba, Sphere, StartMeshcat
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram
 
 
@@ -45,6 +46,21 @@ def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: fl
     # The terrain is drawn; Meshcat's own grid and axes would only clutter it.
     meshcat.SetProperty("/Grid", "visible", False)
     meshcat.SetProperty("/Axes", "visible", False)
+
+
+def draw_planned_jumps(meshcat: Meshcat, arcs, y: float = 0.0) -> None:
+    """Draw each planned CoM arc ((n, 2) world x-z points) as a line in the
+    sagittal plane at ``y``, with its take-off (green) and touchdown (red)
+    ends as small spheres, under ``/plan``."""
+    for k, arc in enumerate(arcs):
+        arc = np.asarray(arc, dtype=float)
+        points = np.vstack([arc[:, 0], np.full(len(arc), y), arc[:, 1]])
+        meshcat.SetLine(f"/plan/jump_{k}/com_arc", points, 2.0, Rgba(0.1, 0.3, 0.9, 1.0))
+        for name, (x, z), color in (("takeoff", arc[0], Rgba(0.1, 0.7, 0.2, 1.0)),
+                                    ("touchdown", arc[-1], Rgba(0.85, 0.15, 0.1, 1.0))):
+            path = f"/plan/jump_{k}/{name}"
+            meshcat.SetObject(path, Sphere(0.025), color)
+            meshcat.SetTransform(path, RigidTransform([float(x), y, float(z)]))
 
 
 def publish_recording(visualizer: MeshcatVisualizer) -> None:

@@ -185,8 +185,9 @@ def plan_jump(config: JumpConfig, requests=None) -> JumpPlan:
         leg_length=np.full(12, L_stand), forward_speed=c.speed * np.append(ramp, 1.0),
         version=0)
     after = constant_reference(leg_length=L_stand, forward_speed=c.speed, version=1)
-    duration = (switcher.takeoff_time + switcher.takeoff_window + 1.5
-                + stance_config.landing_horizon + c.balance_after)
+    requests = tuple(requests) if requests is not None else (
+        JumpRequest(at_time=switcher.jump_start_time),)
+    duration = _duration(requests, c, stance_config.landing_horizon)
     return JumpPlan(
         params=params, stance_config=stance_config,
         switcher_config=dataclasses.replace(
@@ -195,9 +196,24 @@ def plan_jump(config: JumpConfig, requests=None) -> JumpPlan:
         after=after, duration=duration, speed=c.speed,
         planned_apex=takeoff.template_apex, capped_by=takeoff.capped_by,
         nominal_load=_nominal_load(c.station) if c.payload_estimator.enabled else math.nan,
-        requests=tuple(requests) if requests is not None else (
-            JumpRequest(at_time=switcher.jump_start_time),),
+        requests=requests,
         requested_apex=c.apex, takeoff_rule=rule, start_state=start_state)
+
+
+def _duration(requests, config: JumpConfig, landing_horizon: float) -> float:
+    """Simulated time the requests need [s]: to each jump start (a request
+    by position: at the commanded speed, plus 1 s for the approach's lag),
+    take-off, a generous flight bound, landing; then the balance check."""
+    s, v = config.switcher, abs(config.speed)
+    t, x = 0.0, 0.0
+    for r in requests:
+        if math.isfinite(r.at_time):
+            t = max(t, r.at_time)
+        else:
+            t = max(t, 0.5 * config.approach_time + 1.0) + max(r.at_x - x, 0.0) / max(v, 0.1)
+            x = r.at_x
+        t += s.takeoff_horizon + s.takeoff_window + 1.5 + landing_horizon
+    return t + config.balance_after
 
 
 def _nominal_load(station) -> float:
@@ -298,7 +314,8 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
         plan.params, c.flight_planner, terrain=lambda x: terrain_height(c.station, x),
         latch_period=check[0], latch_offset=check[1]))
     selector = builder.AddNamedSystem("reference_selector", ReferenceSelector(
-        plan.approach, plan.after, standing_leg_length=plan.standing_leg_length,
+        plan.approach, plan.after, math.radians(c.landing_tilt_deg),
+        standing_leg_length=plan.standing_leg_length,
         fallback_duration=plan.switcher_config.fallback_duration))
     safety = builder.AddNamedSystem("safety_monitor", SafetyMonitor(c.faults))
 
@@ -309,9 +326,15 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     if c.payload_estimator.enabled:
         measured = builder.AddNamedSystem("estimated_projection", StateProjection(plant, c.station))
         builder.Connect(station.GetOutputPort("state"), measured.GetInputPort("plant_state"))
+        # The window ends at the first jump's start: its time when it is scheduled,
+        # else the switcher's record of it (a jump requested by position).
+        t_first = plan.requests[0].at_time if plan.requests else math.nan
         payload = builder.AddNamedSystem("payload_estimator", PayloadEstimator(
-            plant, c.payload_estimator, t_end=plan.switcher_config.jump_start_time,
+            plant, c.payload_estimator, t_end=t_first if math.isfinite(t_first) else None,
             nominal_load=plan.nominal_load))
+        if not math.isfinite(t_first):
+            builder.Connect(switcher.get_event_times_output_port(),
+                            payload.get_event_times_input_port())
         builder.Connect(load.GetOutputPort("wheel_load"), payload.get_wheel_load_input_port())
         builder.Connect(payload.get_torso_mass_output_port(),
                         measured.get_torso_mass_input_port())

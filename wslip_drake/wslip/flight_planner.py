@@ -378,6 +378,10 @@ class FlightPlannerSystem(LeafSystem):
     instant itself. Either way it is solved once per take-off (the output is
     cached on the take-off record).
 
+    ``terrain`` maps world x to the ground height; the take-off state's z is
+    the height above the ground under the take-off point (the projection's),
+    so the plan's heights are measured from that ground.
+
     ``flight_plan`` holds a :class:`FlightPlan`, or None before the first
     take-off or if planning failed (:class:`FlightPlanError`; see
     :meth:`get_error_message`; the plant's leg is then force-driven).
@@ -442,8 +446,16 @@ class FlightPlannerSystem(LeafSystem):
         return context.get_abstract_state(self._latch_index).get_value()
 
     def _solve(self, rec) -> _LatchedPlan:
+        terrain = self._terrain
+        if terrain is not None:
+            # The take-off state's z is above the ground under the take-off
+            # point: the landing ground is measured from that ground too.
+            datum = float(terrain(float(rec[1])))
+
+            def terrain(x, world=self._terrain):
+                return float(world(x)) - datum
         try:
-            plan = plan_flight(self._p, self._config, rec[1:], rec[0], self._terrain)
+            plan = plan_flight(self._p, self._config, rec[1:], rec[0], terrain)
             return _LatchedPlan(float(rec[0]), plan, "")
         except FlightPlanError as e:
             return _LatchedPlan(float(rec[0]), None, str(e))
