@@ -602,8 +602,9 @@ def _fault_record(diagram, context) -> dict:
 
 
 
-#: The landing slopes the jump is made for [deg] (apps/jump.py --slope-deg).
-SLOPE_RANGE_DEG = (-10.0, 10.0)
+#: The landing slopes the jump is made for [deg] (apps/jump.py --slope-deg): downhill
+#: beyond 7 deg the speed loop rolls > 0.1 m/s faster than commanded (docs/design.md).
+SLOPE_RANGE_DEG = (-7.0, 10.0)
 
 
 def place_slope(config: JumpConfig, slope_deg: float) -> float:

@@ -35,6 +35,12 @@ from wslip_drake.wslip.targets import InfeasibleTargetError, takeoff_state
 #: The step heights (up positive) and gap widths the jump is made for [m].
 STEP_HEIGHT_RANGE = (-0.5, 0.4)
 GAP_WIDTH_RANGE = (0.0, 1.0)
+#: What each window limit means, for the messages.
+LIMIT_WORDS = {
+    "clearance": "the legs or wheels come within the clearance margin of the edge",
+    "landing": "the touchdown is not beyond the edge",
+    "flight": "the CoM apex is not above the touchdown height on the landing ground",
+}
 #: Offsets of the edge ahead of the take-off point searched [m], and their step.
 EDGE_OFFSETS = np.arange(-0.3, 1.5, 0.005)
 
@@ -233,7 +239,7 @@ def _try(config: JumpConfig, apex: float, faces, landing_height: float,
     try:
         jump = predict_jump(config, apex, landing_height, with_stance=with_stance)
     except (InfeasibleTargetError, FlightPlanError) as e:
-        limit = getattr(e, "limit", None) or "flight"
+        limit = getattr(e, "limit", None) or "flight"  # FlightPlanError: no limit attribute
         return EdgeWindow(limit=limit), None, str(e)
     window = edge_window(config, jump, faces)
     return window, jump, None
@@ -291,8 +297,8 @@ def plan_terrain_jump(config: JumpConfig, faces, landing_height: float, *, what:
             found = lowest_clearing_apex(config, faces, landing_height)
             if found is not None and found[0] > apex:
                 raise ConfigError(f"{apex_name}: {apex:g} m does not clear {what} "
-                                  f"({window.limit}); the least apex that clears is "
-                                  f"{found[0]:.2f} m")
+                                  f"({LIMIT_WORDS.get(window.limit, window.limit)}); the "
+                                  f"least apex that clears is {found[0]:.2f} m")
             raise ConfigError(f"{apex_name}: {apex:g} m cannot jump {what}: "
                               + (error or _no_apex_message(config, faces, landing_height,
                                                            what, speed_name)))
