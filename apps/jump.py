@@ -96,18 +96,29 @@ def main(argv=None) -> int:
         check_flag(args.gap_width, "--gap-width", *GAP_WIDTH_RANGE, lo_open=True)
     if args.edge_at is not None:
         check_flag(args.edge_at, "--edge-at", -20.0, 20.0)
+    step_height, gap_width, edge_at = args.step_height, args.gap_width, args.edge_at
+    t = config.station.terrain
+    if not terrain_flags and t.kind in ("step", "gap", "stairs"):
+        # A step or gap from the config is the map: plan the jump over its edge.
+        if t.kind == "stairs":
+            raise UsageError("station.terrain.kind: stairs are climbed by apps/stairs.py")
+        step_height, gap_width = ((t.step_height, None) if t.kind == "step"
+                                  else (None, t.gap_width))
+        edge_at = t.start_x
     # What the robot can do (wheel speed and torque, leg force, friction on
     # the slope), then the configured ranges, with the flags' names.
     config.check_request(apex_name="--apex" if args.apex is not None else None,
                          speed_name="--speed" if args.speed is not None else None,
                          slope_name="--slope-deg" if args.slope_deg is not None else None)
-    if args.step_height is not None or args.gap_width is not None:
+    if step_height is not None or gap_width is not None:
         # Edge, jump start and (without --apex) the lowest apex that clears.
         obstacle = place_obstacle(
-            config, step_height=args.step_height, gap_width=args.gap_width,
-            edge_at=args.edge_at, apex_name="--apex" if args.apex is not None else None,
+            config, step_height=step_height, gap_width=gap_width, edge_at=edge_at,
+            apex_name="--apex" if args.apex is not None else None,
             speed_name="--speed" if args.speed is not None else "speed",
-            edge_name="--edge-at")
+            edge_name="--edge-at" if args.edge_at is not None else "station.terrain.start_x",
+            size_name=("--gap-width" if args.gap_width is not None else "--step-height"
+                       if args.step_height is not None else "station.terrain"))
     plan = plan_jump(config, requests=obstacle.requests if obstacle else None)
     out = prepare_out_dir(args.out, "jump")  # all input checked: now write
 

@@ -79,7 +79,7 @@ def main(argv=None) -> int:
                          speed_name="--speed")
     stairs = plan_stairs(config, steps=args.steps, rise=args.rise, run=args.run,
                          apex_name="--apex" if args.apex is not None else None,
-                         speed_name="--speed", run_name="--run")
+                         speed_name="--speed", run_name="--run", size_name="--rise")
     plan = plan_jump(config, requests=stairs.requests)
     out = prepare_out_dir(args.out, "stairs")  # all input checked: now write
 

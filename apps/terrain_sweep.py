@@ -10,6 +10,8 @@ edge; a case it refuses records the limit it named. Writes into --out:
   success_map.png  per obstacle: success (green), planned but failed in
                    simulation (orange), refused by the planner (grey)
   report.md        the table, with the limiting constraint of each failure
+--config / --config-text set the jumps' configuration (each case its speed
+and terrain).
 
 Exit status 0 when the sweep ran (whatever its results), 2 for bad input,
 130 when interrupted (the rows so far are kept).
@@ -23,10 +25,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wslip_drake.cli import ArgumentParser, run_app  # noqa: E402
+from wslip_drake.cli import ArgumentParser, UsageError, check_flag, run_app  # noqa: E402
+from wslip_drake.config import JumpConfig, load_app_config  # noqa: E402
+from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.scenarios.terrain_sweep import (  # noqa: E402
     FIELDS,
     GAPS,
+    KINDS,
     SPEEDS,
     STEPS_DOWN,
     STEPS_UP,
@@ -46,17 +51,18 @@ PANELS = (("step_up", "step up", STEPS_UP), ("step_down", "step down", STEPS_DOW
 
 
 def plot_map(rows, path) -> None:
+    speeds = sorted({r["speed_m_s"] for r in rows})
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
     for ax, (kind, title, sizes) in zip(axes, PANELS, strict=True):
-        grid = np.full((len(sizes), len(SPEEDS)), np.nan)
+        grid = np.full((len(sizes), len(speeds)), np.nan)
         for r in rows:
             if r["kind"] != kind:
                 continue
-            i, j = sizes.index(r["size_m"]), SPEEDS.index(r["speed_m_s"])
+            i, j = sizes.index(r["size_m"]), speeds.index(r["speed_m_s"])
             grid[i, j] = 2 if r["success"] else (1 if r["planned"] else 0)
         colors = matplotlib.colors.ListedColormap(["#bdbdbd", "#fdae6b", "#74c476"])
         ax.imshow(grid, origin="lower", cmap=colors, vmin=0, vmax=2, aspect="auto")
-        ax.set_xticks(range(len(SPEEDS)), [f"{v:g}" for v in SPEEDS])
+        ax.set_xticks(range(len(speeds)), [f"{v:g}" for v in speeds])
         ax.set_yticks(range(len(sizes)), [f"{s:g}" for s in sizes])
         ax.set_xlabel("speed [m/s]")
         ax.set_ylabel(f"{title} [m]")
@@ -92,15 +98,36 @@ def report(rows) -> str:
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="runs/terrain_sweep", help="output folder")
+    parser.add_argument("--kinds", default=",".join(KINDS),
+                        help=f"obstacles to sweep, comma-separated from {', '.join(KINDS)} "
+                             "(default all)")
+    parser.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS),
+                        help="speeds [m/s], comma-separated, each in (0, 1.5] (default "
+                             f"{','.join(f'{v:g}' for v in SPEEDS)})")
     add_sweep_arguments(parser)
+    add_config_arguments(parser)
     args = parser.parse_args(argv)
     check_sweep_arguments(args)
+    config = load_app_config(JumpConfig, args)  # each case sets its speed and terrain
+    kinds = [k for k in args.kinds.split(",") if k]
+    for k in kinds:
+        if k not in KINDS:
+            raise UsageError(f"--kinds: {k!r} is not one of {', '.join(KINDS)}")
+    try:
+        speeds = [float(v) for v in args.speeds.split(",") if v]
+    except ValueError:
+        raise UsageError(f"--speeds: expected numbers separated by commas, got "
+                         f"{args.speeds!r}") from None
+    for v in speeds:
+        check_flag(v, "--speeds", 0.0, 1.5, lo_open=True)
+    if not kinds or not speeds:
+        raise UsageError("--kinds, --speeds: give at least one of each")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open_executor(args.executor, args.workers, args.scheduler) as executor:
-        result = run_sweep(terrain_cases(), run_terrain_case, csv_path=out / "runs.csv",
-                           fieldnames=FIELDS, executor=executor, resume=args.resume,
-                           progress=not args.no_progress, desc="terrain")
+        result = run_sweep(terrain_cases(speeds, kinds, config), run_terrain_case,
+                           csv_path=out / "runs.csv", fieldnames=FIELDS, executor=executor,
+                           resume=args.resume, progress=not args.no_progress, desc="terrain")
     rows = result.rows
     plot_map(rows, out / "success_map.png")
     write_atomic(out / "report.md", report(rows))

@@ -3,6 +3,7 @@ and window rules against closed forms, the flight planner's ground datum,
 the simulated clearance against SceneGraph, and the targets (a 0.4 m step
 up, a 0.5 m step down, a 0.6 m gap, three 0.2 m stairs on a 1.5 m run)."""
 
+import dataclasses
 import json
 import math
 
@@ -26,7 +27,9 @@ from wslip_drake.scenarios.terrain_jump import (
 from wslip_drake.silhouette import Silhouette, SilhouetteParts
 from wslip_drake.station import ACTUATOR_NAMES, StationConfig, make_nezha_station
 from wslip_drake.terrain import TerrainConfig, terrain_height
+from wslip_drake.visualization import draw_planned_jumps, start_meshcat
 from wslip_drake.wslip.flight_planner import FlightPlannerConfig, FlightPlannerSystem, plan_flight
+from wslip_drake.wslip.targets import takeoff_target
 
 
 @pytest.fixture(scope="module")
@@ -221,3 +224,41 @@ def test_stairs_app_climbs_three_stairs(tmp_path):
     np.testing.assert_allclose([z for _, z in summary["terrain"]["profile"]], [0.2, 0.4, 0.6])
     log = np.load(tmp_path / "log.npz")
     assert {"t", "q", "v", "position_names", "velocity_names"} <= set(log.files)
+
+
+def test_takeoff_target_for_a_later_jump_and_another_apex():
+    """The target of a jump started at t: the planned one shifted to t; another
+    apex's (within the planner's reach) the template target of that apex."""
+    config = JumpConfig()
+    plan = plan_jump(config)
+    horizon = config.switcher.takeoff_horizon
+    assert plan.takeoff_target_for(5.0) == dataclasses.replace(plan.takeoff_target,
+                                                               t_end=5.0 + horizon)
+    expected = takeoff_target(config.wslip_params(), 0.9, config.speed, 5.0 + horizon,
+                              config.takeoff_rule(), horizon=horizon,
+                              initial_com_speed=config.speed)
+    assert plan.takeoff_target_for(5.0, 0.9) == expected
+
+
+def test_planned_arcs_are_drawn_in_meshcat():
+    meshcat = start_meshcat()
+    arcs = [np.array([[0.0, 0.6], [0.3, 1.0], [0.6, 0.7]]), np.array([[2.0, 0.8], [2.5, 1.1]])]
+    draw_planned_jumps(meshcat, arcs)
+    for k in range(2):
+        for part in ("com_arc", "takeoff", "touchdown"):
+            assert meshcat.HasPath(f"/plan/jump_{k}/{part}")
+    assert not meshcat.HasPath("/plan/jump_2")
+
+
+@pytest.mark.slow
+def test_terrain_sweep_app_writes_its_map_and_report(tmp_path):
+    """A small grid: every case gets a row, refused ones name the planner's limit."""
+    result = run_app("terrain_sweep", "--kinds", "step_up", "--speeds", "0.3", "--workers", "2",
+                     "--no-progress", "--out", tmp_path)
+    assert result.returncode == 0, result.stderr
+    for name in ("runs.csv", "success_map.png", "report.md"):
+        assert (tmp_path / name).is_file()
+    report = (tmp_path / "report.md").read_text()
+    rows = [line for line in report.splitlines() if line.startswith("| step up")]
+    assert len(rows) == 4
+    assert all("plan: 0.3 m/s cannot jump" in row for row in rows)

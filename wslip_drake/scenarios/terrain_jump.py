@@ -37,7 +37,9 @@ STEP_HEIGHT_RANGE = (-0.5, 0.4)
 GAP_WIDTH_RANGE = (0.0, 1.0)
 #: What each window limit means, for the messages.
 LIMIT_WORDS = {
-    "clearance": "the legs or wheels come within the clearance margin of the edge",
+    "clearance": "where it lands beyond the edge, the legs or wheels come within the "
+                 "clearance margin of it",
+    "narrow": "the edge positions that clear are fewer than the take-off tolerance needs",
     "landing": "the touchdown is not beyond the edge",
     "flight": "the CoM apex is not above the touchdown height on the landing ground",
 }
@@ -188,7 +190,7 @@ def edge_window(config: JumpConfig, jump: PredictedJump, faces: list[Face]) -> E
     i0, i1 = max(runs, key=lambda r: r[1] - r[0])
     if d[i1] - d[i0] < 2.0 * margins.takeoff_tolerance - 1e-9:
         return EdgeWindow(lo=float(d[i0]), hi=float(d[i1]), best_clearance=best,
-                          limit="clearance")  # too narrow for the take-off point's error
+                          limit="narrow")  # too narrow for the take-off point's error
     return EdgeWindow(lo=float(d[i0]), hi=float(d[i1]), best_clearance=best)
 
 
@@ -278,7 +280,8 @@ def lowest_clearing_apex(config: JumpConfig, faces, landing_height: float):
 
 
 def plan_terrain_jump(config: JumpConfig, faces, landing_height: float, *, what: str,
-                      apex_name: str | None, speed_name: str) -> TerrainJumpPlan:
+                      apex_name: str | None, speed_name: str,
+                      size_name: str = "station.terrain") -> TerrainJumpPlan:
     """The jump over ``faces`` at ``config.speed``: at ``config.apex`` when
     ``apex_name`` (the flag that set it) is given, else the lowest apex that
     clears. Raises ConfigError naming the least apex or speed that works."""
@@ -288,7 +291,8 @@ def plan_terrain_jump(config: JumpConfig, faces, landing_height: float, *, what:
     if apex_name is None:
         found = lowest_clearing_apex(config, faces, landing_height)
         if found is None:
-            raise ConfigError(_no_apex_message(config, faces, landing_height, what, speed_name))
+            raise ConfigError(_no_apex_message(config, faces, landing_height, what, speed_name,
+                                               size_name))
         apex, window, jump = found
     else:
         apex = config.apex
@@ -301,14 +305,19 @@ def plan_terrain_jump(config: JumpConfig, faces, landing_height: float, *, what:
                                   f"least apex that clears is {found[0]:.2f} m")
             raise ConfigError(f"{apex_name}: {apex:g} m cannot jump {what}: "
                               + (error or _no_apex_message(config, faces, landing_height,
-                                                           what, speed_name)))
+                                                           what, speed_name, size_name)))
     return TerrainJumpPlan(apex=apex, window=window, jump=jump, landing_height=landing_height,
                            faces=faces)
 
 
 def _no_apex_message(config: JumpConfig, faces, landing_height: float, what: str,
-                     speed_name: str) -> str:
-    """Why no apex clears at this speed, and the least speed that works."""
+                     speed_name: str, size_name: str) -> str:
+    """Why no apex clears at this speed (the limit at the highest apex the
+    energy bound allows), and the least speed that works."""
+    _, high = apex_range(config)
+    window, _, error = _try(config, high, faces, landing_height, with_stance=False)
+    why = ("only apexes beyond the take-off stance planner's reach clear" if window.ok
+           else "at the highest apex " + LIMIT_WORDS.get(window.limit, error or window.limit))
     for speed in np.arange(0.1, 1.51, 0.1):
         if speed <= config.speed + 1e-9:
             continue
@@ -319,15 +328,16 @@ def _no_apex_message(config: JumpConfig, faces, landing_height: float, what: str
             break
         if lowest_clearing_apex(other, faces, landing_height) is not None:
             return (f"{speed_name}: {config.speed:g} m/s cannot jump {what} at any apex; "
-                    f"the least speed that does is {speed:.1f} m/s")
-    return f"{speed_name}: {config.speed:g} m/s: {what} cannot be jumped at any speed up to " \
-           "the wheels' limit"
+                    f"the least speed that does is {speed:.1f} m/s ({why})")
+    return (f"{size_name}: {what} cannot be jumped at any speed up to the wheels' limit "
+            f"({why})")
 
 
 def place_obstacle(config: JumpConfig, *, step_height: float | None = None,
                    gap_width: float | None = None, edge_at: float | None = None,
                    apex_name: str | None = None, speed_name: str = "speed",
-                   edge_name: str = "edge_at") -> TerrainJumpPlan:
+                   edge_name: str = "edge_at", size_name: str = "station.terrain"
+                   ) -> TerrainJumpPlan:
     """Put a step (``step_height``, up positive) or a gap (``gap_width``)
     into ``config``'s terrain and plan the jump over it (apex, and the edge
     from the plan or the jump start from ``edge_at``); returns the plan.
@@ -337,7 +347,7 @@ def place_obstacle(config: JumpConfig, *, step_height: float | None = None,
     what = (f"a {gap_width:g} m gap" if gap_width is not None else
             f"a {abs(step_height):g} m step {'up' if step_height > 0 else 'down'}")
     plan = plan_terrain_jump(config, faces, landing_height, what=what, apex_name=apex_name,
-                             speed_name=speed_name)
+                             speed_name=speed_name, size_name=size_name)
     config.apex = plan.apex
     # The jump starts when the wheel reaches x_start (a request by position):
     # by default where the approach reference is at the switcher's jump start time.
@@ -358,7 +368,6 @@ def place_obstacle(config: JumpConfig, *, step_height: float | None = None,
         t.kind, t.gap_width = "gap", float(gap_width)
     else:
         t.kind, t.step_height = "step", float(step_height)
-        t.step_length = 20.0
     t.start_x = float(edge)
     return plan
 
@@ -371,7 +380,7 @@ STAIR_RUN_RANGE = (0.3, 5.0)
 
 def plan_stairs(config: JumpConfig, *, steps: int, rise: float, run: float,
                 apex_name: str | None = None, speed_name: str = "speed",
-                run_name: str = "run") -> TerrainJumpPlan:
+                run_name: str = "run", size_name: str = "rise") -> TerrainJumpPlan:
     """Put ``steps`` stairs of ``rise`` and ``run`` into ``config``'s terrain
     and plan one jump per stair: the same jump relative to each take-off
     point (the first edge placed from the plan as for a single step), each
@@ -381,7 +390,7 @@ def plan_stairs(config: JumpConfig, *, steps: int, rise: float, run: float,
     faces, landing_height = obstacle_faces(rise, None, 0.0)
     what = f"a {abs(rise):g} m stair {'up' if rise > 0 else 'down'}"
     plan = plan_terrain_jump(config, faces, landing_height, what=what, apex_name=apex_name,
-                             speed_name=speed_name)
+                             speed_name=speed_name, size_name=size_name)
     config.apex = plan.apex
     s = config.switcher
     # After a touchdown (touchdown_x - d past the edge) the landing stance and

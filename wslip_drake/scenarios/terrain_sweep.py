@@ -7,6 +7,7 @@ records the limit it named; a simulated one its success and, failing, the
 first reason.
 """
 
+import copy
 import itertools
 import math
 
@@ -28,19 +29,26 @@ FIELDS = ["run_id", "kind", "size_m", "speed_m_s", "planned", "apex_m", "success
           "edge_clearance_m", "achieved_com_apex_m", "limit"]
 
 
-def terrain_cases(speeds=SPEEDS) -> list[dict]:
-    """Every (obstacle, size, speed) of the grid, as sweep cases."""
+#: The obstacles and their sizes.
+KINDS = {"step_up": STEPS_UP, "step_down": STEPS_DOWN, "gap": GAPS}
+
+
+def terrain_cases(speeds=SPEEDS, kinds=tuple(KINDS), config: JumpConfig | None = None
+                  ) -> list[dict]:
+    """Every (obstacle, size, speed) of the grid, as sweep cases on ``config``
+    (default JumpConfig(); its speed and terrain are each case's)."""
     cases = []
-    for kind, sizes in (("step_up", STEPS_UP), ("step_down", STEPS_DOWN), ("gap", GAPS)):
-        for size, speed in itertools.product(sizes, speeds):
+    for kind in kinds:
+        for size, speed in itertools.product(KINDS[kind], speeds):
             cases.append(dict(run_id=f"{kind}_{size:.2f}_{speed:.1f}", kind=kind,
-                              size_m=size, speed_m_s=speed))
+                              size_m=size, speed_m_s=speed, config=config))
     return cases
 
 
 def run_terrain_case(case: dict) -> dict:
     """Plan and (if planned) simulate one case; the row of :data:`FIELDS`."""
-    config = JumpConfig(speed=case["speed_m_s"])
+    config = copy.deepcopy(case.get("config") or JumpConfig())
+    config.speed = case["speed_m_s"]
     kind, size = case["kind"], case["size_m"]
     try:
         obstacle = place_obstacle(
