@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Nezha climbs stairs: one jump per stair, landing, balancing and driving on to the next.
+"""Nezha jumps up (or down) stairs: one jump per stair, then land, balance, drive on.
 
     python apps/stairs.py                                  # 3 stairs of 0.2 m on a 1.5 m run
     python apps/stairs.py --steps 2 --rise 0.3 --run 2.0 --speed 1.0 --meshcat
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     climbed = sum(j["success"] for j in summary["jumps"])
     verdict = "success" if summary["success"] else "FAILED: " + "; ".join(
         summary["failure_reasons"])
-    print(f"{climbed} of {args.steps} stairs climbed, {verdict}")
+    print(f"{climbed} of {args.steps} stairs jumped, {verdict}")
     print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
     return 0 if summary["success"] else 1
 
