@@ -31,7 +31,7 @@ class JumpRequest:
 
 
 class JumpRequestSchedule(LeafSystem):
-    """Issues :class:`JumpRequest` s on the switcher's ``jump_request`` port.
+    """Sends :class:`JumpRequest` s to a switcher's ``jump_request`` input.
 
     .. pydrake_system::
 
