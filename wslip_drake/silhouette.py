@@ -45,28 +45,33 @@ class SilhouetteParts:
     capsules: tuple
 
 
-def _segment_face_distance(a, b, x_face, z_low, z_high):
-    """Least distance [m] between segments a-b (n, 2) and the vertical face
-    x = x_face, z in [z_low, z_high]; 0 where they cross."""
-    def point(p):
-        dz = np.clip(p[:, 1], z_low, z_high) - p[:, 1]
-        return np.hypot(p[:, 0] - x_face, dz)
+def _point_face_distance(p, x_face, z_low, z_high):
+    """Distances (n, m) from points p (n, 2) to the faces x = x_face (m,), z in [z_low, z_high]."""
+    dz = np.clip(p[:, 1], z_low, z_high) - p[:, 1]
+    return np.hypot(p[:, 0, None] - x_face[None, :], dz[:, None])
 
-    # Distances of the segment ends to the face, and of the face's ends to the segment.
-    d = np.minimum(point(a), point(b))
+
+def _segment_face_distance(a, b, x_face, z_low, z_high):
+    """Least distances (n, m) between segments a-b (n, 2) and the vertical
+    faces x = x_face (m,), z in [z_low, z_high]; 0 where they cross."""
+    # The segment ends to the face, and the face's ends (corners) to the segment.
+    d = np.minimum(_point_face_distance(a, x_face, z_low, z_high),
+                   _point_face_distance(b, x_face, z_low, z_high))
     ab = b - a
-    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)[:, None]
     for z in (z_low, z_high):
-        corner = np.array([x_face, z])
-        s = np.clip(np.einsum("ij,ij->i", corner - a, ab) / length2, 0.0, 1.0)
-        nearest = a + s[:, None] * ab
-        d = np.minimum(d, np.hypot(nearest[:, 0] - corner[0], nearest[:, 1] - corner[1]))
+        rel_x = x_face[None, :] - a[:, 0, None]  # corner - a, per face
+        rel_z = (z - a[:, 1])[:, None]
+        t = np.clip((rel_x * ab[:, 0, None] + rel_z * ab[:, 1, None]) / length2, 0.0, 1.0)
+        d = np.minimum(d, np.hypot(rel_x - t * ab[:, 0, None], rel_z - t * ab[:, 1, None]))
     # Crossing: the ends on either side of the face line, at a height on the face.
-    sides = (a[:, 0] - x_face) * (b[:, 0] - x_face) < 0.0
+    side_a = a[:, 0, None] - x_face[None, :]
+    side_b = b[:, 0, None] - x_face[None, :]
+    crosses = side_a * side_b < 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = (x_face - a[:, 0]) / (b[:, 0] - a[:, 0])
-    z = a[:, 1] + s * ab[:, 1]
-    d[sides & (z >= z_low) & (z <= z_high)] = 0.0
+        t = -side_a / (side_b - side_a)
+    z = a[:, 1, None] + t * ab[:, 1, None]
+    d[crosses & (z >= z_low) & (z <= z_high)] = 0.0
     return d
 
 
@@ -157,22 +162,27 @@ class Silhouette:
                                capsules=tuple(capsules))
 
     @staticmethod
-    def face_clearance(parts: SilhouetteParts, x_face: float, z_low: float, z_high: float,
+    def face_clearance(parts: SilhouetteParts, x_face, z_low: float, z_high: float,
                        high_side: float) -> tuple[np.ndarray, np.ndarray]:
         """(wheel, leg) distance [m] per state to a vertical face x = x_face,
         z in [z_low, z_high] (its top corner included), the higher ground on
         the ``high_side`` (+1: x > x_face, -1: below); negative: a part
-        overlaps the face or is inside the higher ground's block."""
+        overlaps the face or is inside the higher ground's block. For an
+        array of faces ``x_face`` (m,), arrays (n, m); for one, (n,)."""
+        faces = np.atleast_1d(np.asarray(x_face, dtype=float))
+
         def inside(p):
-            return ((p[:, 0] - x_face) * high_side > 0.0) & (p[:, 1] < z_high)
+            return (((p[:, 0, None] - faces[None, :]) * high_side > 0.0)
+                    & (p[:, 1] < z_high)[:, None])
 
         w = parts.wheel
-        dz = np.clip(w[:, 1], z_low, z_high) - w[:, 1]
-        wheel = np.hypot(w[:, 0] - x_face, dz) - parts.wheel_radius
-        wheel[inside(w) & (w[:, 1] < z_high - 1e-9)] = -parts.wheel_radius
-        leg = np.full(len(w), np.inf)
+        wheel = _point_face_distance(w, faces, z_low, z_high) - parts.wheel_radius
+        wheel[inside(w) & (w[:, 1] < z_high - 1e-9)[:, None]] = -parts.wheel_radius
+        leg = np.full(wheel.shape, np.inf)
         for a, b, r in parts.capsules:
-            d = _segment_face_distance(a, b, x_face, z_low, z_high) - r
+            d = _segment_face_distance(a, b, faces, z_low, z_high) - r
             d[inside(a) | inside(b)] = -r
             leg = np.minimum(leg, d)
+        if np.ndim(x_face) == 0:
+            return wheel[:, 0], leg[:, 0]
         return wheel, leg

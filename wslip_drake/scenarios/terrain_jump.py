@@ -101,6 +101,20 @@ def _silhouette(model: str) -> Silhouette:
     return Silhouette(model)
 
 
+_PLANNERS: dict = {}
+
+
+def _stance_planner(params, stance_config) -> StancePlanner:
+    """A stance planner per (parameters, config), built once (its set-up is
+    most of a take-off plan's cost)."""
+    key = repr((params, stance_config))
+    if key not in _PLANNERS:
+        if len(_PLANNERS) > 4:
+            _PLANNERS.clear()
+        _PLANNERS[key] = StancePlanner(params, stance_config)
+    return _PLANNERS[key]
+
+
 def predict_jump(config: JumpConfig, apex: float, landing_height: float, *,
                  with_stance: bool = True) -> PredictedJump:
     """The jump to ``apex`` at ``config.speed`` landing ``landing_height``
@@ -124,7 +138,7 @@ def predict_jump(config: JumpConfig, apex: float, landing_height: float, *,
             takeoff_horizon=switcher.takeoff_horizon)
         L_stand = standing_leg_length(config.station)
         start = np.array([0.0, p.wheel_radius, L_stand, 0.0, config.speed, 0.0, 0.0, 0.0])
-        plan = StancePlanner(p, stance_config).plan(
+        plan = _stance_planner(p, stance_config).plan(
             0.0, start, state.target(switcher.takeoff_horizon))
         if not plan.diagnostics.success:
             raise InfeasibleTargetError(
@@ -166,11 +180,10 @@ def edge_window(config: JumpConfig, jump: PredictedJump, faces: list[Face]) -> E
     parts = silhouette.parts(states[:-1])
     d = EDGE_OFFSETS
     clearance = np.full(len(d), np.inf)
-    for k, dk in enumerate(d):
-        for f in faces:
-            wheel, leg = Silhouette.face_clearance(parts, dk + f.offset, f.z_low, f.z_high,
-                                                   f.high_side)
-            clearance[k] = min(clearance[k], float(np.min(wheel)), float(np.min(leg)))
+    for f in faces:  # every offset at once: (states, offsets)
+        wheel, leg = Silhouette.face_clearance(parts, d + f.offset, f.z_low, f.z_high,
+                                               f.high_side)
+        clearance = np.minimum(clearance, np.minimum(wheel.min(axis=0), leg.min(axis=0)))
     last = max(f.offset for f in faces)
     lands = jump.touchdown_x >= d + last + margins.landing_margin
     clears = clearance >= margins.clearance_margin
