@@ -38,7 +38,15 @@ from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.config_loader import validate as validate_config  # noqa: E402
 from wslip_drake.scenarios.drive import DriveConfig, simulate_drive  # noqa: E402
 from wslip_drake.station import ACTUATOR_NAMES  # noqa: E402
-from wslip_drake.visualization import save_recording, set_default_camera, start_meshcat  # noqa: E402
+from wslip_drake.visualization import (  # noqa: E402
+    add_live_view_arguments,
+    check_live_view_arguments,
+    close_live_view,
+    open_live_view,
+    save_recording,
+    set_default_camera,
+    start_meshcat,
+)
 
 #: Flag -> DriveConfig field; the allowed ranges are the fields' own.
 #: flag -> (DriveConfig field, what it sets); ranges and defaults from the field.
@@ -117,11 +125,11 @@ def main(argv=None) -> int:
         add_field_flag(parser, flag, DriveConfig, name, what)
     parser.add_argument("--no-observers", action="store_true",
                         help="run without the disturbance observers (D_w = D_c = 0)")
-    parser.add_argument("--meshcat", action="store_true",
-                        help="also show the run live in Meshcat (prints its URL), at real time")
+    add_live_view_arguments(parser)
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
+    check_live_view_arguments(args)
 
     config = load_app_config(DriveConfig, args)
     set_field_flags(config, args, {flag: name for flag, (name, _) in FLAGS.items()})
@@ -136,8 +144,7 @@ def main(argv=None) -> int:
 
     meshcat = start_meshcat()
     set_default_camera(meshcat, target=(1.0, 0.5, 0.45), distance=3.5)
-    if args.meshcat:
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    open_live_view(meshcat, args)  # before anything moves
     log = simulate_drive(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0)
     html = save_recording(meshcat, out / "drive.html")
     observers = "on" if config.controllers.use_observers else "off"
@@ -149,6 +156,7 @@ def main(argv=None) -> int:
           f"(real-time factor {config.duration / log.wall_time:.2f})")
     print(f"wrote {html}")
     print(f"wrote {out / 'drive.png'}")
+    close_live_view(meshcat, args)
     return 0
 
 

@@ -41,7 +41,14 @@ from wslip_drake.scenarios.terrain_jump import (
     place_obstacle,
 )
 from wslip_drake.station import ACTUATOR_NAMES
-from wslip_drake.visualization import set_default_camera, start_meshcat
+from wslip_drake.visualization import (
+    add_live_view_arguments,
+    check_live_view_arguments,
+    close_live_view,
+    open_live_view,
+    set_default_camera,
+    start_meshcat,
+)
 
 
 def main(argv=None) -> int:
@@ -64,11 +71,11 @@ def main(argv=None) -> int:
     parser.add_argument("--edge-at", type=float, default=None,
                         help="world x of the step's or gap's (near) edge [m] (default: placed "
                              "from the plan)")
-    parser.add_argument("--meshcat", action="store_true",
-                        help="also show the run live in Meshcat (prints its URL), at real time")
+    add_live_view_arguments(parser)
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
+    check_live_view_arguments(args)
 
     config = load_app_config(JumpConfig, args)
     if args.speed is not None:
@@ -124,8 +131,7 @@ def main(argv=None) -> int:
 
     meshcat = start_meshcat()
     set_default_camera(meshcat, target=(config.speed * 2.0, 0.0, 0.6), distance=3.2)
-    if args.meshcat:
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    open_live_view(meshcat, args)  # before anything moves
     jump = make_jump_diagram(config, meshcat=meshcat, log=True, plan=plan)
     note = jump.cap_note(config.apex)
     if note:
@@ -151,6 +157,7 @@ def main(argv=None) -> int:
     if slope_at is not None:
         print(f"slope of {args.slope_deg:g} deg starts at x = {slope_at:.2f} m")
     print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
+    close_live_view(meshcat, args)
     return 0 if summary["success"] else 1
 
 

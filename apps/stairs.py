@@ -36,7 +36,14 @@ from wslip_drake.scenarios.terrain_jump import (
     plan_stairs,
 )
 from wslip_drake.station import ACTUATOR_NAMES
-from wslip_drake.visualization import set_default_camera, start_meshcat
+from wslip_drake.visualization import (
+    add_live_view_arguments,
+    check_live_view_arguments,
+    close_live_view,
+    open_live_view,
+    set_default_camera,
+    start_meshcat,
+)
 
 #: The stairs' speed unless --speed is given [m/s]: a 1.5 m run holds a landing
 #: and the next take-off at it (apps/stairs.py --help).
@@ -59,11 +66,11 @@ def main(argv=None) -> int:
                    f"{DEFAULT_SPEED:g})")
     add_field_flag(parser, "--apex", JumpConfig, "apex",
                    "CoM apex above each take-off tread [m] (default: the lowest that clears)")
-    parser.add_argument("--meshcat", action="store_true",
-                        help="also show the run live in Meshcat (prints its URL), at real time")
+    add_live_view_arguments(parser)
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
+    check_live_view_arguments(args)
 
     config = load_app_config(JumpConfig, args)
     config.speed = check_flag(args.speed, "--speed") if args.speed is not None else DEFAULT_SPEED
@@ -87,8 +94,7 @@ def main(argv=None) -> int:
     t = config.station.terrain
     set_default_camera(meshcat, target=(t.start_x + 0.5 * args.steps * args.run, 0.0,
                                         0.6 + 0.5 * args.steps * args.rise), distance=4.5)
-    if args.meshcat:
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    open_live_view(meshcat, args)  # before anything moves
     jump = make_jump_diagram(config, meshcat=meshcat, log=True, plan=plan)
     if args.apex is None:
         print(f"apex {config.apex:.2f} m: the lowest that clears a stair", flush=True)
@@ -103,6 +109,7 @@ def main(argv=None) -> int:
         summary["failure_reasons"])
     print(f"{climbed} of {args.steps} stairs jumped, {verdict}")
     print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
+    close_live_view(meshcat, args)
     return 0 if summary["success"] else 1
 
 

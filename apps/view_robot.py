@@ -30,7 +30,15 @@ from wslip_drake.config import ViewRobotConfig, load_app_config  # noqa: E402
 from wslip_drake.config_loader import add_config_arguments  # noqa: E402
 from wslip_drake.scenarios.view_robot import simulate_view_robot  # noqa: E402
 from wslip_drake.terrain import TERRAIN_KINDS  # noqa: E402
-from wslip_drake.visualization import save_recording, set_default_camera, start_meshcat  # noqa: E402
+from wslip_drake.visualization import (  # noqa: E402
+    add_live_view_arguments,
+    check_live_view_arguments,
+    close_live_view,
+    open_live_view,
+    save_recording,
+    set_default_camera,
+    start_meshcat,
+)
 
 
 def plot_demo(log, path) -> None:
@@ -65,11 +73,11 @@ def main(argv=None) -> int:
     parser.add_argument("--terrain", choices=TERRAIN_KINDS, default=None,
                         help="terrain kind (overrides station.terrain.kind)")
     add_field_flag(parser, "--duration", ViewRobotConfig, "duration", "simulated seconds")
-    parser.add_argument("--meshcat", action="store_true",
-                        help="also show the run live in Meshcat (prints its URL), at real time")
+    add_live_view_arguments(parser)
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
     args = parser.parse_args(argv)
+    check_live_view_arguments(args)
 
     config = load_app_config(ViewRobotConfig, args)
     if args.terrain is not None:
@@ -80,13 +88,13 @@ def main(argv=None) -> int:
 
     meshcat = start_meshcat()
     set_default_camera(meshcat, target=(1.0, 0.2, 0.45))
-    if args.meshcat:
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    open_live_view(meshcat, args)  # before anything moves
     log = simulate_view_robot(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0)
     html = save_recording(meshcat, out / "view_robot.html")
     plot_demo(log, out / "demo.png")
     print(f"wrote {html}")
     print(f"wrote {out / 'demo.png'}")
+    close_live_view(meshcat, args)
     return 0
 
 

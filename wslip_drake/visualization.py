@@ -13,12 +13,15 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, Rgba, Sphere, StartMeshcat
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram
+
+from wslip_drake.cli import UsageError
 
 
 def start_meshcat():
@@ -31,6 +34,50 @@ def start_meshcat():
         return StartMeshcat()
     finally:
         logger.setLevel(level)
+
+
+def add_live_view_arguments(parser) -> None:
+    """``--meshcat`` and ``--no-wait``: watching a run live (:func:`open_live_view`)."""
+    parser.add_argument("--meshcat", action="store_true",
+                        help="also show the run live in Meshcat at real time: prints its URL, "
+                             "waits for a browser to connect, and after the run serves the "
+                             "scene and its recording until Ctrl-C")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="with --meshcat: start at once, and exit when the run ends")
+
+
+def check_live_view_arguments(args) -> None:
+    """Raise UsageError for ``--no-wait`` without ``--meshcat``."""
+    if args.no_wait and not args.meshcat:
+        raise UsageError("--no-wait: only with --meshcat")
+
+
+def open_live_view(meshcat: Meshcat, args, *, poll_s: float = 0.1) -> None:
+    """Before a live run: print the URL and, unless ``--no-wait``, wait until a
+    browser is connected (a run the person can catch from its start)."""
+    if not args.meshcat:
+        return
+    print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    if args.no_wait:
+        return
+    print("waiting for a browser to connect (--no-wait to start at once)", flush=True)
+    while meshcat.GetNumActiveConnections() == 0:
+        time.sleep(poll_s)
+
+
+def close_live_view(meshcat: Meshcat, args) -> None:
+    """After a live run (outputs written): unless ``--no-wait``, keep serving
+    the scene and its recording (replay with the page's animation controls)
+    until Ctrl-C."""
+    if not args.meshcat or args.no_wait:
+        return
+    print(f"serving the scene and its recording at {meshcat.web_url()}; Ctrl-C to quit",
+          flush=True)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print(flush=True)
 
 
 def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: float = 2.6) -> None:
