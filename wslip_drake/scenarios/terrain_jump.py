@@ -346,6 +346,13 @@ def _no_apex_message(config: JumpConfig, faces, landing_height: float, what: str
             f"({why})")
 
 
+def earliest_start_x(config: JumpConfig) -> float:
+    """Where a jump by position may start at the earliest [m]: where the
+    approach reference is at the switcher's jump start time (the robot lags
+    it, so it has reached the speed when it gets there)."""
+    return config.speed * (config.switcher.jump_start_time - 0.5 * config.approach_time)
+
+
 def place_obstacle(config: JumpConfig, *, step_height: float | None = None,
                    gap_width: float | None = None, edge_at: float | None = None,
                    apex_name: str | None = None, speed_name: str = "speed",
@@ -362,9 +369,8 @@ def place_obstacle(config: JumpConfig, *, step_height: float | None = None,
     plan = plan_terrain_jump(config, faces, landing_height, what=what, apex_name=apex_name,
                              speed_name=speed_name, size_name=size_name)
     config.apex = plan.apex
-    # The jump starts when the wheel reaches x_start (a request by position):
-    # by default where the approach reference is at the switcher's jump start time.
-    x_least_start = config.speed * (config.switcher.jump_start_time - 0.5 * config.approach_time)
+    # The jump starts when the wheel reaches its start point (a request by position).
+    x_least_start = earliest_start_x(config)
     ahead = plan.jump.stance_travel + plan.window.middle  # jump start to edge
     if edge_at is None:
         edge = x_least_start + ahead
@@ -375,8 +381,9 @@ def place_obstacle(config: JumpConfig, *, step_height: float | None = None,
                               f"to {config.speed:g} m/s) and the take-off need; the least is "
                               f"{x_least_start + ahead:.2f} m")
     plan.requests = (JumpRequest(at_x=edge - ahead),)
-    plan.description, plan.takeoff_xs, plan.takeoff_grounds = what, (edge - plan.window.middle,), (
-        0.0,)
+    plan.description = what
+    plan.takeoff_xs = (edge - plan.window.middle,)
+    plan.takeoff_grounds = (0.0,)
     if gap_width is not None:
         t.kind, t.gap_width = "gap", float(gap_width)
     else:
@@ -405,7 +412,6 @@ def plan_stairs(config: JumpConfig, *, steps: int, rise: float, run: float,
     plan = plan_terrain_jump(config, faces, landing_height, what=what, apex_name=apex_name,
                              speed_name=speed_name, size_name=size_name)
     config.apex = plan.apex
-    s = config.switcher
     # After a touchdown (touchdown_x - d past the edge) the landing stance and
     # a settle at the speed, then the take-off stance's travel and d to the next edge.
     d = plan.window.middle
@@ -417,8 +423,7 @@ def plan_stairs(config: JumpConfig, *, steps: int, rise: float, run: float,
         raise ConfigError(f"{run_name}: {run:g} m is shorter than a landing, its balance and "
                           f"the next take-off need at {config.speed:g} m/s; the least is "
                           f"{need:.2f} m")
-    x_first = config.speed * (s.jump_start_time - 0.5 * config.approach_time)
-    first_edge = x_first + ahead
+    first_edge = earliest_start_x(config) + ahead
     t = config.station.terrain
     t.kind, t.stair_count, t.stair_rise, t.stair_run = "stairs", int(steps), float(rise), float(run)
     t.start_x = float(first_edge)
