@@ -13,7 +13,7 @@ from conftest import run_app
 from pydrake.geometry import Capsule, Role
 from pydrake.math import RigidTransform, RotationMatrix
 
-from wslip_drake.clearance import TerrainClearance, face_distance
+from wslip_drake.clearance import TerrainClearance
 from wslip_drake.config import JumpConfig
 from wslip_drake.projection import StateProjection
 from wslip_drake.scenarios.jump import make_jump_diagram, plan_jump, simulate_jump
@@ -24,7 +24,7 @@ from wslip_drake.scenarios.terrain_jump import (
     place_obstacle,
     predict_jump,
 )
-from wslip_drake.silhouette import Silhouette, SilhouetteParts
+from wslip_drake.silhouette import Silhouette, SilhouetteParts, point_face_distance
 from wslip_drake.station import ACTUATOR_NAMES, StationConfig, make_nezha_station
 from wslip_drake.terrain import TerrainConfig, terrain_height
 from wslip_drake.visualization import draw_planned_jumps, start_meshcat
@@ -93,7 +93,9 @@ def test_face_clearance_closed_forms():
     assert wheel[1] == pytest.approx(-0.1)  # inside the step's block
     assert leg[0] == pytest.approx(-0.02)  # the capsule crosses the face
     assert leg[1] == pytest.approx(0.3 - 0.02)  # a vertical segment 0.3 from the face
-    assert face_distance((1.0, 2.0), (0.0, 0.0, 1.0)) == pytest.approx(math.hypot(1.0, 1.0))
+    # A point above a face's top is as far as the top corner.
+    assert point_face_distance(np.array([[1.0, 2.0]]), np.array([0.0]), 0.0, 1.0)[0, 0] == (
+        pytest.approx(math.hypot(1.0, 1.0)))
 
 
 def test_edge_window_bounds_clear_by_the_margin():

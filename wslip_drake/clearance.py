@@ -14,15 +14,9 @@ import numpy as np
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
+from wslip_drake.silhouette import point_face_distance
 from wslip_drake.station import WHEEL_BODIES, WHEEL_RADIUS, add_nezha, add_terrain, nezha_instance
 from wslip_drake.terrain import terrain_edges
-
-
-def face_distance(center_xz, edge) -> float:
-    """Distance [m] from a point (x, z) to a vertical face (x, z_low, z_high)."""
-    x, z_low, z_high = edge
-    dz = min(max(center_xz[1], z_low), z_high) - center_xz[1]
-    return math.hypot(center_xz[0] - x, dz)
 
 
 class TerrainClearance:
@@ -64,10 +58,12 @@ class TerrainClearance:
                     b in self._robot_not_wheel and a in self._terrain):
                 body = min(body, pair.distance)
         wheel = math.inf
-        for w in self._wheels:
-            p = self._plant.EvalBodyPoseInWorld(self._plant_context, w).translation()
-            for edge in self._edges:
-                wheel = min(wheel, face_distance((p[0], p[2]), edge) - WHEEL_RADIUS)
+        centres = np.array([
+            self._plant.EvalBodyPoseInWorld(self._plant_context, w).translation()[[0, 2]]
+            for w in self._wheels])
+        for x, z_low, z_high in self._edges:
+            d = point_face_distance(centres, np.array([x]), z_low, z_high)
+            wheel = min(wheel, float(d.min()) - WHEEL_RADIUS)
         return body, wheel
 
     def least(self, q_samples: np.ndarray) -> float:

@@ -45,7 +45,7 @@ class SilhouetteParts:
     capsules: tuple
 
 
-def _point_face_distance(p, x_face, z_low, z_high):
+def point_face_distance(p, x_face, z_low, z_high):
     """Distances (n, m) from points p (n, 2) to the faces x = x_face (m,), z in [z_low, z_high]."""
     dz = np.clip(p[:, 1], z_low, z_high) - p[:, 1]
     return np.hypot(p[:, 0, None] - x_face[None, :], dz[:, None])
@@ -55,8 +55,8 @@ def _segment_face_distance(a, b, x_face, z_low, z_high):
     """Least distances (n, m) between segments a-b (n, 2) and the vertical
     faces x = x_face (m,), z in [z_low, z_high]; 0 where they cross."""
     # The segment ends to the face, and the face's ends (corners) to the segment.
-    d = np.minimum(_point_face_distance(a, x_face, z_low, z_high),
-                   _point_face_distance(b, x_face, z_low, z_high))
+    d = np.minimum(point_face_distance(a, x_face, z_low, z_high),
+                   point_face_distance(b, x_face, z_low, z_high))
     ab = b - a
     length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)[:, None]
     for z in (z_low, z_high):
@@ -176,7 +176,7 @@ class Silhouette:
                     & (p[:, 1] < z_high)[:, None])
 
         w = parts.wheel
-        wheel = _point_face_distance(w, faces, z_low, z_high) - parts.wheel_radius
+        wheel = point_face_distance(w, faces, z_low, z_high) - parts.wheel_radius
         wheel[inside(w) & (w[:, 1] < z_high - 1e-9)[:, None]] = -parts.wheel_radius
         leg = np.full(wheel.shape, np.inf)
         for a, b, r in parts.capsules:

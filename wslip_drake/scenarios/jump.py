@@ -128,10 +128,6 @@ class JumpPlan:
             target = self._other_targets[apex]
         return dataclasses.replace(target, t_end=t_jump + horizon)
 
-    @property
-    def last_request(self) -> JumpRequest:
-        return self.requests[-1]
-
     def landing_target(self, t_touchdown: float) -> StanceTarget:
         """The landing stance's target for a touchdown at ``t_touchdown``."""
         return landing_target(self.params, self.speed,
@@ -146,6 +142,20 @@ class JumpPlan:
         return (f"note: a {requested_apex:g} m apex is beyond what the take-off planner "
                 f"reaches from the jump start ({limit} limit); aiming at "
                 f"{self.planned_apex:.3f} m")
+
+
+def jump_stance_config(config: JumpConfig) -> StancePlannerConfig:
+    """The stance planner's configuration in a jump: the config's crouch and
+    the switcher's take-off horizon."""
+    return dataclasses.replace(config.stance_planner, min_leg_length=config.min_leg_length,
+                               takeoff_horizon=config.switcher.takeoff_horizon)
+
+
+def jump_start_state(config: JumpConfig, params: WslipParams) -> np.ndarray:
+    """The W-SLIP state at a jump's start, relative to its x: rolling at the
+    commanded speed at the standing leg length."""
+    return np.array([0.0, params.wheel_radius, standing_leg_length(config.station), 0.0,
+                     config.speed, 0.0, 0.0, 0.0])
 
 
 def plan_jump(config: JumpConfig, requests=None) -> JumpPlan:
@@ -164,15 +174,12 @@ def plan_jump(config: JumpConfig, requests=None) -> JumpPlan:
     """
     validate_config(config)  # ranges and check_request: one-line ConfigErrors
     c = config
-    min_L = c.min_leg_length
     params = c.wslip_params()
     switcher = c.switcher
-    stance_config = dataclasses.replace(
-        c.stance_planner, min_leg_length=min_L, takeoff_horizon=switcher.takeoff_horizon)
+    stance_config = jump_stance_config(c)
     rule = c.takeoff_rule()
     L_stand = standing_leg_length(c.station)
-    # The start: rolling at the commanded speed at the standing leg length.
-    start_state = np.array([0.0, params.wheel_radius, L_stand, 0.0, c.speed, 0.0, 0.0, 0.0])
+    start_state = jump_start_state(c, params)
     takeoff = reachable_takeoff_target(
         params, StancePlanner(params, stance_config), c.apex, c.speed,
         switcher.takeoff_time, rule, horizon=switcher.takeoff_horizon,

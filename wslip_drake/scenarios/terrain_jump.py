@@ -24,7 +24,7 @@ import numpy as np
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.config_loader import ConfigError
-from wslip_drake.projection import standing_leg_length
+from wslip_drake.scenarios.jump import jump_stance_config, jump_start_state
 from wslip_drake.silhouette import Silhouette
 from wslip_drake.switching import JumpRequest, reference_from_flight_plan
 from wslip_drake.visualization import draw_planned_jumps
@@ -83,8 +83,7 @@ class EdgeWindow:
 
     lo: float = math.nan
     hi: float = math.nan
-    # The best clearance over the offsets [m] and, without a window, the limit.
-    best_clearance: float = -math.inf
+    # Without a window: the limit (a key of LIMIT_WORDS, or a planner's limit).
     limit: str | None = None
 
     @property
@@ -133,13 +132,8 @@ def predict_jump(config: JumpConfig, apex: float, landing_height: float, *,
     x_to = np.array([0.0, p.wheel_radius, state.L, state.theta, state.v, 0.0, state.Ld,
                      state.thetad])
     if with_stance:
-        stance_config = dataclasses.replace(
-            config.stance_planner, min_leg_length=config.min_leg_length,
-            takeoff_horizon=switcher.takeoff_horizon)
-        L_stand = standing_leg_length(config.station)
-        start = np.array([0.0, p.wheel_radius, L_stand, 0.0, config.speed, 0.0, 0.0, 0.0])
-        plan = _stance_planner(p, stance_config).plan(
-            0.0, start, state.target(switcher.takeoff_horizon))
+        plan = _stance_planner(p, jump_stance_config(config)).plan(
+            0.0, jump_start_state(config, p), state.target(switcher.takeoff_horizon))
         if not plan.diagnostics.success:
             raise InfeasibleTargetError(
                 f"the take-off stance to a {apex:.3f} m apex cannot be planned",
@@ -188,10 +182,9 @@ def edge_window(config: JumpConfig, jump: PredictedJump, faces: list[Face]) -> E
     lands = jump.touchdown_x >= d + last + margins.landing_margin
     clears = clearance >= margins.clearance_margin
     good = clears & lands
-    best = float(np.max(np.where(lands, clearance, -np.inf))) if np.any(lands) else -math.inf
     if not np.any(good):
         limit = "landing" if not np.any(lands) else "clearance"
-        return EdgeWindow(best_clearance=best, limit=limit)
+        return EdgeWindow(limit=limit)
     # The longest run of good offsets.
     runs, start = [], None
     for k, g in enumerate(good):
@@ -202,9 +195,9 @@ def edge_window(config: JumpConfig, jump: PredictedJump, faces: list[Face]) -> E
             start = None
     i0, i1 = max(runs, key=lambda r: r[1] - r[0])
     if d[i1] - d[i0] < 2.0 * margins.takeoff_tolerance - 1e-9:
-        return EdgeWindow(lo=float(d[i0]), hi=float(d[i1]), best_clearance=best,
-                          limit="narrow")  # too narrow for the take-off point's error
-    return EdgeWindow(lo=float(d[i0]), hi=float(d[i1]), best_clearance=best)
+        # Too narrow for the take-off point's error.
+        return EdgeWindow(lo=float(d[i0]), hi=float(d[i1]), limit="narrow")
+    return EdgeWindow(lo=float(d[i0]), hi=float(d[i1]))
 
 
 def obstacle_faces(step_height: float | None, gap_width: float | None,
