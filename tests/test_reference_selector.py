@@ -8,7 +8,11 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
-from wslip_drake.control.references import ControlMode, constant_reference
+from wslip_drake.control.references import (
+    ControlMode,
+    constant_reference,
+    reference_from_samples,
+)
 from wslip_drake.switching import (
     IDLE_TARGET,
     Phase,
@@ -27,8 +31,8 @@ P = WslipParams()
 TAKEOFF = takeoff_target(P, 1.0, 0.0, 0.9)
 
 
-def _landing(t_td):
-    return landing_target(P, 0.5, t_td + 0.8, 0.72)
+def _landing(t_td, speed=math.nan):
+    return landing_target(P, 0.5 if math.isnan(speed) else speed, t_td + 0.8, 0.72)
 
 
 @pytest.mark.parametrize("phase, expected", [
@@ -38,8 +42,8 @@ def _landing(t_td):
 def test_target_per_phase(phase, expected):
     asked = []
 
-    def takeoff(t_jump, apex):
-        asked.append((t_jump, apex))
+    def takeoff(t_jump, apex, speed):
+        asked.append((t_jump, apex, speed))
         return TAKEOFF
 
     selector = StanceTargetSelector(takeoff, _landing)
@@ -52,10 +56,20 @@ def test_target_per_phase(phase, expected):
         assert target.kind == PlanKind.LANDING and target.t_end == pytest.approx(2.5)
     if phase == Phase.TAKEOFF_STANCE:
         # The target of the jump started at event_times[0], with the switcher's apex.
-        assert asked[0][0] == 0.25 and math.isnan(asked[0][1])
+        assert asked[0][0] == 0.25 and math.isnan(asked[0][1]) and math.isnan(asked[0][2])
         selector.get_jump_input_port().FixValue(context, [2.0, 0.0, 0.95])
         selector.get_stance_target_output_port().Eval(context)
-        assert asked[-1] == (0.25, 0.95)
+        assert asked[-1][:2] == (0.25, 0.95)
+        # Live drive commands: the speed of the balance reference at the jump start.
+        live = reference_from_samples([0.0, 0.25, 0.5], leg_length=[0.72] * 3,
+                                      forward_speed=[0.0, 0.6, 0.0])
+        selector.get_balance_reference_input_port().FixValue(context, AbstractValue.Make(live))
+        selector.get_stance_target_output_port().Eval(context)
+        assert asked[-1] == (0.25, 0.95, pytest.approx(0.6))
+    if phase == Phase.LANDING_STANCE:
+        live = constant_reference(leg_length=0.72, forward_speed=-0.4)
+        selector.get_balance_reference_input_port().FixValue(context, AbstractValue.Make(live))
+        assert selector.get_stance_target_output_port().Eval(context).v == pytest.approx(-0.4)
 
 
 @pytest.fixture(scope="module")

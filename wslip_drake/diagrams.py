@@ -8,13 +8,17 @@
   station, its state projection and a ``reference`` port.
 - :func:`make_stance_control_diagram`: station -> projection -> controllers
   -> station, following a given :class:`TrackingReference`.
+- :func:`add_live_commands`: drive and jump commands (a person's or a
+  script's) -> drive reference and jump gate -> a jump diagram's switcher,
+  reference selector and target selector.
 
 The scenarios' diagrams (jump, drive, view_robot) are in
 :mod:`wslip_drake.scenarios`. Visualization is attached only when a
 ``meshcat`` is passed.
 """
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -38,6 +42,8 @@ from wslip_drake.projection import (
     standing_leg_length,
 )
 from wslip_drake.station import StationConfig, make_nezha_station
+from wslip_drake.switching.drive_command import DriveCommandConfig, DriveCommandReference
+from wslip_drake.switching.jump_gate import JumpGate, JumpGateConfig
 
 
 @dataclass
@@ -54,6 +60,49 @@ class StanceControllers:
     upper_body_observer: SuperTwistingObserver | None
     # Joint and wheel torques -> station actuation.
     mux: ActuationMux
+
+
+@dataclass
+class LiveCommands:
+    """Commands in place of a jump's scripted request (:func:`add_live_commands`)."""
+
+    # A system with outputs drive_command (speed, yaw rate) and jump_request
+    # (count, apex): a person's controls or a script.
+    source: object
+    # How the commands become the balance reference, and when a jump goes.
+    drive: DriveCommandConfig = field(default_factory=DriveCommandConfig)
+    gate: JumpGateConfig = field(default_factory=JumpGateConfig)
+    # The terrain's edge check of the gate (None: flat ground).
+    edge_check: Callable | None = None
+
+
+def add_live_commands(builder, commands: LiveCommands, *, leg_length: float, switcher,
+                      selector, targets, sensed: SensedState, heading) -> dict:
+    """Add "commands" (``commands.source``), "drive_reference" and "jump_gate",
+    wired to a jump diagram's ``switcher``, reference ``selector`` and stance
+    ``targets``; ``sensed`` and ``heading`` are the sensed state's ports.
+    Returns the ports to log: drive_command and refused."""
+    source = builder.AddNamedSystem("commands", commands.source)
+    drive = builder.AddNamedSystem("drive_reference",
+                                   DriveCommandReference(leg_length, commands.drive))
+    gate = builder.AddNamedSystem("jump_gate", JumpGate(commands.gate,
+                                                        edge_check=commands.edge_check))
+    command = source.GetOutputPort("drive_command")
+    builder.Connect(command, drive.get_drive_command_input_port())
+    builder.Connect(command, gate.get_drive_command_input_port())
+    builder.Connect(source.GetOutputPort("jump_request"), gate.get_jump_request_input_port())
+    builder.Connect(drive.get_drive_state_output_port(), gate.get_drive_state_input_port())
+    for port in ("phase", "fallback", "safe_mode", "protective_stop"):
+        builder.Connect(switcher.GetOutputPort(port), gate.GetInputPort(port))
+    builder.Connect(switcher.get_phase_output_port(), drive.get_phase_input_port())
+    builder.Connect(sensed.twip_state, gate.get_twip_state_input_port())
+    builder.Connect(sensed.wslip_state, gate.get_wslip_state_input_port())
+    builder.Connect(heading, gate.get_heading_input_port())
+    builder.Connect(gate.get_jump_request_output_port(), switcher.get_jump_request_input_port())
+    for system in (selector, targets):
+        builder.Connect(drive.get_reference_output_port(),
+                        system.get_balance_reference_input_port())
+    return dict(drive_command=command, refused=gate.get_refused_output_port())
 
 
 def add_station(builder, station_config: StationConfig, *, meshcat=None,

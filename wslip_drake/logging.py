@@ -27,6 +27,8 @@ from wslip_drake.wslip.plans import StancePlan
 LOGGED = ("state", "actuation", "phase", "wslip_state", "twip_state", "com_state",
           "wheel_heights", "wheel_load", "reference", "contacts", "plans", "event_times",
           "jump")
+#: Logged when the diagram has them (live drive commands): the command, the refusals.
+OPTIONAL_LOGGED = ("drive_command", "refused")
 #: Sample period of the loggers [s] (the controllers' 500 Hz) ...
 LOG_PERIOD = 0.002
 #: ... and of the stance plan records (the planner's 25 Hz).
@@ -43,21 +45,27 @@ def log_name(port: str) -> str:
     return f"{port}_log"
 
 
-def add_loggers(builder, ports: dict) -> None:
-    """A sampled logger for each of :data:`LOGGED` (``ports``: name -> output port)."""
-    for name in LOGGED:
-        period = PLAN_LOG_PERIOD if name == "plans" else LOG_PERIOD
+def add_loggers(builder, ports: dict, period: float = LOG_PERIOD) -> None:
+    """A sampled logger every ``period`` for each of :data:`LOGGED` and those of
+    :data:`OPTIONAL_LOGGED` in ``ports`` (name -> output port); the plans every
+    ``PLAN_LOG_PERIOD``."""
+    for name in LOGGED + tuple(n for n in OPTIONAL_LOGGED if n in ports):
+        period_n = max(PLAN_LOG_PERIOD, period) if name == "plans" else period
         hold = builder.AddNamedSystem(sample_name(name),
-                                      ZeroOrderHold(period, ports[name].size()))
+                                      ZeroOrderHold(period_n, ports[name].size()))
         builder.Connect(ports[name], hold.get_input_port())
-        logger = LogVectorOutput(hold.get_output_port(), builder, publish_period=period)
+        logger = LogVectorOutput(hold.get_output_port(), builder, publish_period=period_n)
         logger.set_name(log_name(name))
 
 
+def _logged(diagram) -> tuple[str, ...]:
+    return LOGGED + tuple(n for n in OPTIONAL_LOGGED if diagram.HasSubsystemNamed(log_name(n)))
+
+
 def read_logs(diagram, context) -> dict:
-    """name -> the VectorLog of each of :data:`LOGGED`."""
+    """name -> the VectorLog of each logged port (:func:`add_loggers`)."""
     return {name: diagram.GetSubsystemByName(log_name(name)).FindLog(context)
-            for name in LOGGED}
+            for name in _logged(diagram)}
 
 
 def seed_log_samples(diagram, context) -> None:
@@ -67,7 +75,7 @@ def seed_log_samples(diagram, context) -> None:
     already publishes the t = 0 log entry; seeded here, that entry is the
     initial value (of the default state, before initialization events), not
     the holds' default zero."""
-    for name in LOGGED:
+    for name in _logged(diagram):
         hold = diagram.GetSubsystemByName(sample_name(name))
         hold_context = hold.GetMyMutableContextFromRoot(context)
         hold.SetVectorState(hold_context, hold.get_input_port().Eval(hold_context))

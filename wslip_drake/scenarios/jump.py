@@ -24,8 +24,15 @@ from wslip_drake.control.references import (
     constant_reference,
     reference_from_samples,
 )
-from wslip_drake.diagrams import add_stance_controllers, add_station, add_tilt_filter
+from wslip_drake.diagrams import (
+    LiveCommands,
+    add_live_commands,
+    add_stance_controllers,
+    add_station,
+    add_tilt_filter,
+)
 from wslip_drake.logging import (
+    LOG_PERIOD,
     ContactMonitor,
     PlanRecord,
     ReferenceSampler,
@@ -109,28 +116,36 @@ class JumpPlan:
     takeoff_rule: TakeoffRule | None = None
     # The W-SLIP state at the jump start, relative to its x (rolling at speed).
     start_state: np.ndarray | None = None
-    # Take-off targets of other apexes, relative to the jump start (apex -> target).
+    # Take-off targets of other apexes and speeds ((apex, speed) -> target).
     _other_targets: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def takeoff_target_for(self, t_jump: float, apex: float = math.nan) -> StanceTarget:
+    def takeoff_target_for(self, t_jump: float, apex: float = math.nan,
+                           speed: float = math.nan) -> StanceTarget:
         """The take-off target of a jump started at ``t_jump`` asking for
-        ``apex`` (NaN: the planned apex), capped at the planner's reach."""
+        ``apex`` (NaN: the planned apex) at ``speed`` (NaN: the planned speed),
+        capped at the planner's reach (planned on first use, then cached)."""
         horizon = self.stance_config.takeoff_horizon
         start = self.switcher_config.jump_start_time
-        if math.isnan(apex) or apex == self.requested_apex:
+        apex = self.requested_apex if math.isnan(apex) else apex
+        speed = self.speed if math.isnan(speed) else speed
+        if apex == self.requested_apex and speed == self.speed:
             target = self.takeoff_target
         else:
-            if apex not in self._other_targets:
-                self._other_targets[apex] = reachable_takeoff_target(
-                    self.params, StancePlanner(self.params, self.stance_config), apex,
-                    self.speed, start + horizon, self.takeoff_rule, horizon=horizon,
-                    t_start=start, start_state=self.start_state).target
-            target = self._other_targets[apex]
+            key = (apex, speed)
+            if key not in self._other_targets:
+                start_state = self.start_state.copy()
+                start_state[4] = speed
+                planner = cached_stance_planner(self.params, self.stance_config)
+                self._other_targets[key] = reachable_takeoff_target(
+                    self.params, planner, apex, speed, start + horizon, self.takeoff_rule,
+                    horizon=horizon, t_start=start, start_state=start_state).target
+            target = self._other_targets[key]
         return dataclasses.replace(target, t_end=t_jump + horizon)
 
-    def landing_target(self, t_touchdown: float) -> StanceTarget:
-        """The landing stance's target for a touchdown at ``t_touchdown``."""
-        return landing_target(self.params, self.speed,
+    def landing_target(self, t_touchdown: float, speed: float = math.nan) -> StanceTarget:
+        """The landing stance's target for a touchdown at ``t_touchdown``,
+        rolling on at ``speed`` (NaN: the planned speed)."""
+        return landing_target(self.params, self.speed if math.isnan(speed) else speed,
                               t_touchdown + self.stance_config.landing_horizon,
                               self.standing_leg_length)
 
@@ -142,6 +157,20 @@ class JumpPlan:
         return (f"note: a {requested_apex:g} m apex is beyond what the take-off planner "
                 f"reaches from the jump start ({limit} limit); aiming at "
                 f"{self.planned_apex:.3f} m")
+
+
+_PLANNERS: dict = {}
+
+
+def cached_stance_planner(params: WslipParams, stance_config: StancePlannerConfig) -> StancePlanner:
+    """A stance planner per (parameters, config), built once (its set-up is
+    most of a take-off plan's cost)."""
+    key = repr((params, stance_config))
+    if key not in _PLANNERS:
+        if len(_PLANNERS) > 4:
+            _PLANNERS.clear()
+        _PLANNERS[key] = StancePlanner(params, stance_config)
+    return _PLANNERS[key]
 
 
 def jump_stance_config(config: JumpConfig) -> StancePlannerConfig:
@@ -277,12 +306,18 @@ def _one_step_after(period: float, time_step: float) -> tuple[float | None, floa
 
 
 def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
-                      plan: JumpPlan | None = None) -> JumpDiagram:
+                      plan: JumpPlan | None = None, commands: LiveCommands | None = None,
+                      log_period: float = LOG_PERIOD) -> JumpDiagram:
     """station -> projection -> phase switcher, stance planner (25 Hz), flight
     planner (once) -> reference selector -> controllers (500 Hz) -> station.
 
     ``plan``: :func:`plan_jump`'s result for ``config`` (computed here if
-    None). With ``log``, adds the loggers of :mod:`wslip_drake.logging`.
+    None). With ``log``, adds the loggers of :mod:`wslip_drake.logging`
+    (every ``log_period``).
+
+    ``commands``: live drive and jump commands
+    (:func:`~wslip_drake.diagrams.add_live_commands`) instead of the plan's
+    scripted requests ("jump_requests").
 
     ``config.perturbations`` changes the simulation only: the wheels'
     friction, a "sensors" system between the projection and every consumer
@@ -307,8 +342,6 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     targets = builder.AddNamedSystem(
         "stance_target_selector", StanceTargetSelector(plan.takeoff_target_for,
                                                        plan.landing_target))
-    requests = builder.AddNamedSystem("jump_requests", JumpRequestSchedule(
-        plan.requests, period=plan.switcher_config.period))
     # The planners' inputs come from the switcher's state, which changes only
     # at its ticks: they check for a change one plant step after each tick.
     check = _one_step_after(plan.switcher_config.period, c.station.time_step)
@@ -348,9 +381,18 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     sensed = add_tilt_filter(builder, add_sensors(builder, measured, perturbations),
                              c.tilt_filter)
     builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
-    builder.Connect(sensed.wslip_state, requests.get_wslip_state_input_port())
-    builder.Connect(requests.get_jump_request_output_port(),
-                    switcher.get_jump_request_input_port())
+    live_ports = {}
+    if commands is None:
+        requests = builder.AddNamedSystem("jump_requests", JumpRequestSchedule(
+            plan.requests, period=plan.switcher_config.period))
+        builder.Connect(sensed.wslip_state, requests.get_wslip_state_input_port())
+        builder.Connect(requests.get_jump_request_output_port(),
+                        switcher.get_jump_request_input_port())
+    else:
+        live_ports = add_live_commands(
+            builder, commands, leg_length=plan.standing_leg_length, switcher=switcher,
+            selector=selector, targets=targets, sensed=sensed,
+            heading=projection.GetOutputPort("heading"))
     builder.Connect(switcher.get_jump_output_port(), targets.get_jump_input_port())
     builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
     builder.Connect(sensed.wslip_state, safety.GetInputPort("wslip_state"))
@@ -421,7 +463,8 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
                                   contacts=monitor.get_output_port(),
                                   plans=record.get_output_port(),
                                   event_times=switcher.get_event_times_output_port(),
-                                  jump=switcher.get_jump_output_port()))
+                                  jump=switcher.get_jump_output_port(), **live_ports),
+                    log_period)
     diagram = builder.Build()
     diagram.set_name("jump")
     return JumpDiagram(diagram=diagram, plan=plan)
@@ -487,6 +530,8 @@ class JumpLog:
     jump_log: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
     # Jump requests (jumps started, refused) at the end.
     requests: tuple = (0, 0)
+    # Live drive commands (speed, yaw rate) per sample (2, n); None: not live.
+    drive_log: np.ndarray | None = None
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -506,19 +551,11 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
     if jump is None:
         jump = make_jump_diagram(config, meshcat=meshcat, log=True)
     diagram = jump.diagram
-    simulator = Simulator(diagram)
-    simulator.set_target_realtime_rate(realtime_rate)
+    simulator = start_simulation(jump, config, meshcat=meshcat, realtime_rate=realtime_rate)
     context = simulator.get_mutable_context()
-    # The simulated torso only: the controllers' own plant contexts stay nominal.
-    apply_plant_perturbations(diagram, context, config.perturbations)
-    seed_log_samples(diagram, context)
-    visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
-    if visualizer is not None:
-        visualizer.StartRecording(set_transforms_while_recording=True)
     t_max = max_time if max_time is not None else jump.duration
     events_port = diagram.GetOutputPort("event_times")
     jump_port = diagram.GetOutputPort("jump")
-    twip_port = diagram.GetOutputPort("twip_state")
     n_requests = len(jump.plan.requests)
     wall = time.perf_counter()
     t = 0.0
@@ -531,11 +568,41 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         if (started + refused >= n_requests and not math.isnan(t_td)
                 and t >= t_td + config.balance_after + 0.1):
             break
-        if abs(math.degrees(twip_port.Eval(context)[0])) > FALL_TILT_DEG:
+        if fallen(diagram, context):
             break
-    wall = time.perf_counter() - wall
+    return read_jump_log(jump, context, time.perf_counter() - wall, meshcat=meshcat)
+
+
+def fallen(diagram, context) -> bool:
+    """The robot's |tilt| is beyond FALL_TILT_DEG (the run stops there)."""
+    return abs(math.degrees(diagram.GetOutputPort("twip_state").Eval(context)[0])) > FALL_TILT_DEG
+
+
+def start_simulation(jump: JumpDiagram, config: JumpConfig, *, meshcat=None,
+                     realtime_rate: float = 0.0) -> Simulator:
+    """A simulator of ``jump``'s diagram with the plant perturbations set, the
+    loggers seeded and (with ``meshcat``) the recording started."""
+    simulator = Simulator(jump.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    context = simulator.get_mutable_context()
+    # The simulated torso only: the controllers' own plant contexts stay nominal.
+    apply_plant_perturbations(jump.diagram, context, config.perturbations)
+    seed_log_samples(jump.diagram, context)
+    visualizer = find_meshcat_visualizer(jump.diagram) if meshcat is not None else None
+    if visualizer is not None:
+        visualizer.StartRecording(set_transforms_while_recording=True)
+    return simulator
+
+
+def read_jump_log(jump: JumpDiagram, context, wall_time: float, *, meshcat=None) -> JumpLog:
+    """The :class:`JumpLog` of a run of ``jump`` to ``context``'s time (and,
+    with ``meshcat``, its recording published there)."""
+    diagram = jump.diagram
+    visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
     if visualizer is not None:
         publish_recording(visualizer)
+    events_port = diagram.GetOutputPort("event_times")
+    jump_port = diagram.GetOutputPort("jump")
     logs = read_logs(diagram, context)
     plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
     nq = plant.num_positions()
@@ -553,8 +620,9 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
         faults=int(diagram.GetOutputPort("faults").Eval(context)[0]),
         position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),
         velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)),
-        wall_time=wall, sim_time=float(context.get_time()),
+        wall_time=wall_time, sim_time=float(context.get_time()),
         planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
+        drive_log=logs["drive_command"].data() if "drive_command" in logs else None,
         **_takeoff_plan_record(jump.plan),
         **_fault_record(diagram, context),
         pitch_momentum=_pitch_momentum(plant, plant.GetMyContextFromRoot(context),

@@ -24,12 +24,11 @@ import numpy as np
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.config_loader import ConfigError
-from wslip_drake.scenarios.jump import jump_stance_config, jump_start_state
+from wslip_drake.scenarios.jump import cached_stance_planner, jump_stance_config, jump_start_state
 from wslip_drake.silhouette import Silhouette
 from wslip_drake.switching import JumpRequest, reference_from_flight_plan
 from wslip_drake.visualization import draw_planned_jumps
 from wslip_drake.wslip.flight_planner import FlightPlanError, plan_flight
-from wslip_drake.wslip.stance_planner import StancePlanner
 from wslip_drake.wslip.targets import InfeasibleTargetError, takeoff_state
 
 #: The step heights (up positive) and gap widths the jump is made for [m].
@@ -100,20 +99,6 @@ def _silhouette(model: str) -> Silhouette:
     return Silhouette(model)
 
 
-_PLANNERS: dict = {}
-
-
-def _stance_planner(params, stance_config) -> StancePlanner:
-    """A stance planner per (parameters, config), built once (its set-up is
-    most of a take-off plan's cost)."""
-    key = repr((params, stance_config))
-    if key not in _PLANNERS:
-        if len(_PLANNERS) > 4:
-            _PLANNERS.clear()
-        _PLANNERS[key] = StancePlanner(params, stance_config)
-    return _PLANNERS[key]
-
-
 def predict_jump(config: JumpConfig, apex: float, landing_height: float, *,
                  with_stance: bool = True) -> PredictedJump:
     """The jump to ``apex`` at ``config.speed`` landing ``landing_height``
@@ -132,7 +117,7 @@ def predict_jump(config: JumpConfig, apex: float, landing_height: float, *,
     x_to = np.array([0.0, p.wheel_radius, state.L, state.theta, state.v, 0.0, state.Ld,
                      state.thetad])
     if with_stance:
-        plan = _stance_planner(p, jump_stance_config(config)).plan(
+        plan = cached_stance_planner(p, jump_stance_config(config)).plan(
             0.0, jump_start_state(config, p), state.target(switcher.takeoff_horizon))
         if not plan.diagnostics.success:
             raise InfeasibleTargetError(

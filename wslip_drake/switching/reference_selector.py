@@ -15,20 +15,23 @@ from wslip_drake.wslip.model import WslipParams
 from wslip_drake.wslip.plans import PlanKind, StancePlan
 
 
-def reference_from_stance_plan(plan: StancePlan, version: int) -> TrackingReference:
-    """A stance plan as the controllers' reference (L*, theta*, xdot*, tau_w*)."""
+def reference_from_stance_plan(plan: StancePlan, version: int,
+                               yaw_rate: float = 0.0) -> TrackingReference:
+    """A stance plan as the controllers' reference (L*, theta*, xdot*, tau_w*),
+    turning at a constant ``yaw_rate``."""
     return TrackingReference(
         mode=ControlMode.STANCE, leg_length=plan.L, tilt=plan.theta,
-        forward_speed=plan.xdot, yaw_rate=_constant_pp(0.0, plan.t_start, plan.t_end),
+        forward_speed=plan.xdot, yaw_rate=_constant_pp(yaw_rate, plan.t_start, plan.t_end),
         wheel_torque=plan.tau_w, version=version)
 
 
-def reference_from_flight_plan(plan: FlightPlan, version: int,
-                               landing_tilt: float = 0.0) -> TrackingReference:
+def reference_from_flight_plan(plan: FlightPlan, version: int, landing_tilt: float = 0.0,
+                               yaw_rate: float = 0.0) -> TrackingReference:
     """A flight plan as the controllers' reference: leg length L_f*, the CoM's
     (constant) horizontal speed, at which the wheels are spun, and a tilt
     that turns smoothly from the take-off tilt to ``landing_tilt`` by 60% of
-    the flight and holds it to touchdown.
+    the flight and holds it to touchdown. ``yaw_rate``: the jump's (in flight
+    only the robot's angular momentum turns it; landing, the wheels take it up).
 
     The tilt departs from the template on purpose: the W-SLIP's theta(t) in
     flight follows from its angular momentum with the small inertia m_b m_w /
@@ -44,7 +47,7 @@ def reference_from_flight_plan(plan: FlightPlan, version: int,
         np.zeros((1, 3)))
     return TrackingReference(
         mode=ControlMode.FLIGHT, leg_length=plan.leg_length, tilt=tilt,
-        forward_speed=_constant_pp(cx_dot, t0, t1), yaw_rate=_constant_pp(0.0, t0, t1),
+        forward_speed=_constant_pp(cx_dot, t0, t1), yaw_rate=_constant_pp(yaw_rate, t0, t1),
         wheel_torque=_constant_pp(0.0, t0, t1), version=version)
 
 
@@ -65,10 +68,15 @@ class ReferenceSelector(LeafSystem):
         - stance_plan
         - flight_plan
         - fallback (optional)
+        - balance_reference (optional)
         output_ports:
         - reference
 
     - BALANCE before the jump: ``approach`` (balance, drive up to speed);
+      with ``balance_reference`` connected (live drive commands, a
+      :class:`~wslip_drake.switching.drive_command.DriveCommandReference`),
+      that reference in BALANCE before and after every jump, and its yaw rate
+      at the jump start through the jump's stances and flight;
     - TAKEOFF_STANCE / LANDING_STANCE: the stance plan of that kind (the
       planner keeps the last valid plan; until one of the right kind exists,
       the phase's fallback: ``approach`` for take-off, ``after`` for landing;
@@ -109,6 +117,8 @@ class ReferenceSelector(LeafSystem):
         self._flight_plan = self.DeclareAbstractInputPort(
             "flight_plan", AbstractValue.Make(None))
         self._fallback = self.DeclareVectorInputPort("fallback", 2)
+        self._balance = self.DeclareAbstractInputPort(
+            "balance_reference", AbstractValue.Make(approach))
         self._reference = self.DeclareAbstractOutputPort(
             "reference", lambda: AbstractValue.Make(approach), self._calc_reference,
             prerequisites_of_calc={self.all_input_ports_ticket()})
@@ -128,6 +138,9 @@ class ReferenceSelector(LeafSystem):
     def get_fallback_input_port(self):
         return self._fallback
 
+    def get_balance_reference_input_port(self):
+        return self._balance
+
     def get_reference_output_port(self):
         return self._reference
 
@@ -139,11 +152,16 @@ class ReferenceSelector(LeafSystem):
 
     def _phase_reference(self, context, phase: Phase) -> TrackingReference:
         """The reference of ``phase`` without a fallback."""
-        ref = self._after
+        live = self._balance.HasValue(context)
+        balance = self._balance.Eval(context) if live else None
+        t_jump = float(self._event_times.Eval(context)[0])
+        yaw_rate = balance.sample(t_jump).yaw_rate if live and math.isfinite(t_jump) else 0.0
+        ref = balance if live else self._after
         if phase == Phase.BALANCE:
-            # Before the jump started: the approach; after it: roll on.
-            jump_started = not math.isnan(self._event_times.Eval(context)[0])
-            ref = self._after if jump_started else self._approach
+            # Live: the drive commands. Before the jump started: the approach;
+            # after it: roll on.
+            if not live:
+                ref = self._after if math.isfinite(t_jump) else self._approach
         elif phase in (Phase.TAKEOFF_STANCE, Phase.LANDING_STANCE):
             plan = self._stance_plan.Eval(context)
             kind = PlanKind.TAKEOFF if phase == Phase.TAKEOFF_STANCE else PlanKind.LANDING
@@ -152,17 +170,19 @@ class ReferenceSelector(LeafSystem):
             # controllers would chase into a fall). The planner publishes none.
             usable = not plan.is_empty and plan.kind == kind and plan.diagnostics.success
             if usable:
-                ref = reference_from_stance_plan(plan, self._version(phase, plan.t_start))
+                ref = reference_from_stance_plan(plan, self._version(phase, plan.t_start),
+                                                 yaw_rate)
             elif phase == Phase.TAKEOFF_STANCE:
-                ref = self._approach
+                ref = balance if live else self._approach
         elif phase == Phase.FLIGHT:
             plan = self._flight_plan.Eval(context)
             stance = self._stance_plan.Eval(context)
             if plan is not None:
                 ref = reference_from_flight_plan(plan, self._version(phase, plan.t_takeoff),
-                                                 self._landing_tilt)
+                                                 self._landing_tilt, yaw_rate)
             elif not stance.is_empty:
-                ref = reference_from_stance_plan(stance, self._version(phase, stance.t_start))
+                ref = reference_from_stance_plan(stance, self._version(phase, stance.t_start),
+                                                 yaw_rate)
         return ref
 
     def fallback_reference(self, previous: TrackingReference, t_fallback: float,
