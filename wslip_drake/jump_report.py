@@ -19,11 +19,14 @@ PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
                 Phase.LANDING_STANCE: "#d9f0d3"}
 
 
-def plot_jump(log, summary, config, path) -> None:
+def plot_jump(log, summary, config, path, *, title: str | None = None) -> None:
     """trajectories.png: the sagittal paths over the ground, tilt, leg length
-    against the plan, torques against their limits, phase bands."""
+    against the plan, torques against their limits, phase bands; for a run on
+    live commands also the speed and yaw rate against the commands."""
     t = log.t
-    fig, axes = plt.subplots(5, 1, figsize=(9, 13), sharex=False)
+    live = log.drive_log is not None
+    fig, axes = plt.subplots(6 if live else 5, 1, figsize=(9, 15.5 if live else 13),
+                             sharex=False)
     ax = axes[0]
     names = log.position_names
     base = [names.index(f"torso_{k}") for k in ("x", "y", "z")]
@@ -34,8 +37,9 @@ def plot_jump(log, summary, config, path) -> None:
     x_lo, x_hi = float(np.min(log.wslip[0])) - 0.3, float(np.max(log.wslip[0])) + 0.3
     xs = np.linspace(x_lo, x_hi, 400)
     ax.plot(xs, [terrain_height(config.station, x) for x in xs], "k-", lw=1.2, label="ground")
-    ax.axhline(config.apex, color="k", lw=0.8, ls=":",
-               label=f"desired apex {config.apex:g} m (above the first take-off ground)")
+    if not live:
+        ax.axhline(config.apex, color="k", lw=0.8, ls=":",
+                   label=f"desired apex {config.apex:g} m (above the first take-off ground)")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -65,26 +69,37 @@ def plot_jump(log, summary, config, path) -> None:
     axes[3].set_ylabel("wheel torque [N m]")
     axes[4].set_ylabel("hip/knee torque [N m]")
     axes[4].set_xlabel("time [s] (bands: take-off stance, flight, landing stance)")
+    if live:
+        ax = axes[5]
+        ax.plot(t, log.twip[2], label="forward speed [m/s]")
+        ax.plot(t, log.drive_log[0], "--", label="speed command")
+        ax.plot(t, log.twip[3], label="yaw rate [rad/s]")
+        ax.plot(t, log.drive_log[1], "--", label="yaw-rate command")
+        ax.set_ylabel("speed, yaw rate")
+        ax.set_xlabel("time [s]")
     for ax in axes[1:]:
         ax.legend(loc="upper left", fontsize=8, ncol=3)
     verdict = "success" if summary["success"] else "FAILED"
-    fig.suptitle(f"jump: apex {summary['achieved_com_apex_m']:.3f} m (desired "
+    fig.suptitle(title or f"jump: apex {summary['achieved_com_apex_m']:.3f} m (desired "
                  f"{config.apex:g} m) at {config.speed:g} m/s, {verdict}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
-def write_jump_outputs(out, meshcat, log, summary: dict, config) -> None:
-    """Write the four outputs into ``out`` (each replaced whole)."""
+def write_jump_outputs(out, meshcat, log, summary: dict, config, *,
+                       title: str | None = None) -> None:
+    """Write the four outputs into ``out`` (each replaced whole); ``title``:
+    the plot's (default: the jump's apex and verdict)."""
     save_recording(meshcat, out / "jump.html")
-    plot_jump(log, summary, config, out / "trajectories.png")
+    plot_jump(log, summary, config, out / "trajectories.png", title=title)
     tmp = out / ".log.tmp.npz"
     np.savez_compressed(
         tmp, t=log.t, q=log.q, v=log.v, u=log.u, phase=log.phase,
         position_names=np.array(log.position_names), velocity_names=np.array(log.velocity_names),
         actuator_names=np.array(ACTUATOR_NAMES), wslip=log.wslip, twip=log.twip, com=log.com,
-        wheel_heights=log.wheel_heights, reference=log.reference, event_times=log.event_times)
+        wheel_heights=log.wheel_heights, reference=log.reference, event_times=log.event_times,
+        **({} if log.drive_log is None else dict(drive_command=log.drive_log)))
     tmp.replace(out / "log.npz")
     write_atomic(out / "summary.json", json.dumps(json_ready(summary), indent=2))
 

@@ -96,6 +96,10 @@ class MeshcatTeleop(LeafSystem):
             "jump_request", BasicVector(2), self._calc_jump,
             prerequisites_of_calc={self.xd_ticket()})
 
+    @property
+    def meshcat(self):
+        return self._meshcat
+
     def get_drive_command_output_port(self):
         return self._drive
 

@@ -95,19 +95,21 @@ def set_default_camera(meshcat: Meshcat, target=(0.5, 0.0, 0.5), *, distance: fl
     meshcat.SetProperty("/Axes", "visible", False)
 
 
-def draw_planned_jumps(meshcat: Meshcat, arcs, y: float = 0.0) -> None:
-    """Draw each planned CoM arc ((n, 2) world x-z points) as a line in the
-    sagittal plane at ``y``, with its take-off (green) and touchdown (red)
-    ends as small spheres, under ``/plan``."""
-    for k, arc in enumerate(arcs):
+def draw_planned_jumps(meshcat: Meshcat, arcs, y: float = 0.0, *, first: int = 0) -> None:
+    """Draw each planned CoM arc ((n, 2) world x-z points in the sagittal
+    plane at ``y``, or (n, 3) world points) as a line, with its take-off
+    (green) and touchdown (red) ends as small spheres, under
+    ``/plan/jump_<first + k>``."""
+    for k, arc in enumerate(arcs, start=first):
         arc = np.asarray(arc, dtype=float)
-        points = np.vstack([arc[:, 0], np.full(len(arc), y), arc[:, 1]])
-        meshcat.SetLine(f"/plan/jump_{k}/com_arc", points, 2.0, Rgba(0.1, 0.3, 0.9, 1.0))
-        for name, (x, z), color in (("takeoff", arc[0], Rgba(0.1, 0.7, 0.2, 1.0)),
-                                    ("touchdown", arc[-1], Rgba(0.85, 0.15, 0.1, 1.0))):
+        if arc.shape[1] == 2:
+            arc = np.column_stack([arc[:, 0], np.full(len(arc), y), arc[:, 1]])
+        meshcat.SetLine(f"/plan/jump_{k}/com_arc", arc.T, 2.0, Rgba(0.1, 0.3, 0.9, 1.0))
+        for name, point, color in (("takeoff", arc[0], Rgba(0.1, 0.7, 0.2, 1.0)),
+                                   ("touchdown", arc[-1], Rgba(0.85, 0.15, 0.1, 1.0))):
             path = f"/plan/jump_{k}/{name}"
             meshcat.SetObject(path, Sphere(0.025), color)
-            meshcat.SetTransform(path, RigidTransform([float(x), y, float(z)]))
+            meshcat.SetTransform(path, RigidTransform(point))
 
 
 def publish_recording(visualizer: MeshcatVisualizer) -> None:

@@ -43,6 +43,7 @@ from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG, jump_records
 from wslip_drake.scenarios.terrain_jump import (
     LIMIT_WORDS,
     Face,
+    PredictedJump,
     edge_window,
     predict_jump,
 )
@@ -51,6 +52,7 @@ from wslip_drake.switching.drive_command import DriveCommandConfig
 from wslip_drake.switching.jump_gate import JumpGateConfig, RefusedRequest
 from wslip_drake.switching.phase_switcher import Phase
 from wslip_drake.terrain import terrain_edges, terrain_height, terrain_summary
+from wslip_drake.visualization import draw_planned_jumps
 from wslip_drake.wslip.flight_planner import FlightPlanError
 from wslip_drake.wslip.targets import InfeasibleTargetError
 
@@ -159,6 +161,85 @@ def edge_check_for(config: JumpConfig):
     return check
 
 
+def planned_com_arc(jump: PredictedJump, takeoff_horizon: float, yaw_rate: float,
+                    start_xy, heading: float) -> np.ndarray:
+    """The planned CoM flight path (n, 3) in world of the predicted ``jump``
+    started with the wheels at ``start_xy`` facing ``heading``, turning at
+    ``yaw_rate`` (the path turns with it): the take-off stance's travel over
+    ``takeoff_horizon``, then the flight's CoM arc."""
+    t_stance = takeoff_horizon
+    times = np.linspace(0.0, t_stance, 21)
+    s = list(jump.stance_travel * times / t_stance)
+    n = len(jump.com_arc)
+    times = np.concatenate([times, t_stance + np.linspace(0.0, jump.flight_time, n)])
+    s = np.concatenate([s, jump.stance_travel + jump.com_arc[:, 0]])
+    psi = heading + yaw_rate * times
+    ds = np.diff(s, prepend=0.0)
+    xy = np.asarray(start_xy, dtype=float)[:2] + np.cumsum(
+        np.column_stack([ds * np.cos(psi), ds * np.sin(psi)]), axis=0)
+    return np.column_stack([xy[-n:], jump.com_arc[:, 1]])
+
+
+class JumpWatcher:
+    """Follows a run's jumps: draws each one's planned CoM arc in Meshcat at
+    its start (before the take-off), and keeps the phase and the last
+    jump's result as one line for the page."""
+
+    def __init__(self, jump: JumpDiagram, config: JumpConfig, meshcat=None):
+        diagram = jump.diagram
+        self._config, self._meshcat = config, meshcat
+        self._phase = diagram.GetOutputPort("phase")
+        self._events = diagram.GetOutputPort("event_times")
+        self._jump = diagram.GetOutputPort("jump")
+        self._com = diagram.GetOutputPort("com_state")
+        self._state = diagram.GetOutputPort("state")
+        self._drive = diagram.GetSubsystemByName("drive_reference")
+        self._plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+        self._drawn, self._apex = 0, -math.inf
+        self._result, self._phase_name = "no jump yet", "balance"
+        self._predicted = {}  # (speed, apex) -> PredictedJump on flat ground
+
+    def update(self, context) -> None:
+        phase = Phase(int(self._phase.Eval(context)[0]))
+        t_td = self._events.Eval(context)[2]
+        started, _, asked = self._jump.Eval(context)
+        n = int(started)
+        if n > self._drawn:
+            self._drawn, self._apex = n, -math.inf
+            self._draw_arc(context, n, asked)
+        if phase == Phase.FLIGHT:
+            self._apex = max(self._apex, float(self._com.Eval(context)[2]))
+        if phase == Phase.BALANCE and math.isfinite(t_td) and n:
+            self._result = f"jump {n} landed, CoM apex {self._apex:.2f} m"
+        elif phase != Phase.BALANCE:
+            self._result = f"jump {n}: {phase.name.lower().replace('_', ' ')}"
+        self._phase_name = phase.name.lower().replace("_", " ")
+
+    def text(self, late_ticks: int) -> str:
+        return f"{self._phase_name} | {self._result} | late ticks {late_ticks}"
+
+    def _draw_arc(self, context, n: int, apex: float) -> None:
+        if self._meshcat is None:
+            return
+        drive = self._drive
+        speed, yaw_rate = drive.get_drive_state_output_port().Eval(
+            drive.GetMyContextFromRoot(context))[:2]
+        apex = self._config.apex if math.isnan(apex) else float(apex)
+        q = self._state.Eval(context)[:self._plant.num_positions()]
+        w, x, y, z = q[:4]
+        heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        key = (round(float(speed), 3), round(apex, 3))
+        try:
+            if key not in self._predicted:
+                self._predicted[key] = predict_jump(
+                    dataclasses.replace(self._config, speed=key[0]), key[1], 0.0)
+        except (InfeasibleTargetError, FlightPlanError):
+            return
+        arc = planned_com_arc(self._predicted[key], self._config.switcher.takeoff_horizon,
+                              float(yaw_rate), q[4:6], heading)
+        draw_planned_jumps(self._meshcat, [arc], first=n - 1)
+
+
 # ---------------------------------------------------------------------------
 # The diagram and the runs.
 
@@ -184,8 +265,9 @@ class TeleopRun:
     # largest lag [s].
     late_ticks: int = 0
     max_lag: float = 0.0
-    # Whether the run ended at a fall.
+    # Whether the run ended at a fall, or at Ctrl-C (live).
     fell: bool = False
+    interrupted: bool = False
 
 
 def _finish(jump: JumpDiagram, context, wall: float, meshcat, **extra) -> TeleopRun:
@@ -202,10 +284,12 @@ def simulate_teleop(config: TeleopConfig, commands, until: float, *, meshcat=Non
                                log_period=log_period)
     simulator = start_simulation(jump, config.jump, meshcat=meshcat)
     context = simulator.get_mutable_context()
+    watcher = JumpWatcher(jump, config.jump, meshcat)
     wall, t, fell = time.perf_counter(), 0.0, False
     while t < until - 1e-9 and not fell:
         t = min(t + 0.05, until)
         simulator.AdvanceTo(t)
+        watcher.update(context)
         fell = fallen(jump.diagram, context)
     return _finish(jump, context, time.perf_counter() - wall, meshcat, fell=fell)
 
@@ -244,11 +328,12 @@ def run_live(config: TeleopConfig, jump: JumpDiagram, controls, *, meshcat,
     simulator = start_simulation(jump, config.jump, meshcat=meshcat, realtime_rate=1.0)
     context = simulator.get_mutable_context()
     monitor = RealTimeMonitor(jump.plan.switcher_config.period, config.late_tolerance)
-    status = LiveStatus(diagram)
+    watcher = JumpWatcher(jump, config.jump, meshcat)
     gate = diagram.GetSubsystemByName("jump_gate")
     simulator.Initialize()
     monitor.restart(context.get_time())
     wall, shown, resets, t = time.perf_counter(), 0, 0, context.get_time()
+    interrupted = False
     try:
         while t < until - 1e-9:
             t_next = min(t + config.live_step, until)
@@ -259,19 +344,19 @@ def run_live(config: TeleopConfig, jump: JumpDiagram, controls, *, meshcat,
             for r in refusals[shown:]:
                 on_refusal(f"t = {r.time:.2f} s: jump refused: {r.reason}")
             shown = len(refusals)
-            status.update(context)
+            watcher.update(context)
             if on_status is not None:
-                on_status(status.text(monitor.late_ticks))
+                on_status(watcher.text(monitor.late_ticks))
             if controls.reset_clicks() > resets:
                 t = reset_to_start(simulator, diagram, config, controls)
                 monitor.restart(t)
                 shown, resets = 0, 0
-                status = LiveStatus(diagram)
+                watcher = JumpWatcher(jump, config.jump, meshcat)
     except KeyboardInterrupt:
-        pass
+        interrupted = True
     return _finish(jump, context, time.perf_counter() - wall, meshcat,
                    late_ticks=monitor.late_ticks, max_lag=monitor.max_lag,
-                   fell=fallen(diagram, context))
+                   fell=fallen(diagram, context), interrupted=interrupted)
 
 
 def reset_to_start(simulator, diagram, config: TeleopConfig, controls) -> float:
@@ -283,38 +368,9 @@ def reset_to_start(simulator, diagram, config: TeleopConfig, controls) -> float:
     context.SetTime(t)
     apply_plant_perturbations(diagram, context, config.jump.perturbations)
     controls.add_controls()
+    controls.meshcat.Delete("/plan")
     simulator.Initialize()
     return t
-
-
-class LiveStatus:
-    """The phase and the last jump's result, from a live run's outputs."""
-
-    def __init__(self, diagram):
-        self._phase = diagram.GetOutputPort("phase")
-        self._events = diagram.GetOutputPort("event_times")
-        self._jump = diagram.GetOutputPort("jump")
-        self._com = diagram.GetOutputPort("com_state")
-        self._refused = diagram.GetSubsystemByName("jump_gate").get_refused_output_port()
-        self._gate = diagram.GetSubsystemByName("jump_gate")
-        self._apex, self._result = -math.inf, "none yet"
-
-    def update(self, context) -> None:
-        phase = Phase(int(self._phase.Eval(context)[0]))
-        t_jump, t_to, t_td = self._events.Eval(context)
-        if phase == Phase.FLIGHT:
-            self._apex = max(self._apex, float(self._com.Eval(context)[2]))
-        n = int(self._jump.Eval(context)[0])
-        if phase == Phase.BALANCE and math.isfinite(t_td) and n:
-            self._result = f"jump {n} landed, CoM apex {self._apex:.2f} m"
-        elif phase != Phase.BALANCE:
-            self._result = f"jump {n}: {phase.name.lower().replace('_', ' ')}"
-            if phase == Phase.TAKEOFF_STANCE:
-                self._apex = -math.inf
-        self._phase_name = phase.name.lower().replace("_", " ")
-
-    def text(self, late_ticks: int) -> str:
-        return f"{self._phase_name} | {self._result} | late ticks {late_ticks}"
 
 
 # ---------------------------------------------------------------------------
