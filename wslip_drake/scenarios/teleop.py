@@ -316,16 +316,19 @@ class RealTimeMonitor:
         return lag
 
 
-def run_live(config: TeleopConfig, jump: JumpDiagram, controls, *, meshcat,
-             until: float = math.inf, on_refusal=print, on_status=None) -> TeleopRun:
-    """Run ``jump`` (built with ``controls``, a MeshcatTeleop) at real time
-    until ``until`` [s] or Ctrl-C. Each refusal is passed to ``on_refusal``
-    (one line) as it happens; ``on_status(text)`` gets the phase, the last
-    jump's result and the late ticks a few times a second. R resets the
-    robot to standing at the start (the whole state, with time running on).
+def run_live(config: TeleopConfig, jump: JumpDiagram, controls=None, *, meshcat,
+             until: float = math.inf, on_refusal=print, on_status=None,
+             realtime_rate: float = 1.0) -> TeleopRun:
+    """Run ``jump`` at ``realtime_rate`` (real time) until ``until`` [s] or
+    Ctrl-C. Each refusal is passed to ``on_refusal`` (one line) as it
+    happens; ``on_status(text)`` gets the phase, the last jump's result and
+    the late ticks every ``live_step``. With ``controls`` (the MeshcatTeleop
+    the diagram was built with), its reset button resets the robot to
+    standing at the start (the whole state, with time running on).
     """
     diagram = jump.diagram
-    simulator = start_simulation(jump, config.jump, meshcat=meshcat, realtime_rate=1.0)
+    simulator = start_simulation(jump, config.jump, meshcat=meshcat,
+                                 realtime_rate=realtime_rate)
     context = simulator.get_mutable_context()
     monitor = RealTimeMonitor(jump.plan.switcher_config.period, config.late_tolerance)
     watcher = JumpWatcher(jump, config.jump, meshcat)
@@ -347,7 +350,7 @@ def run_live(config: TeleopConfig, jump: JumpDiagram, controls, *, meshcat,
             watcher.update(context)
             if on_status is not None:
                 on_status(watcher.text(monitor.late_ticks))
-            if controls.reset_clicks() > resets:
+            if controls is not None and controls.reset_clicks() > resets:
                 t = reset_to_start(simulator, diagram, config, controls)
                 monitor.restart(t)
                 shown, resets = 0, 0
