@@ -59,8 +59,8 @@ class JumpGateConfig:
     # Largest sensed speed error from the command [m/s] and |tilt| [deg] to jump.
     speed_tolerance: float = bounded(0.15, 0.0, None, lo_open=True)
     tilt_tolerance_deg: float = bounded(8.0, 0.0, 45.0, lo_open=True)
-    # Update period [s] (the switcher's).
-    period: float = bounded(0.002, 0.0, 0.1, lo_open=True)
+    # Update period [s]: a request waits at most this long.
+    period: float = bounded(0.01, 0.0, 0.1, lo_open=True)
 
 
 @dataclass(frozen=True)
