@@ -115,10 +115,10 @@ def _gate(edge_check=None, **fields):
     return gate, context
 
 
-def _tick(gate, context):
-    """One periodic update of the gate (what the Simulator does at a tick)."""
+def _tick(gate, context, duration=None):
+    """The gate's periodic updates over ``duration`` (default: one tick)."""
     simulator = Simulator(gate, context)
-    simulator.AdvanceTo(context.get_time() + gate.config.period)
+    simulator.AdvanceTo(context.get_time() + (duration or gate.config.period))
     return gate.get_jump_request_output_port().Eval(context), \
         gate.get_refused_output_port().Eval(context)
 
@@ -139,7 +139,7 @@ def test_a_jump_that_can_be_done_goes_through():
     (dict(drive_state=[0.5, 0.7, 0.0, 1.0], drive_command=[0.5, 0.7]), Refusal.TOO_FAST,
      "turning too fast"),
     (dict(drive_command=[0.6, 0.2]), Refusal.SETTLING, "settles"),
-    (dict(drive_state=[0.5, 0.2, 1.0, 1.7]), Refusal.SETTLING, "settles"),
+    (dict(drive_state=[0.5, 0.2, 1.0, 2.8]), Refusal.SETTLING, "settles"),
     (dict(twip_state=[0.0, 0.0, 0.3, 0.2]), Refusal.OFF_BALANCE, "speed +0.30"),
     (dict(twip_state=[math.radians(10.0), 0.0, 0.5, 0.2]), Refusal.OFF_BALANCE, "tilt +10.0"),
 ])
@@ -151,10 +151,27 @@ def test_refusals(change, code, words):
         else:
             gate.GetInputPort(name).FixValue(context, value)
     request, refused = _tick(gate, context)
+    if code in (Refusal.SETTLING, Refusal.OFF_BALANCE):
+        # "Not yet": waited out for max_wait, then refused.
+        assert request[0] == 0 and refused[0] == 0
+        request, refused = _tick(gate, context, gate.config.max_wait)
+        assert "(after waiting 1.0 s)" in gate.refusals(context)[0].reason
     assert request[0] == 0 and list(refused) == [1.0, float(code)]
     (record,) = gate.refusals(context)
     assert record.code == code and words in record.reason
     assert record.time == pytest.approx(2.0, abs=gate.config.period)
+
+
+def test_a_waiting_jump_goes_once_the_robot_has_caught_up():
+    gate, context = _gate()
+    gate.get_twip_state_input_port().FixValue(context, [0.0, 0.0, 0.2, 0.2])  # lagging
+    request, refused = _tick(gate, context, 0.3)
+    assert request[0] == 0 and refused[0] == 0
+    gate.get_jump_request_input_port().FixValue(context, [2.0, 1.0])  # asked again: refused
+    gate.get_twip_state_input_port().FixValue(context, [0.0, 0.0, 0.45, 0.2])  # caught up
+    request, refused = _tick(gate, context)
+    assert list(request) == [1.0, 1.0] and refused[0] == 1
+    assert "already waiting" in gate.refusals(context)[0].reason
 
 
 def test_the_edge_check_is_asked_and_its_reason_kept():

@@ -52,16 +52,19 @@ def test_the_example_scripts_run(tmp_path, script):
         assert jump["success"] is True
         assert abs(jump["achieved_com_apex_m"] - jump["desired_apex_m"]) < 0.05
     if script == "turn_and_jump.yaml":
-        # The second jump is asked for 0.5 s after a change: refused, and the robot carries on.
-        assert [r["time_s"] for r in summary["refused"]] == [7.0]
-        assert "settles" in summary["refused"][0]["reason"]
+        # The second request comes during the first jump: refused, and the robot carries on.
+        assert [r["time_s"] for r in summary["refused"]] == [3.4]
+        assert "not balanced yet" in summary["refused"][0]["reason"]
         assert len(summary["jumps"]) == 3
         # The first jump, requested while turning at 0.4 rad/s, lands turning.
         t, yaw = log["t"], log["twip"][3]
         first = summary["jumps"][0]
-        flight = (t > first["takeoff_time_s"]) & (t < first["touchdown_time_s"])
-        after = (t > first["touchdown_time_s"] + 0.3) & (t < first["touchdown_time_s"] + 1.0)
-        assert np.all(np.abs(yaw[flight] - 0.4) < 0.08) and np.all(np.abs(yaw[after] - 0.4) < 0.08)
+        # (The axle's yaw rate from the wheel speeds jumps at the impact itself.)
+        flight = (t > first["takeoff_time_s"]) & (t < first["touchdown_time_s"] - 0.03)
+        landing = (t > first["touchdown_time_s"]) & (t < first["touchdown_time_s"] + 0.8)
+        after = (t > first["touchdown_time_s"] + 0.8) & (t < first["touchdown_time_s"] + 1.5)
+        assert np.all(np.abs(yaw[flight] - 0.4) < 0.08)
+        assert abs(np.mean(yaw[landing]) - 0.4) < 0.05 and np.all(np.abs(yaw[after] - 0.4) < 0.05)
 
 
 @pytest.mark.slow
@@ -78,7 +81,7 @@ def test_jumps_at_the_corners_of_the_envelope_are_always_executed(tmp_path):
         t += 5.0
     out = tmp_path / "out"
     result = run_app("teleop", "--script", _script(tmp_path, "\n".join(lines)),
-                     "--until", t, "--out", out)
+                     "--until", t + 1.0, "--out", out)  # the last landing's 2 s balance check
     assert result.returncode == 0, result.stdout + result.stderr
     summary, log = _outputs(out)
     assert summary["refused"] == [] and len(summary["jumps"]) == len(corners)
@@ -96,8 +99,8 @@ def test_jumps_at_the_corners_of_the_envelope_are_always_executed(tmp_path):
 @pytest.mark.slow
 def test_requests_that_cannot_be_done_are_refused_and_nothing_falls(tmp_path):
     script = _script(tmp_path, """
-- {at: 0.0, jump: 1.0}            # not balanced yet (just started)
 - {at: 0.5, speed: 1.3}
+- {at: 0.6, jump: 1.0}            # too fast (it does not wait for the speed to settle)
 - {at: 3.5, jump: 1.0}            # too fast
 - {at: 4.0, speed: 0.5, yaw_rate: 0.8}
 - {at: 7.0, jump: 1.0}            # turning too fast
@@ -111,8 +114,8 @@ def test_requests_that_cannot_be_done_are_refused_and_nothing_falls(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     summary, log = _outputs(out)
     reasons = [(r["time_s"], r["reason"].split(":")[0]) for r in summary["refused"]]
-    assert [t for t, _ in reasons] == pytest.approx([0.0, 3.5, 7.0, 10.3], abs=0.011)
-    assert [w for _, w in reasons] == ["not balanced yet", "too fast", "turning too fast",
+    assert [t for t, _ in reasons] == pytest.approx([0.6, 3.5, 7.0, 10.3], abs=0.011)
+    assert [w for _, w in reasons] == ["too fast", "too fast", "turning too fast",
                                        "not balanced yet"]
     assert summary["success"] is True and len(summary["jumps"]) == 1
     assert abs(log["twip"][2, -1] - 1.0) < 0.1  # the speed change after the landing

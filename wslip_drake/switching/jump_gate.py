@@ -12,9 +12,14 @@ A request is refused when (in this order):
 - the sensed tilt or speed is off the command by more than the tolerances;
 - ``edge_check`` (terrain) names an edge the jump would not clear.
 
-So a request made ``DriveCommandConfig.max_ramp + settle_time`` (1.5 s by
-default) after the last command change, within the limits, on flat ground,
-while balanced, always goes through.
+The two "not yet" reasons (settling, off balance) are waited out: the request
+stays pending, checked at every tick, for up to ``max_wait``, and goes the
+moment they clear (it is refused at once for any other reason, or when the
+wait runs out; a request made while one is pending is refused). So a request
+made ``DriveCommandConfig.max_ramp + settle_time`` (1.5 s by default) after
+the last command change, within the limits, on flat ground, while balanced,
+always goes through, at once or as soon as the robot has caught up with a
+large change of command.
 """
 
 import enum
@@ -59,6 +64,9 @@ class JumpGateConfig:
     # Largest sensed speed error from the command [m/s] and |tilt| [deg] to jump.
     speed_tolerance: float = bounded(0.15, 0.0, None, lo_open=True)
     tilt_tolerance_deg: float = bounded(8.0, 0.0, 45.0, lo_open=True)
+    # A request waits at most this long for the command to settle and the robot
+    # to catch up with it [s].
+    max_wait: float = bounded(1.0, 0.0, 5.0)
     # Update period [s]: a request waits at most this long.
     period: float = bounded(0.01, 0.0, 0.1, lo_open=True)
 
@@ -125,8 +133,10 @@ class JumpGate(LeafSystem):
         self._fallback = self.DeclareVectorInputPort("fallback", 2)
         self._safe_mode = self.DeclareVectorInputPort("safe_mode", 1)
         self._stop = self.DeclareVectorInputPort("protective_stop", 1)
-        # seen, passed, apex of the last passed, refused, last refusal.
-        self._counts = self.DeclareDiscreteState(np.array([0.0, 0.0, math.nan, 0.0, 0.0]))
+        # seen, passed, apex of the last passed, refused, last refusal, and the
+        # pending request's apex (NaN: none) and time.
+        self._counts = self.DeclareDiscreteState(
+            np.array([0.0, 0.0, math.nan, 0.0, 0.0, math.nan, math.nan]))
         self._records = self.DeclareAbstractState(AbstractValue.Make(()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update)
         self._request_out = self.DeclareVectorOutputPort(
@@ -216,19 +226,39 @@ class JumpGate(LeafSystem):
         return Refusal.NONE, ""
 
     def _update(self, context, state):
+        c, t = self._config, context.get_time()
         counts = context.get_discrete_state(self._counts).get_value().copy()
         count, apex = (float(v) for v in self._request_in.Eval(context))
-        if count <= counts[0]:
-            return EventStatus.DidNothing()
-        counts[0] = count
-        code, reason = self.check(context, apex)
-        if code == Refusal.NONE:
-            counts[1], counts[2] = counts[1] + 1, apex
-        else:
+        records = self.refusals(context)
+
+        def refuse(code: Refusal, reason: str, since: float):
+            nonlocal records
             counts[3], counts[4] = counts[3] + 1, float(code)
-            records = self.refusals(context) + (
-                RefusedRequest(time=context.get_time(), code=code, reason=reason),)
-            state.get_mutable_abstract_state(int(self._records)).set_value(records)
+            records = records + (RefusedRequest(time=since, code=code, reason=reason),)
+
+        if count > counts[0]:
+            counts[0] = count
+            if math.isnan(counts[5]):
+                counts[5], counts[6] = apex, t
+            else:
+                refuse(Refusal.NOT_BALANCING, "not balanced yet: a jump is already waiting", t)
+        elif math.isnan(counts[5]):
+            return EventStatus.DidNothing()
+        if not math.isnan(counts[5]):
+            code, reason = self.check(context, float(counts[5]))
+            waited = t - counts[6]
+            if code == Refusal.NONE:
+                counts[1], counts[2] = counts[1] + 1, counts[5]
+                counts[5] = counts[6] = math.nan
+            elif code not in (Refusal.SETTLING, Refusal.OFF_BALANCE) or waited >= c.max_wait:
+                if waited > 0.0:
+                    reason += f" (after waiting {waited:.1f} s)"
+                refuse(code, reason, float(counts[6]))
+                counts[5] = counts[6] = math.nan
+        if np.array_equal(counts, context.get_discrete_state(self._counts).get_value(),
+                          equal_nan=True):
+            return EventStatus.DidNothing()
+        state.get_mutable_abstract_state(int(self._records)).set_value(records)
         state.get_mutable_discrete_state(self._counts).SetFromVector(counts)
         return EventStatus.Succeeded()
 
