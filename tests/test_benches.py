@@ -50,3 +50,10 @@ def test_planner_bench_reports_both_baselines():
     # Every warm re-solve of the shrinking horizon succeeds from the shifted solution.
     assert figures["dircol_warm_successes"] == figures["dircol_warm_replans"] > 0
     assert figures["qp_takeoff_error"] < 1e-3 and figures["dircol_takeoff_error"] < 1e-2
+
+
+def test_teleop_bench_reports_its_figures():
+    figures = _run("teleop_bench.py", "--duration", "5", "--repeats", "1", "--realtime")
+    for key in ("wall_per_sim_second", "passive_wall_per_sim_second", "ratio_to_passive"):
+        assert figures[key] > 0.0, key
+    assert figures["jumps"] == 1 and figures["realtime_late_ticks"] >= 0

@@ -21,7 +21,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from wslip_drake.config_loader import bounded
+from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.control.references import TrackingReference, constant_reference
 from wslip_drake.switching.phase_switcher import Phase
 
@@ -43,6 +43,12 @@ class DriveCommandConfig:
     max_ramp: float = bounded(1.0, 0.01, 5.0)
     # How often the command is read [s].
     period: float = bounded(0.01, 0.0, 0.1, lo_open=True)
+
+    def validate(self, path: str = "") -> None:
+        if self.min_ramp > self.max_ramp:
+            name = f"{path}.min_ramp" if path else "min_ramp"
+            raise ConfigError(f"{name}: must be at most max_ramp ({self.max_ramp:g} s); "
+                              f"got {self.min_ramp:g}")
 
 
 #: Rows of the ``drive_state`` output.

@@ -31,7 +31,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from wslip_drake.config_loader import bounded
+from wslip_drake.config_loader import ConfigError, bounded
 from wslip_drake.switching.phase_switcher import Phase
 
 
@@ -69,6 +69,12 @@ class JumpGateConfig:
     max_wait: float = bounded(1.0, 0.0, 5.0)
     # Update period [s]: a request waits at most this long.
     period: float = bounded(0.01, 0.0, 0.1, lo_open=True)
+
+    def validate(self, path: str = "") -> None:
+        if self.apex_min >= self.apex_max:
+            name = f"{path}.apex_min" if path else "apex_min"
+            raise ConfigError(f"{name}: must be below apex_max ({self.apex_max:g} m); "
+                              f"got {self.apex_min:g}")
 
 
 @dataclass(frozen=True)
