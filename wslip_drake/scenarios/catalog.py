@@ -3,8 +3,10 @@
 from wslip_drake.config import JumpConfig
 from wslip_drake.diagrams import make_stance_control_diagram
 from wslip_drake.scenarios.jump import make_jump_diagram
+from wslip_drake.scenarios.teleop import TeleopConfig, make_teleop_diagram
 from wslip_drake.scenarios.view_robot import make_view_robot_diagram
 from wslip_drake.station import make_nezha_station
+from wslip_drake.switching.command_script import ScriptedCommands
 from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
 
 
@@ -16,4 +18,7 @@ def diagram_builders() -> dict:
         "stance_control": lambda: make_stance_control_diagram(),
         "wslip_jump": lambda: make_wslip_jump_diagram().diagram,
         "jump": lambda: make_jump_diagram(JumpConfig()).diagram,
+        # A person's controls (MeshcatTeleop) and a script drive the same ports.
+        "teleop": lambda: make_teleop_diagram(TeleopConfig(), ScriptedCommands(()),
+                                              log=False).diagram,
     }
