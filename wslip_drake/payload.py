@@ -54,6 +54,10 @@ class PayloadEstimatorConfig:
     window: float = bounded(0.4, 0.01, 10.0)
     # The estimate stays within [1 - this, 1 + this] x the nominal torso mass.
     max_relative_change: float = bounded(1.0, 0.0, 10.0)
+    # Sample period of the window when its end is not known in advance (a jump
+    # requested by position or on command: a ring buffer of the last window) [s];
+    # 100 Hz keeps that buffer's cost small over a long drive.
+    ring_period: float = bounded(0.01, 0.001, 0.1)
 
 
 def nominal_standing_load(plant, station: StationConfig | None = None) -> float:
@@ -96,6 +100,8 @@ class PayloadEstimator(LeafSystem):
 
     def __init__(self, plant, config: PayloadEstimatorConfig, *, t_end: float | None,
                  nominal_load: float, period: float = 0.002):
+        """``period``: the sample period of a window ending at ``t_end`` (with
+        ``t_end`` None, ``config.ring_period``)."""
         super().__init__()
         torso = plant.GetBodyByName(BASE_BODY, nezha_instance(plant))
         self._nominal = float(torso.default_mass())
@@ -108,6 +114,7 @@ class PayloadEstimator(LeafSystem):
         self._load = self.DeclareVectorInputPort("wheel_load", 1)
         self._event_times = self.DeclareVectorInputPort("event_times", 3)
         # (sum, count, estimate), then a ring buffer of (time, load) for t_end None.
+        period = period if t_end is not None else config.ring_period
         self._n = int(math.ceil(config.window / period)) + 1 if t_end is None else 0
         initial = np.concatenate([[0.0, 0.0, self._nominal], np.full(2 * self._n, np.nan)])
         self._state = self.DeclareDiscreteState(initial)

@@ -354,7 +354,9 @@ class PhaseSwitcher(LeafSystem):
         s = context.get_discrete_state(self._times).get_value().copy()
         wslip = self._wslip_state.Eval(context)
         zdot = float(wslip[5])
-        load = float(self._wheel_load.Eval(context)[0])
+        # The wheel load decides take-off and touchdown only (read in those phases).
+        load = (float(self._wheel_load.Eval(context)[0])
+                if phase in (Phase.TAKEOFF_STANCE, Phase.FLIGHT) else math.nan)
         abort = self._abort.HasValue(context) and self._abort.Eval(context)[0] != 0.0
         estimate_fault = (float(self._estimate_fault.Eval(context)[0])
                           if self._estimate_fault.HasValue(context) else 0.0)

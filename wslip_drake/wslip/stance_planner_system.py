@@ -195,13 +195,15 @@ class StancePlannerSystem(LeafSystem):
 
     def _on_step(self, context, state):
         target = self._target(context)
-        if target is None or target == self.get_last_attempt(context).target:
+        if target is None:
             return EventStatus.DidNothing()
         flags = context.get_discrete_state(self._flags_index).get_value()
         if (target.t_end - context.get_time() < self._config.min_remaining_horizon
                 and flags[_REPLANNING_ACTIVE] == 0.0):
             # Idle (e.g. the idle target in balance or flight): _replan would
             # only write replanning_active = 0 again.
+            return EventStatus.DidNothing()
+        if target == self.get_last_attempt(context).target:
             return EventStatus.DidNothing()
         return self._replan(context, state)
 
