@@ -3,6 +3,7 @@ refusals that never make it fall) and live runs driven from a real headless
 Chromium (key presses through the DevTools protocol) and from a gamepad
 message on the page's websocket."""
 
+import contextlib
 import json
 import os
 import re
@@ -158,10 +159,11 @@ class DevTools:
 
         chromium = shutil.which("chromium")
         assert chromium, "Chromium is missing: .ci/setup installs it (apt-get install chromium)"
-        self._profile = tempfile.TemporaryDirectory()
+        self._profile = tempfile.TemporaryDirectory(ignore_cleanup_errors=True)
         profile = f"--user-data-dir={self._profile.name}"
         self.proc = subprocess.Popen([chromium, *self.FLAGS, profile, url],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)  # its renderers in its group
         port_file = Path(self._profile.name) / "DevToolsActivePort"
         deadline = time.monotonic() + 30
         while not port_file.exists() or not port_file.read_text().strip():
@@ -194,7 +196,8 @@ class DevTools:
 
     def close(self) -> None:
         self._ws.close()
-        self.proc.kill()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
         self.proc.wait()
         self._profile.cleanup()
 
@@ -235,6 +238,8 @@ def test_keys_pressed_in_chromium_drive_and_jump(tmp_path):
     t = log["t"]
     settled = t > t[np.argmax(command[1] > 0.29)] + 1.5
     balancing = settled & (log["phase"] == 0)
+    for jump in summary["jumps"]:  # the landing's own swing is not the drive's
+        balancing &= ~((t > jump["jump_start_time_s"]) & (t < jump["touchdown_time_s"] + 1.5))
     assert np.all(np.abs(log["twip"][2, balancing] - 0.5) < 0.1)
     assert np.all(np.abs(log["twip"][3, balancing] - 0.3) < 0.1)
     # ... and Space jumped (landed, balanced).
@@ -272,3 +277,55 @@ def test_a_gamepad_message_on_the_page_websocket_drives_and_jumps(tmp_path):
     summary, log = _outputs(out)
     assert log["drive_command"][0].max() == pytest.approx(0.4)
     assert len(summary["jumps"]) == 1 and summary["jumps"][0]["success"] is True
+
+
+@pytest.mark.slow
+def test_on_a_step_a_jump_short_of_the_edge_is_refused_and_the_robot_stops(tmp_path):
+    """A 0.3 m step at x = 3 m: a jump far from it goes; one asked for while
+    rolling at it from 0.65 m away (a 1 m jump at 0.5 m/s cannot clear it) is
+    refused, naming the edge; the robot is stopped before it and stays up."""
+    script = _script(tmp_path, """
+- {at: 0.5, speed: 0.5}
+- {at: 3.0, jump: 1.0}
+- {at: 6.0, jump: 1.0}
+- {at: 6.1, speed: 0.0}
+""")
+    out = tmp_path / "out"
+    result = run_app("teleop", "--step-height", 0.3, "--script", script, "--until", 9,
+                     "--out", out)
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary, log = _outputs(out)
+    assert summary["terrain"]["kind"] == "step" and summary["terrain"]["profile"]
+    assert len(summary["jumps"]) == 1 and summary["jumps"][0]["success"] is True
+    (refused,) = summary["refused"]
+    assert refused["time_s"] == pytest.approx(6.0, abs=0.011)
+    assert refused["reason"].startswith("too close to an edge at x = 3.00 m")
+    assert log["wslip"][0, -1] < 3.0 - 0.1  # stopped short of the edge
+
+
+@pytest.mark.slow
+def test_reset_puts_the_robot_back_at_the_start_with_time_running_on():
+    from wslip_drake.meshcat_teleop import SPEED, MeshcatTeleop
+    from wslip_drake.scenarios.jump import start_simulation
+    from wslip_drake.scenarios.teleop import TeleopConfig, make_teleop_diagram, reset_to_start
+    from wslip_drake.visualization import start_meshcat
+
+    config = TeleopConfig()
+    meshcat = start_meshcat()
+    controls = MeshcatTeleop(meshcat)
+    jump = make_teleop_diagram(config, controls, log_period=0.01)
+    simulator = start_simulation(jump, config.jump)
+    context = simulator.get_mutable_context()
+    initial = jump.diagram.GetOutputPort("state").Eval(context).copy()
+    meshcat.SetSliderValue(SPEED, 0.5)
+    simulator.AdvanceTo(2.0)
+    moved = jump.diagram.GetOutputPort("state").Eval(context)
+    assert moved[4] > 0.3  # rolled forward (torso x)
+    t = reset_to_start(simulator, jump.diagram, config, controls)
+    assert t == pytest.approx(2.0) and context.get_time() == pytest.approx(2.0)
+    np.testing.assert_allclose(jump.diagram.GetOutputPort("state").Eval(context), initial)
+    assert meshcat.GetSliderValue(SPEED) == 0.0
+    simulator.AdvanceTo(3.0)  # balances on from there, at rest
+    state = jump.diagram.GetOutputPort("state").Eval(context)
+    assert abs(state[4] - initial[4]) < 0.05
+    assert abs(jump.diagram.GetOutputPort("twip_state").Eval(context)[0]) < 0.05

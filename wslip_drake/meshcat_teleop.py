@@ -163,10 +163,12 @@ class MeshcatTeleop(LeafSystem):
             s[_A_DOWN] = float(a_down)
         speed = min(max(_quantise(speed, c.speed_step), -limit), limit)
         yaw = min(max(_quantise(yaw, c.yaw_rate_step), -self._yaw_max), self._yaw_max)
-        if speed != m.GetSliderValue(SPEED):
-            m.SetSliderValue(SPEED, speed)
-        if yaw != m.GetSliderValue(YAW_RATE):
-            m.SetSliderValue(YAW_RATE, yaw)
+        # Written back only when changed here (arrows, stop, stick, limit): the
+        # page's own key presses move its sliders, and an unneeded write of the
+        # old value (say 0.3 for 0.30000000000000004) would undo one in flight.
+        for name, value in ((SPEED, speed), (YAW_RATE, yaw)):
+            if abs(value - m.GetSliderValue(name)) > 1e-9:
+                m.SetSliderValue(name, value)
         s[_SPEED], s[_YAW] = speed, yaw
         if jumps:
             s[_JUMPS] += jumps

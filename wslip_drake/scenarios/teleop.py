@@ -395,11 +395,12 @@ def teleop_summary(run: TeleopRun, config: TeleopConfig) -> dict:
     if log.requests[1]:
         refused.append(dict(time_s=math.nan, reason=f"{log.requests[1]} refused by the "
                                                    "phase switcher"))
-    speed_error = math.nan
-    if log.drive_log is not None and log.drive_log.shape[1] == log.twip.shape[1]:
-        balancing = log.phase == int(Phase.BALANCE)
-        speed_error = float(np.sqrt(np.mean((log.twip[2, balancing]
-                                             - log.drive_log[0, balancing]) ** 2)))
+    # Speed tracking while balancing: the sensed speed against the reference
+    # (the commands' ramps, the reference log's xdot*).
+    balancing = log.phase == int(Phase.BALANCE)
+    speed_error = (float(np.sqrt(np.mean((log.twip[2, balancing]
+                                          - log.reference[2, balancing]) ** 2)))
+                   if np.any(balancing) else math.nan)
     return dict(
         success=bool(not fell and all(j["success"] for j in jumps)),
         fell=bool(fell),
