@@ -53,7 +53,7 @@ def test_planner_bench_reports_both_baselines():
 
 
 def test_teleop_bench_reports_its_figures():
-    figures = _run("teleop_bench.py", "--duration", "5", "--repeats", "1", "--realtime")
+    figures = _run("teleop_bench.py", "--duration", "4.5", "--repeats", "1", "--realtime")
     for key in ("wall_per_sim_second", "passive_wall_per_sim_second", "ratio_to_passive"):
         assert figures[key] > 0.0, key
     assert figures["jumps"] == 1 and figures["realtime_late_ticks"] >= 0

@@ -404,3 +404,33 @@ def test_the_status_line_is_shown_on_the_page(teleop):
     names = meshcat.GetButtonNames()
     assert "flight | jump 1: flight | late ticks 0" in names
     assert "balance | no jump yet | late ticks 0" not in names
+
+
+@pytest.fixture(scope="module")
+def teleop_app():
+    import importlib.util
+
+    from conftest import REPO
+    spec = importlib.util.spec_from_file_location("teleop_app", REPO / "apps" / "teleop.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--script", "nothere.yaml"], "nothere.yaml: cannot read"),
+    (["--steps", "3", "--rise", "0"], "--rise: a stair needs a nonzero rise"),
+    (["--steps", "20"], "--steps: 20 is outside the allowed range [1, 10]"),
+    (["--config-text", "gate: {apex_min: 1.3}"], "gate.apex_min: must be below apex_max"),
+    (["--config-text", "drive: {min_ramp: 2}"], "drive.min_ramp: must be at most max_ramp"),
+    (["--gap-width", "0"], "--gap-width: 0 is outside"),
+])
+def test_teleop_bad_input_is_one_line(teleop_app, tmp_path, argv, message):
+    """In-process (the table in docs/cli-errors.md runs the app itself)."""
+    from wslip_drake.cli import UsageError
+
+    out = tmp_path / "never"
+    with pytest.raises((UsageError, ConfigError)) as error:
+        teleop_app.main([*argv, "--out", str(out)])
+    assert message in str(error.value) and "\n" not in str(error.value)
+    assert not out.exists()
