@@ -195,6 +195,7 @@ class JumpWatcher:
         self._state = diagram.GetOutputPort("state")
         self._drive = diagram.GetSubsystemByName("drive_reference")
         self._plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+        self._projection = diagram.GetSubsystemByName("projection")
         self._drawn, self._apex = 0, -math.inf
         self._result, self._phase_name = "no jump yet", "balance"
         self._predicted = {}  # (speed, apex) -> PredictedJump on flat ground
@@ -226,8 +227,9 @@ class JumpWatcher:
             drive.GetMyContextFromRoot(context))[:2]
         apex = self._config.apex if math.isnan(apex) else float(apex)
         q = self._state.Eval(context)[:self._plant.num_positions()]
-        w, x, y, z = q[:4]
-        heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        projection = self._projection
+        heading = float(projection.GetOutputPort("heading").Eval(
+            projection.GetMyContextFromRoot(context))[0])
         key = (round(float(speed), 3), round(apex, 3))
         try:
             if key not in self._predicted:
