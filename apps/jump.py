@@ -37,6 +37,7 @@ from wslip_drake.scenarios.jump_summary import summarize_jump
 from wslip_drake.scenarios.terrain_jump import (
     GAP_WIDTH_RANGE,
     STEP_HEIGHT_RANGE,
+    check_obstacle_flags,
     draw_terrain_plan,
     place_obstacle,
 )
@@ -94,13 +95,7 @@ def main(argv=None) -> int:
     if args.slope_deg is not None:
         check_flag(args.slope_deg, "--slope-deg", *SLOPE_RANGE_DEG)
         slope_at = place_slope(config, args.slope_deg)
-    if args.step_height is not None:
-        check_flag(args.step_height, "--step-height", *STEP_HEIGHT_RANGE)
-        if args.step_height == 0.0:
-            raise UsageError("--step-height: a step needs a nonzero height (up positive, "
-                             f"in {describe_range(*STEP_HEIGHT_RANGE)})")
-    if args.gap_width is not None:
-        check_flag(args.gap_width, "--gap-width", *GAP_WIDTH_RANGE, lo_open=True)
+    check_obstacle_flags(args.step_height, args.gap_width)
     if args.edge_at is not None:
         check_flag(args.edge_at, "--edge-at", -20.0, 20.0)
     step_height, gap_width, edge_at = args.step_height, args.gap_width, args.edge_at

@@ -17,7 +17,6 @@ and its allowed range; nothing written).
 
 from wslip_drake.cli import (
     ArgumentParser,
-    UsageError,
     add_field_flag,
     check_flag,
     prepare_out_dir,
@@ -32,6 +31,7 @@ from wslip_drake.scenarios.terrain_jump import (
     STAIR_COUNT_RANGE,
     STAIR_RISE_RANGE,
     STAIR_RUN_RANGE,
+    check_stair_flags,
     draw_terrain_plan,
     plan_stairs,
 )
@@ -76,12 +76,7 @@ def main(argv=None) -> int:
     config.speed = check_flag(args.speed, "--speed") if args.speed is not None else DEFAULT_SPEED
     if args.apex is not None:
         config.apex = check_flag(args.apex, "--apex")
-    check_flag(args.steps, "--steps", *STAIR_COUNT_RANGE)
-    check_flag(args.rise, "--rise", *STAIR_RISE_RANGE)
-    if args.rise == 0.0:
-        raise UsageError("--rise: stairs need a nonzero rise (up positive, in "
-                         f"{describe_range(*STAIR_RISE_RANGE)})")
-    check_flag(args.run, "--run", *STAIR_RUN_RANGE)
+    check_stair_flags(args.steps, args.rise, args.run)
     config.check_request(apex_name="--apex" if args.apex is not None else None,
                          speed_name="--speed")
     stairs = plan_stairs(config, steps=args.steps, rise=args.rise, run=args.run,

@@ -47,6 +47,8 @@ from wslip_drake.scenarios.terrain_jump import (
     STAIR_RISE_RANGE,
     STAIR_RUN_RANGE,
     STEP_HEIGHT_RANGE,
+    check_obstacle_flags,
+    check_stair_flags,
 )
 from wslip_drake.switching.command_script import load_command_script
 from wslip_drake.visualization import (
@@ -83,25 +85,14 @@ def check_terrain_flags(args) -> None:
     if len(given) > 1:
         raise UsageError(f"{given[1]}: give one of --step-height, --gap-width, --steps "
                          f"(got {', '.join(given)})")
-    if args.step_height is not None:
-        check_flag(args.step_height, "--step-height", *STEP_HEIGHT_RANGE)
-        if args.step_height == 0.0:
-            raise UsageError("--step-height: a step needs a nonzero height (up positive, "
-                             f"in {describe_range(*STEP_HEIGHT_RANGE)})")
-    if args.gap_width is not None:
-        check_flag(args.gap_width, "--gap-width", *GAP_WIDTH_RANGE, lo_open=True)
+    check_obstacle_flags(args.step_height, args.gap_width)
     stairs = args.rise is not None or args.run is not None
     if stairs and args.steps is None:
         raise UsageError(f"{'--rise' if args.rise is not None else '--run'}: needs --steps")
     if args.steps is not None:
-        check_flag(args.steps, "--steps", *STAIR_COUNT_RANGE)
         args.rise = 0.2 if args.rise is None else args.rise
         args.run = 1.5 if args.run is None else args.run
-        check_flag(args.rise, "--rise", *STAIR_RISE_RANGE)
-        if args.rise == 0.0:
-            raise UsageError(f"--rise: a stair needs a nonzero rise (in "
-                             f"{describe_range(*STAIR_RISE_RANGE)})")
-        check_flag(args.run, "--run", *STAIR_RUN_RANGE)
+        check_stair_flags(args.steps, args.rise, args.run)
     if args.edge_at is not None:
         if not given:
             raise UsageError("--edge-at: needs --step-height, --gap-width or --steps")

@@ -419,7 +419,7 @@ def teleop_app():
 
 @pytest.mark.parametrize("argv, message", [
     (["--script", "nothere.yaml"], "nothere.yaml: cannot read"),
-    (["--steps", "3", "--rise", "0"], "--rise: a stair needs a nonzero rise"),
+    (["--steps", "3", "--rise", "0"], "--rise: stairs need a nonzero rise"),
     (["--steps", "20"], "--steps: 20 is outside the allowed range [1, 10]"),
     (["--config-text", "gate: {apex_min: 1.3}"], "gate.apex_min: must be below apex_max"),
     (["--config-text", "drive: {min_ramp: 2}"], "drive.min_ramp: must be at most max_ramp"),

@@ -157,7 +157,7 @@ def _lines_until(proc, pattern, timeout, seen=None):
 
 
 class DevTools:
-    """A headless Chromium page and its DevTools protocol session."""
+    """A headless Chromium page, driven through its DevTools protocol."""
 
     FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
              "--disable-background-networking", "--disable-component-update", "--disable-sync",

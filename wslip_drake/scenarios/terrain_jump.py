@@ -22,8 +22,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from wslip_drake.cli import UsageError, check_flag
 from wslip_drake.config import JumpConfig
-from wslip_drake.config_loader import ConfigError
+from wslip_drake.config_loader import ConfigError, describe_range
 from wslip_drake.scenarios.jump import cached_stance_planner, jump_stance_config, jump_start_state
 from wslip_drake.silhouette import Silhouette
 from wslip_drake.switching import JumpRequest, reference_from_flight_plan
@@ -411,3 +412,26 @@ def plan_stairs(config: JumpConfig, *, steps: int, rise: float, run: float,
     plan.takeoff_xs = tuple(e - d for e in edges)
     plan.takeoff_grounds = tuple(k * rise for k in range(steps))
     return plan
+
+
+def check_obstacle_flags(step_height: float | None, gap_width: float | None) -> None:
+    """The apps' ``--step-height`` and ``--gap-width`` (None: not given) within
+    their ranges, a step not flat; UsageError (one line) otherwise."""
+    if step_height is not None:
+        check_flag(step_height, "--step-height", *STEP_HEIGHT_RANGE)
+        if step_height == 0.0:
+            raise UsageError("--step-height: a step needs a nonzero height (up positive, "
+                             f"in {describe_range(*STEP_HEIGHT_RANGE)})")
+    if gap_width is not None:
+        check_flag(gap_width, "--gap-width", *GAP_WIDTH_RANGE, lo_open=True)
+
+
+def check_stair_flags(steps: int, rise: float, run: float) -> None:
+    """The apps' ``--steps``, ``--rise`` and ``--run`` within their ranges, a
+    stair not flat; UsageError (one line) otherwise."""
+    check_flag(steps, "--steps", *STAIR_COUNT_RANGE)
+    check_flag(rise, "--rise", *STAIR_RISE_RANGE)
+    if rise == 0.0:
+        raise UsageError("--rise: stairs need a nonzero rise (up positive, in "
+                         f"{describe_range(*STAIR_RISE_RANGE)})")
+    check_flag(run, "--run", *STAIR_RUN_RANGE)
