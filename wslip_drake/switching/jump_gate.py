@@ -232,9 +232,12 @@ class JumpGate(LeafSystem):
         return Refusal.NONE, ""
 
     def _update(self, context, state):
-        c, t = self._config, context.get_time()
-        counts = context.get_discrete_state(self._counts).get_value().copy()
+        current = context.get_discrete_state(self._counts).get_value()
         count, apex = (float(v) for v in self._request_in.Eval(context))
+        if count <= current[0] and math.isnan(current[5]):
+            return EventStatus.DidNothing()  # no new request, none waiting
+        c, t = self._config, context.get_time()
+        counts = current.copy()
         records = self.refusals(context)
 
         def refuse(code: Refusal, reason: str, since: float):
@@ -248,8 +251,6 @@ class JumpGate(LeafSystem):
                 counts[5], counts[6] = apex, t
             else:
                 refuse(Refusal.NOT_BALANCING, "not balanced yet: a jump is already waiting", t)
-        elif math.isnan(counts[5]):
-            return EventStatus.DidNothing()
         if not math.isnan(counts[5]):
             code, reason = self.check(context, float(counts[5]))
             waited = t - counts[6]
@@ -261,8 +262,7 @@ class JumpGate(LeafSystem):
                     reason += f" (after waiting {waited:.1f} s)"
                 refuse(code, reason, float(counts[6]))
                 counts[5] = counts[6] = math.nan
-        if np.array_equal(counts, context.get_discrete_state(self._counts).get_value(),
-                          equal_nan=True):
+        if np.array_equal(counts, current, equal_nan=True):
             return EventStatus.DidNothing()
         state.get_mutable_abstract_state(int(self._records)).set_value(records)
         state.get_mutable_discrete_state(self._counts).SetFromVector(counts)
