@@ -176,7 +176,7 @@ def _jump_inputs(diagram):
 def test_no_sensor_perturbation_inserts_nothing():
     diagram = make_jump_diagram(JumpConfig()).diagram
     names = {s.get_name() for s in diagram.GetSystems()}
-    assert not names & {"sensors", "actuation_delay", "torso_push"}
+    assert not names & {"sensors", "actuation_delay", "truth_torso_push"}
     inputs = _jump_inputs(diagram)
     # (The estimator's tilt filter is the robot's, not a perturbation.)
     assert inputs[("tvlqr", "twip_state")] == "tilt_filter"
@@ -445,7 +445,7 @@ def test_event_timed_push_sees_the_switchers_takeoff_and_touchdown():
     simulator = Simulator(diagram)
     simulator.AdvanceTo(3.3)  # past the touchdown (about 2.95 s)
     root = simulator.get_context()
-    push = diagram.GetSubsystemByName("torso_push")
+    push = diagram.GetSubsystemByName("truth_torso_push")
     _, t_takeoff, t_touchdown = diagram.GetOutputPort("event_times").Eval(root)
     assert np.isfinite(t_touchdown)
     seen = push.event_times(push.GetMyContextFromRoot(root))

@@ -20,11 +20,13 @@ from wslip_drake.control.observers import SuperTwistingGains
 from wslip_drake.control.protective import ProtectiveStopConfig
 from wslip_drake.control.task_space import TaskSpaceConfig
 from wslip_drake.control.tvlqr import TvlqrConfig
+from wslip_drake.estimator import StateEstimatorConfig
 from wslip_drake.payload import PayloadEstimatorConfig
 from wslip_drake.perturbations import PerturbationConfig
 from wslip_drake.projection import TiltFilterConfig
 from wslip_drake.robot_wslip import robot_wslip_params, wheel_speed_limit
 from wslip_drake.safety import FaultConfig
+from wslip_drake.sensors import SensorsConfig
 from wslip_drake.station import StationConfig
 from wslip_drake.switching import PhaseSwitcherConfig
 from wslip_drake.wslip.flight_planner import FlightPlannerConfig
@@ -176,8 +178,11 @@ class JumpConfig:
     # Perturbations of the simulated plant, sensing and actuation only (the
     # controllers keep the nominal model); the defaults perturb nothing.
     perturbations: PerturbationConfig = field(default_factory=PerturbationConfig)
-    # The robot's estimator: a complementary filter on the sensed tilt that
-    # every planner and controller reads (projection.TiltFilter).
+    # The devices the robot carries: the torso IMU and the joint encoders.
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    # The state estimator on them, which every planner and controller reads.
+    estimator: StateEstimatorConfig = field(default_factory=StateEstimatorConfig)
+    # A complementary filter on the sensed tilt after the estimate (projection.TiltFilter).
     tilt_filter: TiltFilterConfig = field(default_factory=TiltFilterConfig)
     # Runtime faults: the plausible estimates' ranges (beyond them: safe balance
     # mode) and, for tests, injected stance-planner failures (off by default).

@@ -2,6 +2,9 @@
 
 - :func:`add_station`: the station ("station") and its state projection
   ("projection").
+- :func:`add_sensed_station`: the station, its IMU and encoders, the state
+  estimator and the projection of the estimate ("projection"); the truth's
+  projection ("truth_projection") is for logs and judges only.
 - :func:`add_tilt_filter`: the estimator's tilt filter on the sensed ports.
 - :func:`add_stance_controllers`: the paper's 500 Hz controllers (TV-LQR,
   two super-twisting observers, task-space QP, actuation mux) wired between a
@@ -34,6 +37,7 @@ from wslip_drake.control.references import (
 )
 from wslip_drake.control.task_space import TaskSpaceController
 from wslip_drake.control.tvlqr import TvlqrWheelController
+from wslip_drake.estimator import StateEstimator, StateEstimatorConfig
 from wslip_drake.perturbations import SensedState
 from wslip_drake.projection import (
     StateProjection,
@@ -41,6 +45,7 @@ from wslip_drake.projection import (
     TiltFilterConfig,
     standing_leg_length,
 )
+from wslip_drake.sensors import SensorsConfig, add_sensor_devices
 from wslip_drake.station import StationConfig, make_nezha_station
 from wslip_drake.switching.drive_command import DriveCommandConfig, DriveCommandReference
 from wslip_drake.switching.jump_gate import JumpGate, JumpGateConfig
@@ -119,6 +124,55 @@ def add_station(builder, station_config: StationConfig, *, meshcat=None,
     return station, plant, projection
 
 
+@dataclass
+class SensedStation:
+    """The station and what the robot knows of it (:func:`add_sensed_station`)."""
+
+    station: Diagram
+    plant: object
+    # The plant state the controllers read: the estimate (the truth when the
+    # estimator is off).
+    state: object
+    # StateProjection of ``state`` ("projection").
+    projection: StateProjection
+    # StateProjection of the station's true state ("truth_projection"; the
+    # projection itself when the estimator is off): for logs and judges only.
+    truth: StateProjection
+    # The StateEstimator (None when off).
+    estimator: StateEstimator | None
+
+
+def add_sensed_station(builder, station_config: StationConfig, sensors: SensorsConfig,
+                       estimator: StateEstimatorConfig, *, meshcat=None,
+                       wheel_friction: float | None = None) -> SensedStation:
+    """The station, its IMU and encoders (:func:`~wslip_drake.sensors.add_sensor_devices`),
+    the "state_estimator" on them and the "projection" of its estimate; the
+    station's ``state`` feeds only the encoders and "truth_projection". With
+    ``estimator.enabled`` False: :func:`add_station` (the truth in the loop).
+    The estimator's ``phase_index`` input is left to the caller."""
+    if not estimator.enabled:
+        station, plant, projection = add_station(builder, station_config, meshcat=meshcat,
+                                                 wheel_friction=wheel_friction)
+        return SensedStation(station=station, plant=plant, state=station.GetOutputPort("state"),
+                             projection=projection, truth=projection, estimator=None)
+    station = builder.AddNamedSystem(
+        "station", make_nezha_station(station_config, meshcat=meshcat,
+                                      wheel_friction=wheel_friction))
+    plant = station.GetSubsystemByName("plant")
+    devices = add_sensor_devices(builder, station, sensors)
+    system = builder.AddNamedSystem("state_estimator",
+                                    StateEstimator(plant, estimator, station_config))
+    builder.Connect(devices.imu, system.get_imu_input_port())
+    builder.Connect(devices.joint_angles, system.get_joint_angles_input_port())
+    state = system.get_estimated_state_output_port()
+    projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
+    builder.Connect(state, projection.get_plant_state_input_port())
+    truth = builder.AddNamedSystem("truth_projection", StateProjection(plant, station_config))
+    builder.Connect(station.GetOutputPort("state"), truth.get_plant_state_input_port())
+    return SensedStation(station=station, plant=plant, state=state, projection=projection,
+                         truth=truth, estimator=system)
+
+
 def add_tilt_filter(builder, sensed: SensedState, config: TiltFilterConfig) -> SensedState:
     """The estimator's tilt: a :class:`~wslip_drake.projection.TiltFilter`
     ("tilt_filter") on the sensed ports, or those ports with gain 1 (no filter)."""
@@ -134,14 +188,15 @@ def add_tilt_filter(builder, sensed: SensedState, config: TiltFilterConfig) -> S
 
 def add_stance_controllers(builder, station, projection, reference_port,
                            config: ControllerConfig, *,
-                           actuation_input=None) -> StanceControllers:
+                           actuation_input=None, plant_state=None) -> StanceControllers:
     """Add and wire the tracking controllers of Sec. V (see the module docstring).
 
     ``projection`` is the state projection system, or a
     ``perturbations.SensedState`` of the (sensed) ``wslip_state`` and
     ``twip_state`` ports the controllers read. The mux drives
     ``actuation_input`` (default: the station's ``actuation``; e.g. an
-    actuation delay's input).
+    actuation delay's input). The task space reads ``plant_state`` (default:
+    the station's ``state``; e.g. an estimate).
 
     Data path: projection.twip_state (and wheel_slip, with traction control)
     -> tvlqr -> (stance) task_space.wheel_torque;
@@ -166,7 +221,9 @@ def add_stance_controllers(builder, station, projection, reference_port,
         builder.Connect(sensed.wheel_slip, tvlqr.GetInputPort("wheel_slip"))
     builder.Connect(reference_port, tvlqr.GetInputPort("reference"))
     builder.Connect(reference_port, task.GetInputPort("reference"))
-    builder.Connect(station.GetOutputPort("state"), task.GetInputPort("plant_state"))
+    if plant_state is None:
+        plant_state = station.GetOutputPort("state")
+    builder.Connect(plant_state, task.GetInputPort("plant_state"))
     builder.Connect(sensed.wslip_state, task.GetInputPort("wslip_state"))
     builder.Connect(tvlqr.GetOutputPort("wheel_torque"), task.GetInputPort("stance_wheel_torque"))
     if config.observers_use_applied_torque:

@@ -27,8 +27,10 @@ from wslip_drake.wslip.plans import StancePlan
 LOGGED = ("state", "actuation", "phase", "wslip_state", "twip_state", "com_state",
           "wheel_heights", "wheel_load", "reference", "contacts", "plans", "event_times",
           "jump")
-#: Logged when the diagram has them (live drive commands): the command, the refusals.
-OPTIONAL_LOGGED = ("drive_command", "refused")
+#: Logged when the diagram has them: live drive commands (the command, the
+#: refusals) and the estimator's projected state.
+OPTIONAL_LOGGED = ("drive_command", "refused", "estimated_wslip_state",
+                   "estimated_twip_state", "estimated_com_state")
 #: Sample period of the loggers [s] (the controllers' 500 Hz) ...
 LOG_PERIOD = 0.002
 #: ... and of the stance plan records (the planner's 25 Hz).

@@ -17,8 +17,8 @@ planners keep the nominal model.
 - Actuation latency: a ``DiscreteTimeDelay`` ("actuation_delay") at the
   plant's time step between the controllers' actuation and the station
   (:func:`add_actuation_delay`).
-- A push: :class:`TorsoPush` ("torso_push") on the station's
-  ``applied_spatial_force`` (:func:`add_torso_push`), at a time or a delay
+- A push: :class:`TorsoPush` ("truth_torso_push": it reads the true state) on
+  the station's ``applied_spatial_force`` (:func:`add_torso_push`), at a time or a delay
   after the touchdown or the take-off that the simulator's contacts show.
 
 No ``from __future__ import annotations``: pydrake's ``yaml_load_typed``
@@ -468,12 +468,12 @@ class TorsoPush(LeafSystem):
 
 
 def add_torso_push(builder, station, config: PerturbationConfig):
-    """A :class:`TorsoPush` ("torso_push") of ``config`` on the station's
+    """A :class:`TorsoPush` ("truth_torso_push") of ``config`` on the station's
     ``applied_spatial_force`` (None, and nothing added, without a push)."""
     if config.push_newtons == 0.0:
         return None
     plant = station.GetSubsystemByName("plant")
-    push = builder.AddNamedSystem("torso_push", TorsoPush(
+    push = builder.AddNamedSystem("truth_torso_push", TorsoPush(
         plant, newtons=config.push_newtons, start=config.push_time,
         duration=config.push_duration, after=config.push_event,
         period=plant.time_step()))

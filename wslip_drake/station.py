@@ -14,8 +14,11 @@ cleanly; pure "sap" made the wheels hop; TAMSI is deprecated).
     - applied_spatial_force (optional)
     output_ports:
     - state
+    - net_actuation
     - contact_results
     - body_poses
+    - body_spatial_velocities
+    - body_spatial_accelerations
     - query_object
 
 ``actuation`` has 6 entries in the order :data:`ACTUATOR_NAMES`
@@ -428,6 +431,10 @@ def make_nezha_station(config: StationConfig | None = None, *, meshcat=None,
     builder.ExportOutput(plant.get_net_actuation_output_port(instance), "net_actuation")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(plant.get_body_spatial_velocities_output_port(),
+                         "body_spatial_velocities")
+    builder.ExportOutput(plant.get_body_spatial_accelerations_output_port(),
+                         "body_spatial_accelerations")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
 
     if meshcat is not None:

@@ -27,8 +27,8 @@ from wslip_drake.control.references import (
 from wslip_drake.diagrams import (
     LiveCommands,
     add_live_commands,
+    add_sensed_station,
     add_stance_controllers,
-    add_station,
     add_tilt_filter,
 )
 from wslip_drake.logging import (
@@ -323,7 +323,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     friction, a "sensors" system between the projection and every consumer
     of the projected state (the loggers keep the projection's ground truth),
     an "actuation_delay" between the actuation mux and the station, and a
-    "torso_push" on the station's ``applied_spatial_force`` (then not
+    "truth_torso_push" on the station's ``applied_spatial_force`` (then not
     exported). The torso's mass and CoM are set on the simulation context
     (``apply_plant_perturbations``, done by :func:`simulate_jump`).
 
@@ -335,9 +335,13 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     plan = plan if plan is not None else plan_jump(config)
     c, perturbations = config, config.perturbations
     builder = DiagramBuilder()
-    station, plant, projection = add_station(builder, c.station, meshcat=meshcat,
-                                             wheel_friction=perturbations.wheel_friction)
+    sensing = add_sensed_station(builder, c.station, c.sensors, c.estimator, meshcat=meshcat,
+                                 wheel_friction=perturbations.wheel_friction)
+    station, plant, projection = sensing.station, sensing.plant, sensing.projection
     switcher = builder.AddNamedSystem("phase_switcher", PhaseSwitcher(plan.switcher_config))
+    if sensing.estimator is not None:
+        builder.Connect(switcher.get_phase_index_output_port(),
+                        sensing.estimator.get_phase_index_input_port())
     load = builder.AddNamedSystem("wheel_load_estimator", WheelLoadEstimator(plant))
     targets = builder.AddNamedSystem(
         "stance_target_selector", StanceTargetSelector(plan.takeoff_target_for,
@@ -365,7 +369,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     measured = projection
     if c.payload_estimator.enabled:
         measured = builder.AddNamedSystem("estimated_projection", StateProjection(plant, c.station))
-        builder.Connect(station.GetOutputPort("state"), measured.GetInputPort("plant_state"))
+        builder.Connect(sensing.state, measured.GetInputPort("plant_state"))
         # The window ends at the first jump's start: its time when it is scheduled,
         # else the switcher's record of it (a jump requested by position).
         t_first = plan.requests[0].at_time if plan.requests else math.nan
@@ -382,6 +386,10 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
                              c.tilt_filter)
     builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
     live_ports = {}
+    # The estimate's projection, logged beside the truth's.
+    estimate_ports = {} if sensing.estimator is None else {
+        f"estimated_{name}": projection.GetOutputPort(name)
+        for name in ("wslip_state", "twip_state", "com_state")}
     if commands is None:
         requests = builder.AddNamedSystem("jump_requests", JumpRequestSchedule(
             plan.requests, period=plan.switcher_config.period))
@@ -397,7 +405,7 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
     builder.Connect(sensed.wslip_state, safety.GetInputPort("wslip_state"))
     builder.Connect(sensed.twip_state, safety.GetInputPort("twip_state"))
-    builder.Connect(station.GetOutputPort("state"), load.GetInputPort("plant_state"))
+    builder.Connect(sensing.state, load.GetInputPort("plant_state"))
     builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))
     for port in ("phase", "event_times"):
         builder.Connect(switcher.GetOutputPort(port), targets.GetInputPort(port))
@@ -414,12 +422,12 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     stop = builder.AddNamedSystem("protective_stop", ProtectiveStop(plant, c.protective_stop))
     builder.Connect(stop.get_actuation_output_port(), add_actuation_delay(
         builder, station, perturbations, c.station.time_step))
-    builder.Connect(station.GetOutputPort("state"), stop.get_plant_state_input_port())
+    builder.Connect(sensing.state, stop.get_plant_state_input_port())
     builder.Connect(switcher.GetOutputPort("protective_stop"),
                     stop.get_protective_stop_input_port())
     controllers = add_stance_controllers(
         builder, station, sensed, selector.GetOutputPort("reference"), c.controllers,
-        actuation_input=stop.get_actuation_input_port())
+        actuation_input=stop.get_actuation_input_port(), plant_state=sensing.state)
     actuation = stop.get_actuation_output_port()
     builder.Connect(actuation, load.GetInputPort("actuation"))
     safe_mode = switcher.GetOutputPort("safe_mode")
@@ -431,13 +439,13 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
             builder.Connect(safe_mode, obs.GetInputPort("reset"))
             builder.Connect(obs.GetOutputPort("disturbance"), safety.GetInputPort(name))
 
-    # Ground truth (the projection's own ports) and the switcher's records.
+    # Ground truth (the truth projection's ports) and the switcher's records.
     truth = dict(
         state=station.GetOutputPort("state"),
-        wslip_state=projection.GetOutputPort("wslip_state"),
-        twip_state=projection.GetOutputPort("twip_state"),
-        com_state=projection.GetOutputPort("com_state"),
-        wheel_heights=projection.GetOutputPort("wheel_heights"),
+        wslip_state=sensing.truth.GetOutputPort("wslip_state"),
+        twip_state=sensing.truth.GetOutputPort("twip_state"),
+        com_state=sensing.truth.GetOutputPort("com_state"),
+        wheel_heights=sensing.truth.GetOutputPort("wheel_heights"),
         actuation=actuation, phase=switcher.GetOutputPort("phase_index"),
         wheel_load=load.GetOutputPort("wheel_load"))
     for name, port in truth.items():
@@ -457,13 +465,14 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
         record = builder.AddNamedSystem(
             "plan_record", PlanRecord(StancePlan.placeholder(plan.params)))
         builder.Connect(stance.GetOutputPort("stance_plan"), record.get_input_port())
-        monitor = builder.AddNamedSystem("contact_monitor", ContactMonitor(plant))
+        monitor = builder.AddNamedSystem("truth_contact_monitor", ContactMonitor(plant))
         builder.Connect(station.GetOutputPort("contact_results"), monitor.get_input_port())
         add_loggers(builder, dict(truth, reference=sampler.get_output_port(),
                                   contacts=monitor.get_output_port(),
                                   plans=record.get_output_port(),
                                   event_times=switcher.get_event_times_output_port(),
-                                  jump=switcher.get_jump_output_port(), **live_ports),
+                                  jump=switcher.get_jump_output_port(), **live_ports,
+                                  **estimate_ports),
                     log_period)
     diagram = builder.Build()
     diagram.set_name("jump")
@@ -532,6 +541,10 @@ class JumpLog:
     requests: tuple = (0, 0)
     # Live drive commands (speed, yaw rate) per sample (2, n); None: not live.
     drive_log: np.ndarray | None = None
+    # The estimator's projected state, as wslip, twip and com (None: the truth in the loop).
+    estimated_wslip: np.ndarray | None = None
+    estimated_twip: np.ndarray | None = None
+    estimated_com: np.ndarray | None = None
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -623,6 +636,9 @@ def read_jump_log(jump: JumpDiagram, context, wall_time: float, *, meshcat=None)
         wall_time=wall_time, sim_time=float(context.get_time()),
         planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
         drive_log=logs["drive_command"].data() if "drive_command" in logs else None,
+        **{f"estimated_{short}": logs[f"estimated_{name}"].data()
+           for short, name in (("wslip", "wslip_state"), ("twip", "twip_state"),
+                               ("com", "com_state")) if f"estimated_{name}" in logs},
         **_takeoff_plan_record(jump.plan),
         **_fault_record(diagram, context),
         pitch_momentum=_pitch_momentum(plant, plant.GetMyContextFromRoot(context),

@@ -1,0 +1,413 @@
+"""The state estimator: the robot's plant state from its IMU and encoders.
+
+:class:`StateEstimator` ("state_estimator", 500 Hz) outputs
+``estimated_state``, a vector laid out as the station's ``state`` (base
+quaternion wxyz, base position, six joint angles; base angular and
+translational velocity in world, six joint rates), so the state projection
+and every controller read it in place of the plant's. Each tick (step h):
+
+- joint angles and rates: an alpha-beta tracker per encoder (a second-order
+  loop of natural frequency w_n, damping zeta: alpha = 2 zeta w_n h,
+  beta = (w_n h)^2), so the rates are derived from the quantised angles;
+- attitude: a Mahony complementary filter (Mahony et al., IEEE TAC 2008):
+  the gyro's rate less its estimated bias, plus k_p e, integrated on the
+  quaternion, with e = u x (R^T z) between the measured and the estimated
+  "up" in the torso frame, and the bias driven by -k_i e. u is the
+  specific force less the base acceleration the odometry shows (R^T a_odo);
+  the correction acts in BALANCE only, while |u| is within ``gravity_gate``
+  of g (a jump's stances and flight: the gyro alone). A Mahony filter rather
+  than an EKF: two gains with a plain meaning, a few dozen flops, and the
+  attitude error a constant gyro bias b leaves is b / k_p (0.25 deg at
+  0.5 deg/s);
+- base velocity: the IMU's acceleration R f + g integrated, pulled in
+  stance towards the wheel odometry with time constant
+  ``velocity_time_constant``, unless the two differ by more than
+  ``odometry_gate`` (a wheel slipping, or lifting before the switcher calls
+  the flight). Each wheel's odometry is its axle's rolling velocity
+  r w_wheel x n (n: the terrain's normal) less the leg's motion relative to
+  the base, v_base = v_axle - w x (R p_axle) - R J qdot_leg, the two wheels
+  averaged, with the encoders' backward differences as qdot (the velocity
+  filter smooths their noise; the trackers' lag would bias it); a_odo is the
+  derivative of the same odometry with the trackers' rates, low-passed;
+- base position: integrated; in stance its height is pulled towards the
+  kinematic one (the axles r / cos(slope) above the terrain at their x).
+  In flight it is ballistic with the IMU.
+
+The phase (the ``phase_index`` input, the phase switcher's, whose take-off
+and touchdown cues are the estimated wheel load) says stance or flight;
+unconnected, BALANCE. The first tick starts from the configured start (x,
+y, yaw, the torso level as the station stands it), the kinematic height and
+the odometry's velocity; the sensors take their first sample at the
+simulator's initialization.
+
+The output at t_k is computed from the inputs at t_k and the state of
+t_{k-1} (no sample of delay added), and the update stores it, as the tilt
+filter does. The per-tick arithmetic is one compiled kernel (numba).
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, void
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+
+from wslip_drake.compiled import FLOAT, INDICES, MATRIX, OUT_VECTOR, VECTOR, FlatLayout
+from wslip_drake.config_loader import bounded
+from wslip_drake.leg_kinematics import N_OUT, LegKinematics, leg_kinematics_kernel, leg_views
+from wslip_drake.station import (
+    ACTUATOR_NAMES,
+    BASE_BODY,
+    WHEEL_JOINT_NAMES,
+    WHEEL_RADIUS,
+    StationConfig,
+    nezha_instance,
+)
+from wslip_drake.terrain import profile_height, profile_slope, segments_array
+
+
+@dataclass
+class StateEstimatorConfig:
+    """The state estimator (:class:`StateEstimator`)."""
+
+    # Estimate the state from the IMU and encoders (False: the controllers read the
+    # plant's true state, for comparisons).
+    enabled: bool = False
+    # Its period [s]: the controllers' 500 Hz.
+    period: float = bounded(0.002, 0.0, 0.01, lo_open=True)
+    # Mahony proportional gain k_p [rad/s]: how fast the accelerometer's "up" corrects
+    # the attitude (time constant 1 / k_p).
+    attitude_gain: float = bounded(2.0, 0.0, 50.0)
+    # Mahony integral gain k_i [rad/s^2] of the gyro bias estimate.
+    bias_gain: float = bounded(0.05, 0.0, 10.0)
+    # The accelerometer corrects the attitude only while its gravity-compensated reading
+    # is within this fraction of g.
+    gravity_gate: float = bounded(0.15, 0.0, 1.0)
+    # Time constant of the pull of the IMU-integrated velocity towards the wheel odometry
+    # in stance [s].
+    velocity_time_constant: float = bounded(0.05, 0.0, 10.0, lo_open=True)
+    # Time constant of the pull of the base height towards the kinematic one in stance [s].
+    height_time_constant: float = bounded(0.02, 0.0, 10.0, lo_open=True)
+    # Time constant of the odometry's base acceleration (for the attitude correction) [s].
+    acceleration_time_constant: float = bounded(0.02, 0.0, 1.0, lo_open=True)
+    # Natural frequency of the encoders' alpha-beta rate trackers [Hz].
+    rate_bandwidth: float = bounded(50.0, 1.0, 80.0)
+    # Their damping ratio.
+    rate_damping: float = bounded(0.7, 0.1, 2.0)
+    # The odometry is ignored while it differs from the IMU's prediction by more than
+    # this [m/s] (a slipping or lifting wheel).
+    odometry_gate: float = bounded(0.3, 0.0, 10.0, lo_open=True)
+
+
+#: The estimator's discrete state.
+ESTIMATE = FlatLayout(
+    ("quaternion", 4), ("position", 3), ("velocity", 3), ("gyro_bias", 3),
+    ("joint_angles", 6), ("joint_rates", 6), ("encoder_angles", 6), ("odometry_velocity", 3),
+    ("odometry_acceleration", 3), ("time", 1), ("valid", 1))
+(_Q, _P, _V, _B, _JA, _JR, _ENC, _VO, _AO, _T, _VALID, N_ESTIMATE) = ESTIMATE.offsets()
+#: The kernel's gains and constants, in order.
+GAINS = FlatLayout(
+    ("kp", 1), ("ki", 1), ("gate", 1), ("kv", 1), ("kz", 1), ("ka", 1), ("wn", 1),
+    ("zeta", 1),
+    ("odometry_gate", 1), ("gravity", 1), ("radius", 1), ("x0", 1), ("y0", 1), ("yaw0", 1))
+(_KP, _KI, _GATE, _KV, _KZ, _KA, _WN, _ZETA, _ODO_GATE, _G, _RADIUS, _X0, _Y0, _YAW0,
+ N_GAINS) = GAINS.offsets()
+#: The kernel's rows of the plant state: quaternion, base position, angular and
+#: translational velocity, then the six joints' angles and rates (actuator order).
+_ROW_QUAT, _ROW_POS, _ROW_W, _ROW_V, _ROW_ANGLES, _ROW_RATES = 0, 1, 2, 3, 4, 10
+
+
+@njit(cache=True, inline="always")
+def _ground(segments, x):
+    """Terrain height and slope at x (flat z = 0 without segments)."""
+    if segments.shape[0] == 0:
+        return 0.0, 0.0
+    return profile_height(segments, x), profile_slope(segments, x)
+
+
+@njit(cache=True, inline="always")
+def _odometry(R, axle, axle_J, rates, wx, wy, wz, base_x, radius, segments):
+    """The base velocity (world) from both wheels rolling, averaged, with the
+    joint ``rates`` (actuator order) and the torso's angular velocity w
+    (world); and the kinematic base height (the axles r / cos(slope) above
+    the terrain at their x; the base at world x ``base_x``)."""
+    vox = voy = voz = z_kin = 0.0
+    for i in range(2):
+        rx = R[0, 0] * axle[i, 0] + R[0, 1] * axle[i, 1] + R[0, 2] * axle[i, 2]
+        ry = R[1, 0] * axle[i, 0] + R[1, 1] * axle[i, 1] + R[1, 2] * axle[i, 2]
+        rz = R[2, 0] * axle[i, 0] + R[2, 1] * axle[i, 1] + R[2, 2] * axle[i, 2]
+        # The leg's motion relative to T (J qdot: hip and knee of leg i), in world.
+        tx = ty = tz = 0.0
+        for c in range(2):
+            rate = rates[3 * i + c]
+            tx += axle_J[i, 0, 2 * i + c] * rate
+            ty += axle_J[i, 1, 2 * i + c] * rate
+            tz += axle_J[i, 2, 2 * i + c] * rate
+        ux = R[0, 0] * tx + R[0, 1] * ty + R[0, 2] * tz
+        uy = R[1, 0] * tx + R[1, 1] * ty + R[1, 2] * tz
+        uz = R[2, 0] * tx + R[2, 1] * ty + R[2, 2] * tz
+        # The wheel's angular velocity: the torso's plus the hip, knee and wheel
+        # rates about T's y.
+        spin = rates[3 * i] + rates[3 * i + 1] + rates[3 * i + 2]
+        ox, oy, oz = wx + spin * R[0, 1], wy + spin * R[1, 1], wz + spin * R[2, 1]
+        height, slope = _ground(segments, base_x + rx)
+        m = 1.0 / math.sqrt(1.0 + slope * slope)
+        nx, nz = -slope * m, m
+        # v_axle = r w x n, n = (nx, 0, nz).
+        vax, vay, vaz = radius * oy * nz, radius * (oz * nx - ox * nz), -radius * oy * nx
+        vox += 0.5 * (vax - (wy * rz - wz * ry) - ux)
+        voy += 0.5 * (vay - (wz * rx - wx * rz) - uy)
+        voz += 0.5 * (vaz - (wx * ry - wy * rx) - uz)
+        z_kin += 0.5 * (height + radius / m - rz)
+    return vox, voy, voz, z_kin
+
+
+@njit(void(VECTOR, VECTOR, VECTOR, FLOAT, FLOAT, VECTOR, INDICES, INDICES, VECTOR, MATRIX,
+           OUT_VECTOR, OUT_VECTOR, OUT_VECTOR), cache=True)
+def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, segments,
+                     new, x, legs):
+    """One tick: the state ``s`` (:data:`ESTIMATE`) of the last tick, h [s]
+    later, with the IMU sample ``imu`` (specific force, angular rate) and the
+    encoder ``angles``, in ``phase`` (the switcher's index), into ``new``;
+    the estimated plant state into ``x``.
+    ``rows``: see ``_ROW_*``; ``leg_rows``: LegKinematics.rows; ``legs``:
+    scratch (N_OUT). The module doc's formulas. Compiled (numba)."""
+    for i in range(new.shape[0]):
+        new[i] = s[i]
+    g = gains[_G]
+    fx, fy, fz = imu[0], imu[1], imu[2]
+    start = s[_VALID] == 0.0
+    in_flight = phase == 2.0
+    # Joint angles and rates: the alpha-beta trackers.
+    wnh = gains[_WN] * h
+    alpha, beta = min(2.0 * gains[_ZETA] * wnh, 1.0), wnh * wnh
+    for j in range(6):
+        if start:
+            new[_JA + j], new[_JR + j] = angles[j], 0.0
+        elif h > 0.0:
+            predicted = s[_JA + j] + h * s[_JR + j]
+            r = angles[j] - predicted
+            new[_JA + j] = predicted + alpha * r
+            new[_JR + j] = s[_JR + j] + beta / h * r
+        new[_ENC + j] = angles[j]
+    if start:
+        # The start's attitude: the torso level, heading yaw0 (as the station
+        # stands the robot); the accelerometer corrects it from the next tick.
+        yaw = gains[_YAW0]
+        qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+        new[_P], new[_P + 1] = gains[_X0], gains[_Y0]
+        for i in range(3):
+            new[_B + i] = new[_V + i] = new[_AO + i] = 0.0
+    else:
+        qw, qx, qy, qz = s[_Q], s[_Q + 1], s[_Q + 2], s[_Q + 3]
+    # R_WB of the last estimate.
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    # The gyro less its bias; the Mahony correction.
+    wbx, wby, wbz = imu[3] - new[_B], imu[4] - new[_B + 1], imu[5] - new[_B + 2]
+    cx = cy_ = cz = 0.0
+    if not start and phase == 0.0:
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r01 = 2.0 * (qx * qy - qw * qz)
+        r02 = 2.0 * (qx * qz + qw * qy)
+        r10 = 2.0 * (qx * qy + qw * qz)
+        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r12 = 2.0 * (qy * qz - qw * qx)
+        ax, ay, az = s[_AO], s[_AO + 1], s[_AO + 2]
+        ux = fx - (r00 * ax + r10 * ay + r20 * az)
+        uy = fy - (r01 * ax + r11 * ay + r21 * az)
+        uz = fz - (r02 * ax + r12 * ay + r22 * az)
+        norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+        if abs(norm - g) < gains[_GATE] * g:
+            ux, uy, uz = ux / norm, uy / norm, uz / norm
+            # e = u x (R^T z), R^T z = (r20, r21, r22).
+            ex, ey, ez = uy * r22 - uz * r21, uz * r20 - ux * r22, ux * r21 - uy * r20
+            cx, cy_, cz = gains[_KP] * ex, gains[_KP] * ey, gains[_KP] * ez
+            new[_B] -= gains[_KI] * ex * h
+            new[_B + 1] -= gains[_KI] * ey * h
+            new[_B + 2] -= gains[_KI] * ez * h
+    if not start:
+        # q <- q exp((w + c) h / 2) (body-frame rates).
+        ox, oy, oz = wbx + cx, wby + cy_, wbz + cz
+        angle = h * math.sqrt(ox * ox + oy * oy + oz * oz)
+        if angle > 0.0:
+            k = math.sin(0.5 * angle) / (angle / h)
+            dw, dx, dy, dz = math.cos(0.5 * angle), ox * k, oy * k, oz * k
+            qw, qx, qy, qz = (qw * dw - qx * dx - qy * dy - qz * dz,
+                              qw * dx + qx * dw + qy * dz - qz * dy,
+                              qw * dy - qx * dz + qy * dw + qz * dx,
+                              qw * dz + qx * dy - qy * dx + qz * dw)
+    n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+    new[_Q], new[_Q + 1], new[_Q + 2], new[_Q + 3] = qw, qx, qy, qz
+    # The plant state so far (base velocity from the last estimate).
+    for i in range(x.shape[0]):
+        x[i] = 0.0
+    x[rows[_ROW_QUAT]], x[rows[_ROW_QUAT] + 1] = qw, qx
+    x[rows[_ROW_QUAT] + 2], x[rows[_ROW_QUAT] + 3] = qy, qz
+    for j in range(6):
+        x[rows[_ROW_ANGLES + j]] = new[_JA + j]
+        x[rows[_ROW_RATES + j]] = new[_JR + j]
+    leg_kinematics_kernel(x, leg_rows, geometry, legs)
+    R, axle, axle_J, _, _, _, _, _, _, _, _ = leg_views(legs)
+    # The angular velocity in world.
+    wx = R[0, 0] * wbx + R[0, 1] * wby + R[0, 2] * wbz
+    wy = R[1, 0] * wbx + R[1, 1] * wby + R[1, 2] * wbz
+    wz = R[2, 0] * wbx + R[2, 1] * wby + R[2, 2] * wbz
+    # Odometry with the encoders' backward differences (for the velocity: its
+    # filter smooths their noise, and the trackers' lag would bias it) and with
+    # the trackers' rates (for the acceleration the attitude correction removes).
+    raw = np.empty(6)
+    for j in range(6):
+        raw[j] = (angles[j] - s[_ENC + j]) / h if h > 0.0 and not start else new[_JR + j]
+    vox, voy, voz, z_kin = _odometry(R, axle, axle_J, raw, wx, wy, wz, new[_P], gains[_RADIUS],
+                                     segments)
+    vsx, vsy, vsz, _ = _odometry(R, axle, axle_J, new[_JR:_JR + 6], wx, wy, wz, new[_P],
+                                 gains[_RADIUS], segments)
+    # Velocity and position.
+    if start:
+        new[_V], new[_V + 1], new[_V + 2] = vox, voy, voz
+        new[_P + 2] = z_kin
+        new[_VO], new[_VO + 1], new[_VO + 2] = vsx, vsy, vsz
+    else:
+        ax = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
+        ay = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
+        az = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz - g
+        vx, vy, vz = s[_V] + h * ax, s[_V + 1] + h * ay, s[_V + 2] + h * az
+        if not in_flight:
+            kv, kz, ka = gains[_KV] * h, gains[_KZ] * h, gains[_KA] * h
+            kv, kz, ka = min(kv, 1.0), min(kz, 1.0), min(ka, 1.0)
+            # An odometry far from the IMU's prediction is a slipping or lifting wheel.
+            miss = math.sqrt((vox - vx) ** 2 + (voy - vy) ** 2 + (voz - vz) ** 2)
+            if miss > gains[_ODO_GATE]:
+                kv = 0.0
+            vx, vy, vz = vx + kv * (vox - vx), vy + kv * (voy - vy), vz + kv * (voz - vz)
+            if h > 0.0:
+                for i, vo in ((0, vsx), (1, vsy), (2, vsz)):
+                    new[_AO + i] += ka * ((vo - s[_VO + i]) / h - new[_AO + i])
+            new[_VO], new[_VO + 1], new[_VO + 2] = vsx, vsy, vsz
+        else:
+            for i, v in ((0, vx), (1, vy), (2, vz)):
+                new[_AO + i] = 0.0
+                new[_VO + i] = v
+        new[_V], new[_V + 1], new[_V + 2] = vx, vy, vz
+        new[_P] += h * vx
+        new[_P + 1] += h * vy
+        new[_P + 2] += h * vz
+        if not in_flight:
+            new[_P + 2] += kz * (z_kin - new[_P + 2])
+    new[_T] += h
+    new[_VALID] = 1.0
+    for i in range(3):
+        x[rows[_ROW_POS] + i] = new[_P + i]
+        x[rows[_ROW_V] + i] = new[_V + i]
+    x[rows[_ROW_W]], x[rows[_ROW_W] + 1], x[rows[_ROW_W] + 2] = wx, wy, wz
+
+
+class StateEstimator(LeafSystem):
+    """The plant state from the IMU and the encoders (see the module doc).
+
+    .. pydrake_system::
+
+        name: StateEstimator
+        input_ports:
+        - imu
+        - joint_angles
+        - phase_index (optional)
+        output_ports:
+        - estimated_state
+
+    - ``imu`` (6): ImuSensor's (specific force [m/s^2], angular rate [rad/s])
+      in the torso frame; ``joint_angles`` (6): JointEncoders'.
+    - ``phase_index`` (1): the phase switcher's: the accelerometer corrects
+      the attitude in BALANCE (0) only, FLIGHT (2) propagates ballistically.
+    - ``estimated_state``: as the station's ``state``.
+    """
+
+    def __init__(self, plant, config: StateEstimatorConfig, station: StationConfig):
+        super().__init__()
+        instance = nezha_instance(plant)
+        nq = plant.num_positions(instance)
+        n_state = plant.num_multibody_states(instance)
+        base = plant.GetBodyByName(BASE_BODY, instance)
+        q_index = plant.GetPositionsFromArray(
+            instance, np.arange(plant.num_positions(), dtype=float))
+        v_index = plant.GetVelocitiesFromArray(
+            instance, np.arange(plant.num_velocities(), dtype=float))
+
+        def q_row(start):
+            return int(np.flatnonzero(q_index == start)[0])
+
+        def v_row(start):
+            return nq + int(np.flatnonzero(v_index == start)[0])
+
+        joints = [plant.GetJointByName(n, instance) for n in ACTUATOR_NAMES]
+        q0, v0 = base.floating_positions_start(), base.floating_velocities_start_in_v()
+        self._rows = np.array(
+            [q_row(q0), q_row(q0 + 4), v_row(v0), v_row(v0 + 3)]
+            + [q_row(j.position_start()) for j in joints]
+            + [v_row(j.velocity_start()) for j in joints], dtype=np.int64)
+        assert [ACTUATOR_NAMES[i] for i in (2, 5)] == list(WHEEL_JOINT_NAMES)
+        self._legs = LegKinematics(plant)
+        self._segments = segments_array(station.terrain).reshape(-1, 4)
+        gains = np.zeros(N_GAINS)
+        gains[[_KP, _KI, _GATE]] = config.attitude_gain, config.bias_gain, config.gravity_gate
+        gains[[_KV, _KZ, _KA]] = (1.0 / config.velocity_time_constant,
+                                  1.0 / config.height_time_constant,
+                                  1.0 / config.acceleration_time_constant)
+        gains[[_WN, _ZETA]] = 2.0 * math.pi * config.rate_bandwidth, config.rate_damping
+        gains[_ODO_GATE] = config.odometry_gate
+        gains[[_G, _RADIUS]] = -plant.gravity_field().gravity_vector()[2], WHEEL_RADIUS
+        gains[[_X0, _Y0, _YAW0]] = station.x, station.y, station.yaw
+        self._gains = gains
+        self._n_state = n_state
+
+        self._imu = self.DeclareVectorInputPort("imu", 6)
+        self._angles = self.DeclareVectorInputPort("joint_angles", len(ACTUATOR_NAMES))
+        self._phase = self.DeclareVectorInputPort("phase_index", 1)
+        self._xd = self.DeclareDiscreteState(N_ESTIMATE)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
+        ticket = {self.xd_ticket(), self.time_ticket(), self.all_input_ports_ticket()}
+        self._tick = self.DeclareCacheEntry(
+            "this tick's estimate",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(N_ESTIMATE + n_state)),
+                          calc=self._calc_tick), ticket)
+        self._estimated_state = self.DeclareVectorOutputPort(
+            "estimated_state", BasicVector(n_state),
+            lambda context, output: output.SetFromVector(
+                self._tick.Eval(context)[N_ESTIMATE:]),
+            prerequisites_of_calc={self._tick.ticket()})
+
+    def get_imu_input_port(self):
+        return self._imu
+
+    def get_joint_angles_input_port(self):
+        return self._angles
+
+    def get_phase_index_input_port(self):
+        return self._phase
+
+    def get_estimated_state_output_port(self):
+        return self._estimated_state
+
+    def _calc_tick(self, context, value):
+        s = context.get_discrete_state(self._xd).get_value()
+        out = np.empty(N_ESTIMATE + self._n_state)
+        h = context.get_time() - float(s[_T]) if s[_VALID] else 0.0
+        phase = float(self._phase.Eval(context)[0]) if self._phase.HasValue(context) else 0.0
+        if s[_VALID] and h <= 0.0:
+            # After this tick's update (e.g. a logger): the stored estimate.
+            h = 0.0
+        estimator_kernel(s, self._imu.Eval(context), self._angles.Eval(context), h,
+                         phase, self._gains, self._rows, self._legs.rows,
+                         self._legs.geometry, self._segments, out[:N_ESTIMATE],
+                         out[N_ESTIMATE:], np.empty(N_OUT))
+        value.set_value(out)
+
+    def _update(self, context, discrete_state):
+        new = self._tick.Eval(context)[:N_ESTIMATE].copy()
+        new[_T] = context.get_time()
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
+        return EventStatus.Succeeded()
