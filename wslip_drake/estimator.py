@@ -21,9 +21,10 @@ and every controller read it in place of the plant's. Each tick (step h):
   0.5 deg/s);
 - base velocity: the IMU's acceleration R f + g integrated, pulled in
   stance towards the wheel odometry with time constant
-  ``velocity_time_constant``, unless the two differ by more than
+  ``velocity_time_constant``; where the two differ by more than
   ``odometry_gate`` (a wheel slipping, or lifting before the switcher calls
-  the flight). Each wheel's odometry is its axle's rolling velocity
+  the flight) the pull is capped at that miss's (a Huber weight). Each
+  wheel's odometry is its axle's rolling velocity
   r w_wheel x n (n: the terrain's normal) less the leg's motion relative to
   the base, v_base = v_axle - w x (R p_axle) - R J qdot_leg, the two wheels
   averaged, with the encoders' backward differences as qdot (the velocity
@@ -95,8 +96,8 @@ class StateEstimatorConfig:
     rate_bandwidth: float = bounded(50.0, 1.0, 80.0)
     # Their damping ratio.
     rate_damping: float = bounded(0.7, 0.1, 2.0)
-    # The odometry is ignored while it differs from the IMU's prediction by more than
-    # this [m/s] (a slipping or lifting wheel).
+    # Beyond this miss between the odometry and the IMU's prediction [m/s] (a slipping or
+    # lifting wheel), the odometry's pull is capped at this miss's.
     odometry_gate: float = bounded(0.3, 0.0, 10.0, lo_open=True)
 
 
@@ -279,10 +280,11 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
         if not in_flight:
             kv, kz, ka = gains[_KV] * h, gains[_KZ] * h, gains[_KA] * h
             kv, kz, ka = min(kv, 1.0), min(kz, 1.0), min(ka, 1.0)
-            # An odometry far from the IMU's prediction is a slipping or lifting wheel.
+            # An odometry far from the IMU's prediction (a slipping or lifting wheel)
+            # pulls with a correction capped at what a miss of odometry_gate gives.
             miss = math.sqrt((vox - vx) ** 2 + (voy - vy) ** 2 + (voz - vz) ** 2)
             if miss > gains[_ODO_GATE]:
-                kv = 0.0
+                kv *= gains[_ODO_GATE] / miss
             vx, vy, vz = vx + kv * (vox - vx), vy + kv * (voy - vy), vz + kv * (voz - vz)
             if h > 0.0:
                 for i, vo in ((0, vsx), (1, vsy), (2, vsz)):

@@ -600,6 +600,9 @@ def start_simulation(jump: JumpDiagram, config: JumpConfig, *, meshcat=None,
     context = simulator.get_mutable_context()
     # The simulated torso only: the controllers' own plant contexts stay nominal.
     apply_plant_perturbations(jump.diagram, context, config.perturbations)
+    # The sensors' first samples (their initialization events), so the logs'
+    # first estimate is a reading's; Initialize samples them again.
+    jump.diagram.ExecuteInitializationEvents(context)
     seed_log_samples(jump.diagram, context)
     visualizer = find_meshcat_visualizer(jump.diagram) if meshcat is not None else None
     if visualizer is not None:

@@ -203,7 +203,34 @@ def summarize_jump(log, config: JumpConfig, actuator_names) -> dict:
         sim_time_s=log.sim_time,
         wall_time_s=log.wall_time,
         realtime_factor=log.sim_time / log.wall_time if log.wall_time > 0 else math.nan,
+        estimation=estimation_errors(log),
     )
+
+
+def estimation_errors(log) -> dict | None:
+    """The estimate's errors against the truth, over the run ("all") and per
+    phase: {rms, max} of |estimate - truth| for the tilt [deg], tilt rate
+    [deg/s], forward speed [m/s] and CoM height [m]. None when the truth was
+    in the loop (no estimator)."""
+    if log.estimated_twip is None:
+        return None
+    errors = dict(
+        tilt_deg=np.degrees(log.estimated_twip[0] - log.twip[0]),
+        tilt_rate_deg_s=np.degrees(log.estimated_twip[1] - log.twip[1]),
+        forward_speed_m_s=log.estimated_twip[2] - log.twip[2],
+        com_height_m=log.estimated_com[2] - log.com[2])
+
+    def stats(mask) -> dict:
+        return {name: dict(rms=float(np.sqrt(np.mean(e[mask] ** 2))),
+                           max=float(np.max(np.abs(e[mask]))))
+                for name, e in errors.items()}
+
+    out = {"all": stats(np.ones(len(log.t), dtype=bool))}
+    for phase in Phase:
+        mask = log.phase == int(phase)
+        if np.any(mask):
+            out[phase.name] = stats(mask)
+    return out
 
 
 def _event_sample(log, event: int) -> int | None:

@@ -1,0 +1,206 @@
+"""The state estimator against closed forms and the plant's own standing pose.
+
+References: the station's standing positions (the plant's kinematics), a
+wheel rolling without slip (v = r w), the Mahony filter's steady state under
+a constant gyro bias (pitch error b / k_p), a ballistic flight (v_z = -g t),
+and the connection map of the jump's diagram (nothing but a sensor reads the
+station's ground truth).
+"""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RollPitchYaw, RotationMatrix
+
+from wslip_drake import JumpConfig, make_jump_diagram
+from wslip_drake.estimator import StateEstimator, StateEstimatorConfig
+from wslip_drake.station import (
+    ACTUATOR_NAMES,
+    WHEEL_RADIUS,
+    StationConfig,
+    make_nezha_station,
+    nezha_instance,
+    standing_positions,
+)
+
+H = 0.002
+#: The station's truth outputs (the plant's port names).
+TRUTH_OUTPUTS = ("state", "body_poses", "body_spatial_velocities",
+                 "body_spatial_accelerations", "contact_results", "query_object")
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return make_nezha_station().GetSubsystemByName("plant")
+
+
+def _g(plant):
+    return -plant.gravity_field().gravity_vector()[2]
+
+
+def _standing_angles(plant):
+    q0 = standing_positions(plant)
+    instance = nezha_instance(plant)
+    return np.array([q0[plant.GetJointByName(n, instance).position_start()]
+                     for n in ACTUATOR_NAMES])
+
+
+def _run(estimator, ticks):
+    """Feed (imu, angles, phase) per tick; the estimated state of each tick."""
+    context = estimator.CreateDefaultContext()
+    out = []
+    for k, (imu, angles, phase) in enumerate(ticks):
+        context.SetTime(k * H)
+        estimator.get_imu_input_port().FixValue(context, imu)
+        estimator.get_joint_angles_input_port().FixValue(context, angles)
+        estimator.get_phase_index_input_port().FixValue(context, [phase])
+        out.append(estimator.get_estimated_state_output_port().Eval(context).copy())
+        context.SetDiscreteState(estimator.EvalUniquePeriodicDiscreteUpdate(context))
+    return np.array(out)
+
+
+def _pitch(x):
+    return RollPitchYaw(Quaternion(x[:4] / np.linalg.norm(x[:4]))).pitch_angle()
+
+
+def test_standing_still_is_the_stations_standing_pose(plant):
+    estimator = StateEstimator(plant, StateEstimatorConfig(), StationConfig())
+    imu = np.array([0.0, 0.0, _g(plant), 0.0, 0.0, 0.0])
+    x = _run(estimator, [(imu, _standing_angles(plant), 0)] * 50)[-1]
+    nq = plant.num_positions()
+    np.testing.assert_allclose(x[:nq], standing_positions(plant), atol=1e-9)
+    np.testing.assert_allclose(x[nq:], 0.0, atol=1e-9)
+
+
+def test_rolling_wheels_give_the_base_velocity_and_travel(plant):
+    speed = 1.0
+    station = StationConfig(x=0.3)
+    estimator = StateEstimator(plant, StateEstimatorConfig(), station)
+    imu = np.array([0.0, 0.0, _g(plant), 0.0, 0.0, 0.0])
+    angles = _standing_angles(plant)
+    ticks = []
+    for k in range(1000):
+        a = angles.copy()
+        a[[2, 5]] += speed / WHEEL_RADIUS * k * H
+        ticks.append((imu, a, 0))
+    xs = _run(estimator, ticks)
+    nq = plant.num_positions()
+    assert xs[0][4] == pytest.approx(0.3)
+    # (The wheels start at full speed while the IMU feels no push: the estimate
+    # takes the odometry at its capped pull, then follows it.)
+    np.testing.assert_allclose(xs[-1][nq + 3:nq + 6], [speed, 0.0, 0.0], atol=2e-3)
+    assert xs[-1][4] - xs[-501][4] == pytest.approx(speed * 500 * H, rel=2e-3)
+
+
+def test_attitude_converges_to_the_accelerometers_up(plant):
+    config = StateEstimatorConfig(attitude_gain=2.0, bias_gain=0.0)
+    estimator = StateEstimator(plant, config, StationConfig())
+    pitch = math.radians(5.0)
+    f = RotationMatrix.MakeYRotation(pitch).matrix().T @ [0.0, 0.0, _g(plant)]
+    imu = np.concatenate([f, np.zeros(3)])
+    x = _run(estimator, [(imu, _standing_angles(plant), 0)] * 1500)
+    # e^{-k_p t} of the initial 5 deg after 3 s.
+    assert _pitch(x[-1]) == pytest.approx(pitch, abs=pitch * math.exp(-6.0) * 1.5 + 1e-6)
+
+
+def test_a_gyro_bias_leaves_a_pitch_error_of_bias_over_gain(plant):
+    kp = 2.0
+    config = StateEstimatorConfig(attitude_gain=kp, bias_gain=0.0)
+    estimator = StateEstimator(plant, config, StationConfig())
+    bias = math.radians(0.5)
+    imu = np.array([0.0, 0.0, _g(plant), 0.0, bias, 0.0])
+    x = _run(estimator, [(imu, _standing_angles(plant), 0)] * 3000)
+    assert _pitch(x[-1]) == pytest.approx(bias / kp, rel=0.02)
+    # ... and the bias estimate removes it (k_i > 0).
+    config = StateEstimatorConfig(attitude_gain=kp, bias_gain=2.0)
+    x = _run(StateEstimator(plant, config, StationConfig()),
+             [(imu, _standing_angles(plant), 0)] * 3000)
+    assert abs(_pitch(x[-1])) < 0.05 * bias / kp
+
+
+def test_flight_is_ballistic_with_the_imu(plant):
+    estimator = StateEstimator(plant, StateEstimatorConfig(), StationConfig())
+    g = _g(plant)
+    angles = _standing_angles(plant)
+    stand = np.array([0.0, 0.0, g, 0.0, 0.0, 0.0])
+    fall = np.zeros(6)  # free fall: no specific force
+    n = 100
+    x = _run(estimator, [(stand, angles, 0)] + [(fall, angles, 2)] * n)
+    nq = plant.num_positions()
+    t = n * H
+    assert x[-1][nq + 5] == pytest.approx(-g * t, abs=1e-9)
+    # Explicit Euler: z_n = z_0 - g h^2 n (n + 1) / 2.
+    assert x[-1][6] - x[0][6] == pytest.approx(-0.5 * g * H * H * n * (n + 1), abs=1e-9)
+
+
+def _is_sensor(system) -> bool:
+    names = type(system).__name__ + " " + system.get_name()
+    return any(k.lower() in names.lower() for k in ("Accelerometer", "Gyroscope", "Encoder",
+                                                     "Sensor"))
+
+
+def _is_logger(system, consumers) -> bool:
+    kind = type(system).__name__
+    if kind.startswith("VectorLogSink"):
+        return True
+    # A logger's sample hold: it feeds loggers only.
+    return kind.startswith("ZeroOrderHold") and all(
+        type(c).__name__.startswith("VectorLogSink") for c in consumers.get(system, ()))
+
+
+def test_only_sensors_read_the_ground_truth():
+    config = JumpConfig()
+    config.estimator.enabled = True
+    config.perturbations.push_newtons = 20.0
+    diagram = make_jump_diagram(config, log=True).diagram
+    station = diagram.GetSubsystemByName("station")
+    for name in TRUTH_OUTPUTS:
+        assert station.HasOutputPort(name)
+    consumers = {}
+    for (to_system, _), (from_system, from_index) in diagram.connection_map().items():
+        consumers.setdefault(from_system, []).append(to_system)
+        consumers.setdefault((from_system, from_index), []).append(to_system)
+    first = set()
+    for name in TRUTH_OUTPUTS:
+        first.update(consumers.get((station, station.GetOutputPort(name).get_index()), ()))
+    assert first, "nothing reads the truth: the check would pass vacuously"
+    for system in first:
+        assert (_is_sensor(system) or _is_logger(system, consumers)
+                or system.get_name().startswith("truth_")), system.get_name()
+    # Nothing on the control side is reachable except through a sensor.
+    seen, stack = set(), list(first)
+    while stack:
+        system = stack.pop()
+        if system in seen or system is station or _is_sensor(system):
+            continue
+        seen.add(system)
+        stack.extend(consumers.get(system, ()))
+    for system in seen:
+        assert (_is_logger(system, consumers) or system.get_name().startswith("truth_")), (
+            f"{system.get_name()} reads the ground truth")
+    for name in ("imu", "joint_encoders", "imu_accelerometer", "imu_gyroscope"):
+        system = diagram.GetSubsystemByName(name)
+        for i in range(system.num_output_ports()):
+            assert not system.get_output_port(i).get_name().endswith("_state")
+
+
+@pytest.mark.slow
+def test_the_default_jump_lands_on_the_estimate():
+    from wslip_drake import simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
+
+    config = JumpConfig()
+    config.estimator.enabled = True
+    log = simulate_jump(config)
+    summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    assert summary["success"], summary["failure_reasons"]
+    errors = summary["estimation"]
+    # The same errors, recomputed from the logs: the truth's and the estimate's projections.
+    tilt = np.degrees(log.estimated_twip[0] - log.twip[0])
+    assert errors["all"]["tilt_deg"]["rms"] == pytest.approx(np.sqrt(np.mean(tilt ** 2)))
+    assert set(errors) >= {"all", "BALANCE", "TAKEOFF_STANCE", "FLIGHT", "LANDING_STANCE"}
+    assert errors["all"]["tilt_deg"]["rms"] < 0.5
+    assert errors["all"]["forward_speed_m_s"]["rms"] < 0.1
+    assert errors["BALANCE"]["com_height_m"]["max"] < 0.01
