@@ -27,6 +27,13 @@
    figure a user's simulation sees. Not the target, which is the
    replayed tick.
 
+5. The estimator's tick inside a jump on the estimate (``estimator.enabled``,
+   at most 3 s of it): the state estimator's output and update (its 500 Hz
+   tick), against the controllers' handlers (as in 4) timed in the same run.
+   Target: the estimator's tick <= 0.35 x the controllers'. The IMU's and
+   encoders' models (two 1 kHz samples each per tick) are reported apart:
+   they are the simulated hardware, on the simulator's side of the line.
+
 If the tick's median is above the 0.3 ms target, the replay is run again
 under cProfile and the functions with the most own time are printed.
 
@@ -35,7 +42,8 @@ reported are medians, the ratio the median of the pairs' ratios (this VM's
 speed drifts within minutes; a drive and the passive run beside it see
 about the same machine). The tick replays the last drive's states.
 
-Targets: tick <= 0.3 ms; closed-loop wall time <= 3x the passive plant's.
+Targets: tick <= 0.3 ms; closed-loop wall time <= 3x the passive plant's;
+estimator tick <= 0.35 x the controllers' tick.
 Not a test. Last line: one JSON object.
 """
 
@@ -64,6 +72,7 @@ from wslip_drake.station import make_nezha_station
 
 TICK_TARGET_MS = 0.3
 RATIO_TARGET = 3.0
+ESTIMATOR_RATIO_TARGET = 0.35
 CONTROLLERS = ("tvlqr", "task_space", "twip_observer", "upper_body_observer")
 #: The 500 Hz handlers timed inside the simulation: (class, method) by name.
 HANDLERS = {"tvlqr": (TvlqrWheelController, "_update_control"),
@@ -80,6 +89,32 @@ def in_simulation_tick(config: DriveConfig) -> dict:
     medians = {name: float(np.median(v)) for name, v in times.items()}
     medians["tick"] = medians["tvlqr"] + medians["task_space"] + 2.0 * medians["observer"]
     return medians
+
+
+def estimator_tick(duration: float) -> dict:
+    """Median wall time [ms] per call of the estimator's and the sensors'
+    handlers and of the controllers', in one jump on the estimate; the
+    estimator's tick (output + update), the sensor models' (two samples
+    each) and the controllers' (TV-LQR, task space, two observers)."""
+    from wslip_drake.config import JumpConfig
+    from wslip_drake.estimator import StateEstimator
+    from wslip_drake.scenarios.jump import simulate_jump
+    from wslip_drake.sensors import ImuSensor, JointEncoders
+
+    handlers = dict(HANDLERS, estimate=(StateEstimator, "_calc_tick"),
+                    estimator_update=(StateEstimator, "_update"),
+                    imu=(ImuSensor, "_sample"), encoders=(JointEncoders, "_sample"))
+    times = {name: [] for name in handlers}
+    config = JumpConfig()
+    config.estimator.enabled = True
+    with timed_handlers(handlers, times):
+        simulate_jump(config, max_time=duration)
+    m = {name: float(np.median(v)) for name, v in times.items()}
+    # (The update reads the estimate it computed for the tick's output: a cache hit.)
+    m["estimator_tick"] = m["estimate"] + m["estimator_update"]
+    m["sensor_models_tick"] = 2.0 * (m["imu"] + m["encoders"])
+    m["controller_tick"] = m["tvlqr"] + m["task_space"] + 2.0 * m["observer"]
+    return m
 
 
 def passive_wall_time(duration: float) -> tuple[float, float]:
@@ -198,6 +233,13 @@ def main() -> int:
     print("tick inside the simulation, median per call [ms]: " + ", ".join(
         f"{name} {value:.3f}" for name, value in in_sim.items()))
 
+    estimator = estimator_tick(min(duration, 3.0))
+    estimator_ratio = estimator["estimator_tick"] / estimator["controller_tick"]
+    print("in one jump on the estimate, median per call [ms]: " + ", ".join(
+        f"{name} {value:.3f}" for name, value in estimator.items())
+        + f"; estimator tick / controller tick {estimator_ratio:.3f} "
+          f"(target {ESTIMATOR_RATIO_TARGET})")
+
     if tick_median > TICK_TARGET_MS:
         print(f"tick median {tick_median:.3f} ms > {TICK_TARGET_MS} ms: cProfile of the "
               f"replay (own time per tick) ...")
@@ -229,6 +271,12 @@ def main() -> int:
         duration_s=duration,
         tick_target_ms=TICK_TARGET_MS,
         ratio_target=RATIO_TARGET,
+        estimator_tick_ms=round(estimator["estimator_tick"], 4),
+        sensor_models_tick_ms=round(estimator["sensor_models_tick"], 4),
+        controller_tick_in_jump_ms=round(estimator["controller_tick"], 4),
+        estimator_over_controller=round(estimator_ratio, 3),
+        estimator_ratio_target=ESTIMATOR_RATIO_TARGET,
+        estimator_ok=estimator_ratio <= ESTIMATOR_RATIO_TARGET,
         tick_ok=tick_median <= TICK_TARGET_MS,
         ratio_ok=ratio <= RATIO_TARGET,
     )

@@ -27,7 +27,9 @@ def _run(script, *args):
 def test_controller_bench_reports_its_figures():
     figures = _run("controller_bench.py", "--duration", "0.3", "--ticks", "10", "--repeats", "2")
     for key in ("tick_median_ms", "tick_p95_ms", "drive_rtf", "passive_rtf",
-                "closed_loop_over_passive", "tick_in_simulation_ms"):
+                "closed_loop_over_passive", "tick_in_simulation_ms", "estimator_tick_ms",
+                "sensor_models_tick_ms", "controller_tick_in_jump_ms",
+                "estimator_over_controller"):
         assert figures[key] > 0.0, key
     assert len(figures["closed_loop_over_passive_pairs"]) == 2
     assert set(figures["tick_parts_median_ms"]) >= {

@@ -47,14 +47,20 @@ def _standing_angles(plant):
                      for n in ACTUATOR_NAMES])
 
 
+def _fifo(sample, n=2):
+    """A FIFO of n equal samples (a reading held over the tick)."""
+    return np.tile(sample, n) if len(sample) == 6 else np.asarray(sample)
+
+
 def _run(estimator, ticks):
-    """Feed (imu, angles, phase) per tick; the estimated state of each tick."""
+    """Feed (imu, angles, phase) per tick (one sample, held over the tick, or
+    the FIFO itself); the estimated state of each tick."""
     context = estimator.CreateDefaultContext()
     out = []
     for k, (imu, angles, phase) in enumerate(ticks):
         context.SetTime(k * H)
-        estimator.get_imu_input_port().FixValue(context, imu)
-        estimator.get_joint_angles_input_port().FixValue(context, angles)
+        estimator.get_imu_input_port().FixValue(context, _fifo(imu))
+        estimator.get_joint_angles_input_port().FixValue(context, _fifo(angles))
         estimator.get_phase_index_input_port().FixValue(context, [phase])
         out.append(estimator.get_estimated_state_output_port().Eval(context).copy())
         context.SetDiscreteState(estimator.EvalUniquePeriodicDiscreteUpdate(context))
@@ -82,9 +88,13 @@ def test_rolling_wheels_give_the_base_velocity_and_travel(plant):
     angles = _standing_angles(plant)
     ticks = []
     for k in range(1000):
-        a = angles.copy()
-        a[[2, 5]] += speed / WHEEL_RADIUS * k * H
-        ticks.append((imu, a, 0))
+        # The encoders' FIFO at tick t_k: their samples at t_k - 2 ms and t_k - 1 ms.
+        fifo = []
+        for age in (2e-3, 1e-3):
+            a = angles.copy()
+            a[[2, 5]] += speed / WHEEL_RADIUS * (k * H - age)
+            fifo.append(a)
+        ticks.append((imu, np.concatenate(fifo), 0))
     xs = _run(estimator, ticks)
     nq = plant.num_positions()
     assert xs[0][4] == pytest.approx(0.3)
@@ -204,3 +214,36 @@ def test_the_default_jump_lands_on_the_estimate():
     assert errors["all"]["tilt_deg"]["rms"] < 0.5
     assert errors["all"]["forward_speed_m_s"]["rms"] < 0.1
     assert errors["BALANCE"]["com_height_m"]["max"] < 0.01
+
+
+def test_a_fifo_that_does_not_fill_the_estimators_period_is_refused():
+    from wslip_drake.config_loader import ConfigError, validate
+
+    config = JumpConfig()
+    config.sensors.imu.fifo = 3
+    with pytest.raises(ConfigError, match=r"^sensors\.imu\.fifo: .* = 2; got 3$"):
+        validate(config)
+
+
+@pytest.mark.slow
+def test_the_jump_app_writes_the_estimate_beside_the_truth(tmp_path):
+    import json
+
+    from conftest import run_app
+
+    out = tmp_path / "run"
+    result = run_app("jump", "--config-text", "estimator: {enabled: true}", "--out", out)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert (out / "estimation.png").stat().st_size > 10_000
+    log = np.load(out / "log.npz")
+    # The summary's errors, from the log's truth and estimate.
+    for phase, rows in (("all", slice(None)), ("FLIGHT", log["phase"] == 2)):
+        tilt = np.degrees(log["estimated_twip"][0] - log["twip"][0])[rows]
+        height = (log["estimated_com"][2] - log["com"][2])[rows]
+        errors = summary["estimation"][phase]
+        assert errors["tilt_deg"]["rms"] == pytest.approx(np.sqrt(np.mean(tilt ** 2)))
+        assert errors["com_height_m"]["max"] == pytest.approx(np.max(np.abs(height)))
+    # The estimated plant state is laid out as the truth's q, v.
+    assert log["estimated_state"].shape == (len(log["position_names"])
+                                            + len(log["velocity_names"]), len(log["t"]))

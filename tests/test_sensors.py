@@ -25,13 +25,14 @@ def plant():
 
 
 def _sample(system, context):
-    """One periodic update, stored; the output after it."""
+    """One periodic update, stored; the newest sample of the FIFO after it
+    (six channels per sample: the six joints, or force and rate)."""
     context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context))
-    return system.get_output_port().Eval(context)
+    return system.get_output_port().Eval(context)[-6:]
 
 
 def test_encoders_quantise_each_joint_to_its_count(plant):
-    encoders = JointEncoders(plant, EncoderConfig(bits=14))
+    encoders = JointEncoders(plant, EncoderConfig(bits=14, fifo=2))
     context = encoders.CreateDefaultContext()
     rng = np.random.default_rng(3)
     instance = nezha_instance(plant)
@@ -46,6 +47,9 @@ def test_encoders_quantise_each_joint_to_its_count(plant):
     out = _sample(encoders, context)
     np.testing.assert_allclose(out, np.floor(angles / step) * step, atol=1e-12)
     assert np.all((angles - out >= 0.0) & (angles - out < step))
+    # The FIFO: the sample before it is the older slot (here the default zeros).
+    fifo = encoders.get_joint_angles_output_port().Eval(context)
+    np.testing.assert_array_equal(fifo[:6], 0.0)
 
 
 def test_imu_adds_its_biases_and_clips_to_its_range():
@@ -112,4 +116,4 @@ def test_imu_on_the_station_reads_the_torso_rate_in_its_own_frame():
     imu_context = imu.GetMyMutableContextFromRoot(context)
     imu_context.SetDiscreteState(imu.EvalUniquePeriodicDiscreteUpdate(imu_context))
     out = diagram.GetOutputPort("imu").Eval(context)
-    np.testing.assert_allclose(out[3:], rpy.ToRotationMatrix().matrix().T @ w_W, atol=1e-12)
+    np.testing.assert_allclose(out[-3:], rpy.ToRotationMatrix().matrix().T @ w_W, atol=1e-12)

@@ -27,7 +27,8 @@ def test_takeoff_follows_the_plan(apex, speed):
     config = JumpConfig(apex=apex, speed=speed)
     summary = summarize_jump(simulate_jump(config), config, ACTUATOR_NAMES)
     tracking = summary["takeoff_tracking"]
-    print(apex, speed, summary["achieved_com_apex_m"], summary["template_apex_m"], tracking)
+    print(apex, speed, summary["achieved_com_apex_m"], summary["template_apex_m"], tracking,
+          summary["balance_check"], summary["failure_reasons"])
     assert summary["success"], summary["failure_reasons"]
     assert summary["apex_capped_by"] is None
     assert summary["template_apex_m"] == pytest.approx(apex, abs=1e-3)

@@ -224,6 +224,14 @@ class JumpConfig:
                 f"{prefix}approach_time: must end at least 0.2 s before switcher.jump_start_time "
                 f"({self.switcher.jump_start_time:g} s); got {self.approach_time:g}")
         self.perturbations.check_station(self.station, f"{prefix}perturbations")
+        for name in ("imu", "encoders"):
+            device = getattr(self.sensors, name)
+            period = self.estimator.period
+            if abs(device.fifo * device.period - period) > 1e-9 * period:
+                raise ConfigError(
+                    f"{prefix}sensors.{name}.fifo: the estimator reads the samples of its "
+                    f"period, estimator.period / sensors.{name}.period = "
+                    f"{period / device.period:g}; got {device.fifo}")
         self.check_request(prefix=prefix)
 
     def check_request(self, *, prefix: str = "", apex_name: str | None = None,

@@ -161,7 +161,9 @@ def add_sensed_station(builder, station_config: StationConfig, sensors: SensorsC
     plant = station.GetSubsystemByName("plant")
     devices = add_sensor_devices(builder, station, sensors)
     system = builder.AddNamedSystem("state_estimator",
-                                    StateEstimator(plant, estimator, station_config))
+                                    StateEstimator(plant, estimator, station_config,
+                                                   imu_fifo=sensors.imu.fifo,
+                                                   encoder_fifo=sensors.encoders.fifo))
     builder.Connect(devices.imu, system.get_imu_input_port())
     builder.Connect(devices.joint_angles, system.get_joint_angles_input_port())
     state = system.get_estimated_state_output_port()

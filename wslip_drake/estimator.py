@@ -6,9 +6,12 @@ quaternion wxyz, base position, six joint angles; base angular and
 translational velocity in world, six joint rates), so the state projection
 and every controller read it in place of the plant's. Each tick (step h):
 
-- joint angles and rates: an alpha-beta tracker per encoder (a second-order
-  loop of natural frequency w_n, damping zeta: alpha = 2 zeta w_n h,
-  beta = (w_n h)^2), so the rates are derived from the quantised angles;
+- joint angles, rates and accelerations: an alpha-beta-gamma tracker per
+  encoder, a third-order loop with its three poles at -w_n (alpha = 3 w_n h,
+  beta = 3 (w_n h)^2, 2 gamma = (w_n h)^3), so the rates come from the
+  quantised angles without lag at a constant acceleration (an alpha-beta
+  tracker lagged 2 zeta / w_n times it: 0.1 m/s of leg-length rate in the
+  take-off's push, which the stance planner's re-plans then pushed on);
 - attitude: a Mahony complementary filter (Mahony et al., IEEE TAC 2008):
   the gyro's rate less its estimated bias, plus k_p e, integrated on the
   quaternion, with e = u x (R^T z) between the measured and the estimated
@@ -41,9 +44,15 @@ y, yaw, the torso level as the station stands it), the kinematic height and
 the odometry's velocity; the sensors take their first sample at the
 simulator's initialization.
 
-The output at t_k is computed from the inputs at t_k and the state of
-t_{k-1} (no sample of delay added), and the update stores it, as the tilt
-filter does. The per-tick arithmetic is one compiled kernel (numba).
+The IMU is read as a FIFO: the samples since the last tick, whose mean
+over the tick integrates the velocity and the attitude exactly for a
+discrete plant (using one sample per 2 ms tick put the jump between two
+1 ms samples into the velocity: 0.18 m/s lost at the lift-off). The
+encoders' angles are one of their periods old at a tick (``sample_age``):
+the output carries the joints on by it with their rates and accelerations. The output at t_k is
+computed from the inputs at t_k and the state of t_{k-1} (no sample of delay
+added), and the update stores the estimate, as the tilt filter does. The
+per-tick arithmetic is one compiled kernel (numba).
 """
 
 import math
@@ -73,7 +82,7 @@ class StateEstimatorConfig:
     """The state estimator (:class:`StateEstimator`)."""
 
     # Estimate the state from the IMU and encoders (False: the controllers read the
-    # plant's true state, for comparisons).
+    # plant's true state; docs/design.md has the targets the estimate does not yet hold).
     enabled: bool = False
     # Its period [s]: the controllers' 500 Hz.
     period: float = bounded(0.002, 0.0, 0.01, lo_open=True)
@@ -81,7 +90,7 @@ class StateEstimatorConfig:
     # the attitude (time constant 1 / k_p).
     attitude_gain: float = bounded(2.0, 0.0, 50.0)
     # Mahony integral gain k_i [rad/s^2] of the gyro bias estimate.
-    bias_gain: float = bounded(0.05, 0.0, 10.0)
+    bias_gain: float = bounded(0.0, 0.0, 10.0)
     # The accelerometer corrects the attitude only while its gravity-compensated reading
     # is within this fraction of g.
     gravity_gate: float = bounded(0.15, 0.0, 1.0)
@@ -92,10 +101,15 @@ class StateEstimatorConfig:
     height_time_constant: float = bounded(0.02, 0.0, 10.0, lo_open=True)
     # Time constant of the odometry's base acceleration (for the attitude correction) [s].
     acceleration_time_constant: float = bounded(0.02, 0.0, 1.0, lo_open=True)
-    # Natural frequency of the encoders' alpha-beta rate trackers [Hz].
-    rate_bandwidth: float = bounded(50.0, 1.0, 80.0)
-    # Their damping ratio.
-    rate_damping: float = bounded(0.7, 0.1, 2.0)
+    # The encoders' alpha-beta-gamma trackers (one step per encoder sample): their three
+    # poles at -2 pi this [Hz] (stable up to 1 / (3 pi h) = 106 Hz at 1 kHz).
+    rate_bandwidth: float = bounded(50.0, 1.0, 100.0)
+    # The age of the encoders' angles it reads [s]: one encoder period (1 kHz) at its
+    # ticks; the output carries the joints on by it.
+    sample_age: float = bounded(0.001, 0.0, 0.01)
+    # Below this estimated wheel load [N] the wheels are off the ground (no odometry),
+    # as the switcher's take-off threshold.
+    unloaded_load: float = bounded(15.0, 0.0, 1000.0)
     # Beyond this miss between the odometry and the IMU's prediction [m/s] (a slipping or
     # lifting wheel), the odometry's pull is capped at this miss's.
     odometry_gate: float = bounded(0.3, 0.0, 10.0, lo_open=True)
@@ -104,15 +118,18 @@ class StateEstimatorConfig:
 #: The estimator's discrete state.
 ESTIMATE = FlatLayout(
     ("quaternion", 4), ("position", 3), ("velocity", 3), ("gyro_bias", 3),
-    ("joint_angles", 6), ("joint_rates", 6), ("encoder_angles", 6), ("odometry_velocity", 3),
-    ("odometry_acceleration", 3), ("time", 1), ("valid", 1))
-(_Q, _P, _V, _B, _JA, _JR, _ENC, _VO, _AO, _T, _VALID, N_ESTIMATE) = ESTIMATE.offsets()
+    ("joint_angles", 6), ("joint_rates", 6), ("joint_accelerations", 6),
+    ("encoder_angles", 6), ("odometry_velocity", 3),
+    ("odometry_acceleration", 3), ("filtered_force", 3), ("unloaded", 1), ("time", 1),
+    ("valid", 1))
+(_Q, _P, _V, _B, _JA, _JR, _JD, _ENC, _VO, _AO, _FL, _UNLOADED, _T, _VALID,
+ N_ESTIMATE) = ESTIMATE.offsets()
 #: The kernel's gains and constants, in order.
 GAINS = FlatLayout(
     ("kp", 1), ("ki", 1), ("gate", 1), ("kv", 1), ("kz", 1), ("ka", 1), ("wn", 1),
-    ("zeta", 1),
-    ("odometry_gate", 1), ("gravity", 1), ("radius", 1), ("x0", 1), ("y0", 1), ("yaw0", 1))
-(_KP, _KI, _GATE, _KV, _KZ, _KA, _WN, _ZETA, _ODO_GATE, _G, _RADIUS, _X0, _Y0, _YAW0,
+    ("odometry_gate", 1), ("delay", 1), ("gravity", 1), ("radius", 1), ("x0", 1), ("y0", 1),
+    ("yaw0", 1))
+(_KP, _KI, _GATE, _KV, _KZ, _KA, _WN, _ODO_GATE, _DELAY, _G, _RADIUS, _X0, _Y0, _YAW0,
  N_GAINS) = GAINS.offsets()
 #: The kernel's rows of the plant state: quaternion, base position, angular and
 #: translational velocity, then the six joints' angles and rates (actuator order).
@@ -177,21 +194,42 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     for i in range(new.shape[0]):
         new[i] = s[i]
     g = gains[_G]
-    fx, fy, fz = imu[0], imu[1], imu[2]
+    # The IMU's samples since the last tick (its FIFO, oldest first), averaged:
+    # over the tick, the mean specific force and rate (each sample holds for one
+    # of its periods: a discrete plant's acceleration and rate hold over its step).
+    n_samples = imu.shape[0] // 6
+    fx = fy = fz = gx_ = gy_ = gz_ = 0.0
+    for i in range(n_samples):
+        fx += imu[6 * i] / n_samples
+        fy += imu[6 * i + 1] / n_samples
+        fz += imu[6 * i + 2] / n_samples
+        gx_ += imu[6 * i + 3] / n_samples
+        gy_ += imu[6 * i + 4] / n_samples
+        gz_ += imu[6 * i + 5] / n_samples
     start = s[_VALID] == 0.0
-    in_flight = phase == 2.0
-    # Joint angles and rates: the alpha-beta trackers.
-    wnh = gains[_WN] * h
-    alpha, beta = min(2.0 * gains[_ZETA] * wnh, 1.0), wnh * wnh
+    # No odometry while the wheels are off the ground: in flight, or unloaded
+    # (the wheel-load cue of the last tick: a wheel hopping after a landing).
+    in_flight = phase == 2.0 or s[_UNLOADED] != 0.0
+    # Joint angles, rates and accelerations: the alpha-beta-gamma trackers, their
+    # three poles at -w_n (k1, k2, k3 = 3 w_n, 3 w_n^2, w_n^3), one step per
+    # encoder sample (the FIFO, oldest first) of step hs.
+    n_enc = angles.shape[0] // 6
+    newest = 6 * (n_enc - 1)
+    hs = h / n_enc
+    wnh = gains[_WN] * hs
+    alpha, beta, gamma2 = 3.0 * wnh, 3.0 * wnh * wnh, wnh * wnh * wnh
     for j in range(6):
         if start:
-            new[_JA + j], new[_JR + j] = angles[j], 0.0
+            new[_JA + j], new[_JR + j], new[_JD + j] = angles[newest + j], 0.0, 0.0
         elif h > 0.0:
-            predicted = s[_JA + j] + h * s[_JR + j]
-            r = angles[j] - predicted
-            new[_JA + j] = predicted + alpha * r
-            new[_JR + j] = s[_JR + j] + beta / h * r
-        new[_ENC + j] = angles[j]
+            for m in range(n_enc):
+                a = new[_JD + j]
+                predicted = new[_JA + j] + hs * new[_JR + j] + 0.5 * hs * hs * a
+                r = angles[6 * m + j] - predicted
+                new[_JA + j] = predicted + alpha * r
+                new[_JR + j] = new[_JR + j] + hs * a + beta / hs * r
+                new[_JD + j] = a + gamma2 / (hs * hs) * r
+        new[_ENC + j] = angles[newest + j]
     if start:
         # The start's attitude: the torso level, heading yaw0 (as the station
         # stands the robot); the accelerometer corrects it from the next tick.
@@ -202,24 +240,28 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
             new[_B + i] = new[_V + i] = new[_AO + i] = 0.0
     else:
         qw, qx, qy, qz = s[_Q], s[_Q + 1], s[_Q + 2], s[_Q + 3]
+    ka = min(gains[_KA] * h, 1.0)
+    for i, f in ((0, fx), (1, fy), (2, fz)):
+        new[_FL + i] = f if start else s[_FL + i] + ka * (f - s[_FL + i])
     # R_WB of the last estimate.
     r20 = 2.0 * (qx * qz - qw * qy)
     r21 = 2.0 * (qy * qz + qw * qx)
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
     # The gyro less its bias; the Mahony correction.
-    wbx, wby, wbz = imu[3] - new[_B], imu[4] - new[_B + 1], imu[5] - new[_B + 2]
+    wbx, wby, wbz = gx_ - new[_B], gy_ - new[_B + 1], gz_ - new[_B + 2]
     cx = cy_ = cz = 0.0
-    if not start and phase == 0.0:
+    if not start and phase == 0.0 and not in_flight:
         r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
         r01 = 2.0 * (qx * qy - qw * qz)
         r02 = 2.0 * (qx * qz + qw * qy)
         r10 = 2.0 * (qx * qy + qw * qz)
         r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
         r12 = 2.0 * (qy * qz - qw * qx)
+        # The specific force through the same low-pass as the odometry's acceleration.
         ax, ay, az = s[_AO], s[_AO + 1], s[_AO + 2]
-        ux = fx - (r00 * ax + r10 * ay + r20 * az)
-        uy = fy - (r01 * ax + r11 * ay + r21 * az)
-        uz = fz - (r02 * ax + r12 * ay + r22 * az)
+        ux = s[_FL] - (r00 * ax + r10 * ay + r20 * az)
+        uy = s[_FL + 1] - (r01 * ax + r11 * ay + r21 * az)
+        uz = s[_FL + 2] - (r02 * ax + r12 * ay + r22 * az)
         norm = math.sqrt(ux * ux + uy * uy + uz * uz)
         if abs(norm - g) < gains[_GATE] * g:
             ux, uy, uz = ux / norm, uy / norm, uz / norm
@@ -262,7 +304,8 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     # the trackers' rates (for the acceleration the attitude correction removes).
     raw = np.empty(6)
     for j in range(6):
-        raw[j] = (angles[j] - s[_ENC + j]) / h if h > 0.0 and not start else new[_JR + j]
+        raw[j] = ((angles[newest + j] - s[_ENC + j]) / h if h > 0.0 and not start
+                  else new[_JR + j])
     vox, voy, voz, z_kin = _odometry(R, axle, axle_J, raw, wx, wy, wz, new[_P], gains[_RADIUS],
                                      segments)
     vsx, vsy, vsz, _ = _odometry(R, axle, axle_J, new[_JR:_JR + 6], wx, wy, wz, new[_P],
@@ -277,6 +320,10 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
         ay = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
         az = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz - g
         vx, vy, vz = s[_V] + h * ax, s[_V + 1] + h * ay, s[_V + 2] + h * az
+        # The backward differences are the rates of d + h / 2 ago: the odometry
+        # carried on to now by the IMU's acceleration.
+        lead = gains[_DELAY] + 0.5 * h
+        vox, voy, voz = vox + lead * ax, voy + lead * ay, voz + lead * az
         if not in_flight:
             kv, kz, ka = gains[_KV] * h, gains[_KZ] * h, gains[_KA] * h
             kv, kz, ka = min(kv, 1.0), min(kz, 1.0), min(ka, 1.0)
@@ -302,6 +349,13 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
             new[_P + 2] += kz * (z_kin - new[_P + 2])
     new[_T] += h
     new[_VALID] = 1.0
+    # The output: the joints carried on by the encoders' age d (the IMU's samples
+    # cover the tick up to now).
+    d = gains[_DELAY]
+    for j in range(6):
+        x[rows[_ROW_ANGLES + j]] = (new[_JA + j] + d * new[_JR + j]
+                                    + 0.5 * d * d * new[_JD + j])
+        x[rows[_ROW_RATES + j]] = new[_JR + j] + d * new[_JD + j]
     for i in range(3):
         x[rows[_ROW_POS] + i] = new[_P + i]
         x[rows[_ROW_V] + i] = new[_V + i]
@@ -318,17 +372,23 @@ class StateEstimator(LeafSystem):
         - imu
         - joint_angles
         - phase_index (optional)
+        - wheel_load (optional)
         output_ports:
         - estimated_state
 
-    - ``imu`` (6): ImuSensor's (specific force [m/s^2], angular rate [rad/s])
-      in the torso frame; ``joint_angles`` (6): JointEncoders'.
+    - ``imu`` (6 ``imu_fifo``): ImuSensor's FIFO of (specific force [m/s^2],
+      angular rate [rad/s]) samples in the torso frame, one per IMU period
+      of the estimator's tick; ``joint_angles`` (6 ``encoder_fifo``):
+      JointEncoders' FIFO, likewise.
     - ``phase_index`` (1): the phase switcher's: the accelerometer corrects
       the attitude in BALANCE (0) only, FLIGHT (2) propagates ballistically.
+    - ``wheel_load`` (1): the estimated wheel load [N], read at each update;
+      below ``unloaded_load`` the next tick propagates as in flight.
     - ``estimated_state``: as the station's ``state``.
     """
 
-    def __init__(self, plant, config: StateEstimatorConfig, station: StationConfig):
+    def __init__(self, plant, config: StateEstimatorConfig, station: StationConfig,
+                 imu_fifo: int = 2, encoder_fifo: int = 2):
         super().__init__()
         instance = nezha_instance(plant)
         nq = plant.num_positions(instance)
@@ -359,19 +419,27 @@ class StateEstimator(LeafSystem):
         gains[[_KV, _KZ, _KA]] = (1.0 / config.velocity_time_constant,
                                   1.0 / config.height_time_constant,
                                   1.0 / config.acceleration_time_constant)
-        gains[[_WN, _ZETA]] = 2.0 * math.pi * config.rate_bandwidth, config.rate_damping
+        gains[_WN] = 2.0 * math.pi * config.rate_bandwidth
         gains[_ODO_GATE] = config.odometry_gate
+        gains[_DELAY] = config.sample_age
         gains[[_G, _RADIUS]] = -plant.gravity_field().gravity_vector()[2], WHEEL_RADIUS
         gains[[_X0, _Y0, _YAW0]] = station.x, station.y, station.yaw
         self._gains = gains
         self._n_state = n_state
 
-        self._imu = self.DeclareVectorInputPort("imu", 6)
-        self._angles = self.DeclareVectorInputPort("joint_angles", len(ACTUATOR_NAMES))
+        self._imu = self.DeclareVectorInputPort("imu", 6 * int(imu_fifo))
+        self._angles = self.DeclareVectorInputPort("joint_angles",
+                                                   len(ACTUATOR_NAMES) * int(encoder_fifo))
         self._phase = self.DeclareVectorInputPort("phase_index", 1)
+        self._wheel_load = self.DeclareVectorInputPort("wheel_load", 1)
+        self._unloaded_load = float(config.unloaded_load)
         self._xd = self.DeclareDiscreteState(N_ESTIMATE)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
-        ticket = {self.xd_ticket(), self.time_ticket(), self.all_input_ports_ticket()}
+        # (Not the wheel load: it is read at the update, for the next tick, so the
+        # estimate does not depend on the load it feeds.)
+        ticket = {self.xd_ticket(), self.time_ticket(),
+                  *(self.input_port_ticket(p.get_index())
+                    for p in (self._imu, self._angles, self._phase))}
         self._tick = self.DeclareCacheEntry(
             "this tick's estimate",
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(N_ESTIMATE + n_state)),
@@ -390,6 +458,9 @@ class StateEstimator(LeafSystem):
 
     def get_phase_index_input_port(self):
         return self._phase
+
+    def get_wheel_load_input_port(self):
+        return self._wheel_load
 
     def get_estimated_state_output_port(self):
         return self._estimated_state
@@ -411,5 +482,8 @@ class StateEstimator(LeafSystem):
     def _update(self, context, discrete_state):
         new = self._tick.Eval(context)[:N_ESTIMATE].copy()
         new[_T] = context.get_time()
+        if self._wheel_load.HasValue(context):
+            load = float(self._wheel_load.Eval(context)[0])
+            new[_UNLOADED] = 1.0 if load < self._unloaded_load else 0.0
         discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
         return EventStatus.Succeeded()

@@ -19,6 +19,17 @@ PHASE_COLORS = {Phase.TAKEOFF_STANCE: "#fde0c5", Phase.FLIGHT: "#c6dbef",
                 Phase.LANDING_STANCE: "#d9f0d3"}
 
 
+def _shade_phases(ax, t, phase) -> None:
+    """Bands of the jump's phases (PHASE_COLORS) behind ``ax``."""
+    start = 0
+    for k in range(1, len(t) + 1):
+        if k == len(t) or phase[k] != phase[start]:
+            color = PHASE_COLORS.get(Phase(int(phase[start])))
+            if color:
+                ax.axvspan(t[start], t[min(k, len(t) - 1)], color=color, lw=0)
+            start = k
+
+
 def plot_jump(log, summary, config, path, *, title: str | None = None) -> None:
     """trajectories.png: the sagittal paths over the ground, tilt, leg length
     against the plan, torques against their limits, phase bands; for a run on
@@ -46,13 +57,7 @@ def plot_jump(log, summary, config, path, *, title: str | None = None) -> None:
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title("paths in the sagittal plane")
     for ax in axes[1:]:
-        start = 0
-        for k in range(1, len(t) + 1):
-            if k == len(t) or log.phase[k] != log.phase[start]:
-                color = PHASE_COLORS.get(Phase(int(log.phase[start])))
-                if color:
-                    ax.axvspan(t[start], t[min(k, len(t) - 1)], color=color, lw=0)
-                start = k
+        _shade_phases(ax, t, log.phase)
         ax.grid(alpha=0.3)
     axes[1].plot(t, np.degrees(log.twip[0]), label="tilt theta")
     axes[1].plot(t, np.degrees(log.reference[1]), "--", label="reference")
@@ -87,19 +92,48 @@ def plot_jump(log, summary, config, path, *, title: str | None = None) -> None:
     plt.close(fig)
 
 
+def plot_estimation(log, path) -> None:
+    """estimation.png: the estimator's tilt, tilt rate, forward speed and CoM
+    height against the truth, with phase bands."""
+    t = log.t
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    rows = ((np.degrees(log.twip[0]), np.degrees(log.estimated_twip[0]), "tilt [deg]"),
+            (np.degrees(log.twip[1]), np.degrees(log.estimated_twip[1]), "tilt rate [deg/s]"),
+            (log.twip[2], log.estimated_twip[2], "forward speed [m/s]"),
+            (log.com[2], log.estimated_com[2], "CoM height [m]"))
+    for ax, (truth, estimate, label) in zip(axes, rows, strict=True):
+        _shade_phases(ax, t, log.phase)
+        ax.plot(t, truth, label="truth")
+        ax.plot(t, estimate, "--", label="estimate")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("time [s] (bands: take-off stance, flight, landing stance)")
+    fig.suptitle("the state estimator against the truth")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def write_jump_outputs(out, meshcat, log, summary: dict, config, *,
                        title: str | None = None) -> None:
-    """Write the four outputs into ``out`` (each replaced whole); ``title``:
-    the plot's (default: the jump's apex and verdict)."""
+    """Write the four outputs into ``out`` (each replaced whole), and
+    ``estimation.png`` when the estimator ran; ``title``: the plot's
+    (default: the jump's apex and verdict)."""
     save_recording(meshcat, out / "jump.html")
     plot_jump(log, summary, config, out / "trajectories.png", title=title)
+    estimated = {} if log.estimated_twip is None else dict(
+        estimated_state=log.estimated_state, estimated_wslip=log.estimated_wslip,
+        estimated_twip=log.estimated_twip, estimated_com=log.estimated_com)
+    if estimated:
+        plot_estimation(log, out / "estimation.png")
     tmp = out / ".log.tmp.npz"
     np.savez_compressed(
         tmp, t=log.t, q=log.q, v=log.v, u=log.u, phase=log.phase,
         position_names=np.array(log.position_names), velocity_names=np.array(log.velocity_names),
         actuator_names=np.array(ACTUATOR_NAMES), wslip=log.wslip, twip=log.twip, com=log.com,
         wheel_heights=log.wheel_heights, reference=log.reference, event_times=log.event_times,
-        **({} if log.drive_log is None else dict(drive_command=log.drive_log)))
+        **({} if log.drive_log is None else dict(drive_command=log.drive_log)), **estimated)
     tmp.replace(out / "log.npz")
     write_atomic(out / "summary.json", json.dumps(json_ready(summary), indent=2))
 

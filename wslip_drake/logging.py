@@ -29,7 +29,7 @@ LOGGED = ("state", "actuation", "phase", "wslip_state", "twip_state", "com_state
           "jump")
 #: Logged when the diagram has them: live drive commands (the command, the
 #: refusals) and the estimator's projected state.
-OPTIONAL_LOGGED = ("drive_command", "refused", "estimated_wslip_state",
+OPTIONAL_LOGGED = ("drive_command", "refused", "estimated_state", "estimated_wslip_state",
                    "estimated_twip_state", "estimated_com_state")
 #: Sample period of the loggers [s] (the controllers' 500 Hz) ...
 LOG_PERIOD = 0.002

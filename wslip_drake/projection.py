@@ -31,7 +31,6 @@ from numba import njit, void
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 from wslip_drake.compiled import FLOAT, INDICES, MATRIX, OUT_VECTOR, VECTOR, FlatLayout
@@ -403,24 +402,14 @@ class WheelLoadEstimator(LeafSystem):
 
     def __init__(self, plant):
         super().__init__()
-        self._plant = plant
-        self._instance = nezha_instance(plant)
-        self._plant_context = plant.CreateDefaultContext()
-        self._torso = plant.GetBodyByName(BASE_BODY, self._instance).body_frame()
-        self._legs = []
-        for side in ("left", "right"):
-            axle = plant.GetBodyByName(f"{side}_wheel", self._instance).body_frame()
-            columns = [plant.GetJointByName(f"{side}_{j}", self._instance).velocity_start()
-                       for j in ("hip", "knee")]
-            rows = [ACTUATOR_NAMES.index(f"{side}_{j}") for j in ("hip", "knee")]
-            # Flat (C-order) indices of J[0, columns] and J[2, columns] in the
-            # 3 x nv Jacobian, for one np.take.
-            nv = plant.num_velocities()
-            flat = [row * nv + col for row in (0, 2) for col in columns]
-            self._legs.append((axle, columns, rows, flat))
-        self._nq = plant.num_positions(self._instance)
-        self._origin = np.zeros(3)
-        n_state = plant.num_multibody_states(self._instance)
+        # The axles' Jacobians in the torso frame from the closed-form leg
+        # kinematics (checked against this plant).
+        self._legs = LegKinematics(plant)
+        self._scratch = np.empty(N_OUT)
+        # Per leg: the actuation rows of its hip and knee.
+        self._rows = [(ACTUATOR_NAMES.index(f"{side}_hip"), ACTUATOR_NAMES.index(f"{side}_knee"))
+                      for side in ("left", "right")]
+        n_state = plant.num_multibody_states(nezha_instance(plant))
         self._plant_state = self.DeclareVectorInputPort("plant_state", n_state)
         self._actuation = self.DeclareVectorInputPort("actuation", len(ACTUATOR_NAMES))
         self._load = self.DeclareVectorOutputPort(
@@ -437,16 +426,16 @@ class WheelLoadEstimator(LeafSystem):
         return self._load
 
     def _calc_load(self, context, output):
-        plant, ctx = self._plant, self._plant_context
-        # (The Jacobian depends on the positions only.)
-        plant.SetPositions(ctx, self._instance, self._plant_state.Eval(context)[:self._nq])
+        legs = self._scratch
+        leg_kinematics_kernel(self._plant_state.Eval(context), self._legs.rows,
+                              self._legs.geometry, legs)
+        J = leg_views(legs)[2]  # axle Jacobians (2, 3, 4) on the leg joint rates, in T
         u = self._actuation.Eval(context)
         load = 0.0
-        for axle, columns, rows, flat in self._legs:
-            J = plant.CalcJacobianTranslationalVelocity(
-                ctx, JacobianWrtVariable.kV, axle, self._origin, self._torso, self._torso)
+        for i, (hip, knee) in enumerate(self._rows):
             # J_leg: (x, z) rows, (hip, knee) columns; F solves J_leg^T F = -tau.
-            a, b, c, d = J.take(flat).tolist()
+            a, b = float(J[i, 0, 2 * i]), float(J[i, 0, 2 * i + 1])
+            c, d = float(J[i, 2, 2 * i]), float(J[i, 2, 2 * i + 1])
             # J_leg^T = [[a, c], [b, d]]; its singular values s1 >= s2 from
             # s1^2 + s2^2 = |J|_F^2 and s1 s2 = |det|.
             det = a * d - b * c
@@ -454,13 +443,13 @@ class WheelLoadEstimator(LeafSystem):
             s1 = math.sqrt(0.5 * (sum2 + math.sqrt(max(sum2 * sum2 - 4.0 * det * det, 0.0))))
             if s1 > 0.0 and abs(det) / s1 > _LOAD_RCOND_SAFE * s1:
                 # Well inside lstsq's rcond: the exact solution (Cramer).
-                t0, t1 = float(u[rows[0]]), float(u[rows[1]])
+                t0, t1 = float(u[hip]), float(u[knee])
                 load -= (a * t1 - b * t0) / det
             else:
                 # Least squares: near a straight knee J_leg is singular and the
                 # torque there says nothing about the load.
-                J_leg = J[[0, 2]][:, columns]
-                F = -np.linalg.lstsq(J_leg.T, u[rows], rcond=_LOAD_RCOND)[0]
+                J_leg = np.array([[a, b], [c, d]])
+                F = -np.linalg.lstsq(J_leg.T, u[[hip, knee]], rcond=_LOAD_RCOND)[0]
                 load += F[1]
         output.SetAtIndex(0, float(load))
 

@@ -69,6 +69,9 @@ class ImuConfig:
     accel_bias_walk: float = bounded(1e-4, 0.0, 1.0)
     # Accelerometer range [g]: readings saturate there (BMI088: 3, 6, 12 or 24).
     accel_range: float = bounded(24.0, 2.0, 32.0)
+    # Samples its FIFO holds and the estimator reads at each of its ticks (the estimator's
+    # period over this one).
+    fifo: int = bounded(2, 1, 10)
 
     def validate(self, path: str = "") -> None:
         prefix = f"{path}." if path else ""
@@ -85,8 +88,13 @@ class EncoderConfig:
 
     # Sample period [s] (1 kHz).
     period: float = bounded(0.001, 0.0, 0.01, lo_open=True)
-    # Resolution [bits per revolution] (a 14-bit magnetic encoder: 16384 counts).
-    bits: int = bounded(14, 8, 24)
+    # Samples its FIFO holds and the estimator reads at each of its ticks (the estimator's
+    # period over this one).
+    fifo: int = bounded(2, 1, 10)
+    # Resolution at the joint [bits per revolution]: a 14-bit magnetic encoder on the
+    # motor behind a 16:1 reduction (14 or 16 bits at the joint set the task space's knee
+    # loop chattering at 50-60 Hz: docs/design.md).
+    bits: int = bounded(18, 8, 24)
 
 
 @dataclass
@@ -120,9 +128,10 @@ class ImuSensor(LeafSystem):
 
     Inputs: the ideal specific force [m/s^2] and angular rate [rad/s] in the
     IMU frame (Drake's ``Accelerometer`` and ``Gyroscope`` ``measurement``).
-    Output ``imu`` (6): the last sample, (specific force, angular rate),
-    each ideal + bias + walk + white noise, clipped to the range. Discrete
-    state: the sample, the two bias walks (6) and the sample count.
+    Output ``imu`` (6 ``fifo``): its FIFO, the last ``fifo`` samples, oldest
+    first, each (specific force, angular rate) = ideal + bias + walk + white
+    noise, clipped to the range. Discrete state: the FIFO, the two bias
+    walks (6) and the sample count.
     """
 
     def __init__(self, config: ImuConfig, seed: int = 0):
@@ -142,13 +151,16 @@ class ImuSensor(LeafSystem):
                                + [config.gyro_range * deg] * 3)
         self._specific_force = self.DeclareVectorInputPort("specific_force", 3)
         self._angular_rate = self.DeclareVectorInputPort("angular_rate", 3)
-        # (sample: specific force, angular rate; walk: gyro, accel; count)
-        self._xd = self.DeclareDiscreteState(13)
+        # (FIFO of samples: specific force, angular rate; walk: gyro, accel; count)
+        self._n = 6 * int(config.fifo)
+        self._xd = self.DeclareDiscreteState(self._n + 7)
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._sample)
-        # The first sample at initialization, so the output at t = 0 is a reading.
-        self.DeclareInitializationDiscreteUpdateEvent(self._sample)
+        # The first sample in every slot at initialization, so the output at t = 0 is
+        # a reading.
+        self.DeclareInitializationDiscreteUpdateEvent(self._fill)
         self._imu = self.DeclareVectorOutputPort(
-            "imu", BasicVector(6), self._calc_imu, prerequisites_of_calc={self.xd_ticket()})
+            "imu", BasicVector(self._n), self._calc_imu,
+            prerequisites_of_calc={self.xd_ticket()})
 
     def get_specific_force_input_port(self):
         return self._specific_force
@@ -160,22 +172,34 @@ class ImuSensor(LeafSystem):
         return self._imu
 
     def _calc_imu(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:6])
+        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:self._n])
+
+    def _fill(self, context, discrete_state):
+        self._sample(context, discrete_state)
+        new = discrete_state.get_vector(self._xd).get_value().copy()
+        new[:self._n] = np.tile(new[self._n - 6:self._n], self._n // 6)
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
+        return EventStatus.Succeeded()
 
     def _sample(self, context, discrete_state):
         s = context.get_discrete_state(self._xd).get_value()
-        k = int(s[12])
+        n = self._n
+        k = int(s[n + 6])
         draws = _noise_block(self._seed, k // NOISE_BLOCK)[k % NOISE_BLOCK]
-        walk = s[6:12] + self._walk * draws[6:]
+        new = np.empty(n + 7)
+        new[:n - 6] = s[6:n]
+        walk = new[n:n + 6]
+        np.multiply(self._walk, draws[6:], out=walk)
+        walk += s[n:n + 6]
         # (gyro, accel) order in bias and walk; the sample is (accel, gyro).
         error = self._bias + walk + self._white * draws[:6]
-        ideal = np.concatenate([self._specific_force.Eval(context),
-                                self._angular_rate.Eval(context)])
-        reading = ideal + np.concatenate([error[3:], error[:3]])
-        new = np.empty(13)
-        new[:6] = np.clip(reading, -self._range, self._range)
-        new[6:12] = walk
-        new[12] = k + 1
+        reading = new[n - 6:n]
+        reading[:3] = self._specific_force.Eval(context)
+        reading[3:] = self._angular_rate.Eval(context)
+        reading[:3] += error[3:]
+        reading[3:] += error[:3]
+        np.clip(reading, -self._range, self._range, out=reading)
+        new[n + 6] = k + 1
         discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
         return EventStatus.Succeeded()
 
@@ -191,9 +215,11 @@ class JointEncoders(LeafSystem):
         output_ports:
         - joint_angles
 
-    ``plant_state``: the station's ``state``; ``joint_angles`` (6): the last
-    sample of the six joint angles in :data:`~wslip_drake.station.ACTUATOR_NAMES`
-    order, each floor(q / step) step with step = 2 pi / 2^bits [rad].
+    ``plant_state``: the station's ``state``; ``joint_angles`` (6 ``fifo``):
+    its FIFO, the last ``fifo`` samples (oldest first) of the six joint angles
+    in :data:`~wslip_drake.station.ACTUATOR_NAMES` order, each floor(q / step)
+    step with step = 2 pi / 2^bits [rad]. At initialization every slot holds
+    the first sample.
     """
 
     def __init__(self, plant, config: EncoderConfig):
@@ -207,11 +233,12 @@ class JointEncoders(LeafSystem):
         self._step = 2.0 * math.pi / 2 ** int(config.bits)
         self._plant_state = self.DeclareVectorInputPort(
             "plant_state", plant.num_multibody_states(instance))
-        self._xd = self.DeclareDiscreteState(len(ACTUATOR_NAMES))
+        self._n = len(ACTUATOR_NAMES) * int(config.fifo)
+        self._xd = self.DeclareDiscreteState(self._n)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._sample)
-        self.DeclareInitializationDiscreteUpdateEvent(self._sample)
+        self.DeclareInitializationDiscreteUpdateEvent(self._fill)
         self._angles = self.DeclareVectorOutputPort(
-            "joint_angles", BasicVector(len(ACTUATOR_NAMES)),
+            "joint_angles", BasicVector(self._n),
             lambda context, output: output.SetFromVector(
                 context.get_discrete_state(self._xd).get_value()),
             prerequisites_of_calc={self.xd_ticket()})
@@ -230,9 +257,18 @@ class JointEncoders(LeafSystem):
     def quantise(self, angles) -> np.ndarray:
         return np.floor(np.asarray(angles) / self._step) * self._step
 
+    def _reading(self, context) -> np.ndarray:
+        return self.quantise(self._plant_state.Eval(context)[self._rows])
+
     def _sample(self, context, discrete_state):
-        q = self._plant_state.Eval(context)[self._rows]
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(self.quantise(q))
+        fifo = context.get_discrete_state(self._xd).get_value()
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            np.concatenate([fifo[len(ACTUATOR_NAMES):], self._reading(context)]))
+        return EventStatus.Succeeded()
+
+    def _fill(self, context, discrete_state):
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            np.tile(self._reading(context), self._n // len(ACTUATOR_NAMES)))
         return EventStatus.Succeeded()
 
 

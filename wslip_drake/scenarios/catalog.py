@@ -10,6 +10,12 @@ from wslip_drake.switching.command_script import ScriptedCommands
 from wslip_drake.wslip.closed_loop import make_wslip_jump_diagram
 
 
+def _estimated() -> JumpConfig:
+    config = JumpConfig()
+    config.estimator.enabled = True
+    return config
+
+
 def diagram_builders() -> dict:
     """Every diagram the project builds, by name (default configurations)."""
     return {
@@ -18,6 +24,8 @@ def diagram_builders() -> dict:
         "stance_control": lambda: make_stance_control_diagram(),
         "wslip_jump": lambda: make_wslip_jump_diagram().diagram,
         "jump": lambda: make_jump_diagram(JumpConfig()).diagram,
+        # The same jump on the IMU, the encoders and the state estimator.
+        "jump_estimated": lambda: make_jump_diagram(_estimated()).diagram,
         # A person's controls (MeshcatTeleop) and a script drive the same ports.
         "teleop": lambda: make_teleop_diagram(TeleopConfig(), ScriptedCommands(()),
                                               log=False).diagram,

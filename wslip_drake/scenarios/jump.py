@@ -388,8 +388,9 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     live_ports = {}
     # The estimate's projection, logged beside the truth's.
     estimate_ports = {} if sensing.estimator is None else {
-        f"estimated_{name}": projection.GetOutputPort(name)
-        for name in ("wslip_state", "twip_state", "com_state")}
+        "estimated_state": sensing.state, **{
+            f"estimated_{name}": projection.GetOutputPort(name)
+            for name in ("wslip_state", "twip_state", "com_state")}}
     if commands is None:
         requests = builder.AddNamedSystem("jump_requests", JumpRequestSchedule(
             plan.requests, period=plan.switcher_config.period))
@@ -407,6 +408,9 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     builder.Connect(sensed.twip_state, safety.GetInputPort("twip_state"))
     builder.Connect(sensing.state, load.GetInputPort("plant_state"))
     builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))
+    if sensing.estimator is not None:
+        builder.Connect(load.GetOutputPort("wheel_load"),
+                        sensing.estimator.get_wheel_load_input_port())
     for port in ("phase", "event_times"):
         builder.Connect(switcher.GetOutputPort(port), targets.GetInputPort(port))
         builder.Connect(switcher.GetOutputPort(port), selector.GetInputPort(port))
@@ -545,6 +549,8 @@ class JumpLog:
     estimated_wslip: np.ndarray | None = None
     estimated_twip: np.ndarray | None = None
     estimated_com: np.ndarray | None = None
+    # The estimated plant state (rows as q then v), None: the truth in the loop.
+    estimated_state: np.ndarray | None = None
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -641,7 +647,8 @@ def read_jump_log(jump: JumpDiagram, context, wall_time: float, *, meshcat=None)
         drive_log=logs["drive_command"].data() if "drive_command" in logs else None,
         **{f"estimated_{short}": logs[f"estimated_{name}"].data()
            for short, name in (("wslip", "wslip_state"), ("twip", "twip_state"),
-                               ("com", "com_state")) if f"estimated_{name}" in logs},
+                               ("com", "com_state"), ("state", "state"))
+           if f"estimated_{name}" in logs},
         **_takeoff_plan_record(jump.plan),
         **_fault_record(diagram, context),
         pitch_momentum=_pitch_momentum(plant, plant.GetMyContextFromRoot(context),

@@ -20,7 +20,8 @@ contact results:
   been falling (below ``touchdown_arm_speed``, -0.3 m/s); then |zdot| <
   ``touchdown_speed_tol`` held for ``touchdown_hold_ticks`` ticks, or (second
   cue) the estimated wheel load above ``touchdown_load_threshold`` for as many
-  ticks, is a touchdown. Touchdowns earlier or later than planned are both
+  ticks, is a touchdown, with the wheel point within ``touchdown_max_height``
+  of the terrain. Touchdowns earlier or later than planned are both
   handled: nothing here depends on the planned touchdown time.
 - **landing -> balance**: ``landing_duration`` after touchdown.
 - an ``abort`` input (a planner or controller fault) during take-off stance
@@ -126,6 +127,9 @@ class PhaseSwitcherConfig:
     # ... when |wheel vertical velocity| is also below this [m/s]: in flight the
     # legs' own motion loads the joints too (a falling wheel is not landed).
     touchdown_load_speed_tol: float = bounded(0.3, 0.0, None, lo_open=True)
+    # A touchdown cue counts only with the wheel point (axle) this high above the terrain or
+    # lower [m] (0.08 m standing): near the apex the estimate's zdot passes zero as well.
+    touchdown_max_height: float = bounded(0.25, 0.0, None, lo_open=True)
     # Duration of the landing stance before balancing again [s].
     landing_duration: float = bounded(0.8, 0.05, 10.0)
     # PLANNER_FAILED after this long [s] of failed stance-planner solves since the last success:
@@ -416,9 +420,10 @@ class PhaseSwitcher(LeafSystem):
             if zdot < c.touchdown_arm_speed:
                 s[_ARMED] = 1
             if s[_ARMED]:
-                cue = abs(zdot) < c.touchdown_speed_tol or (
-                    load > c.touchdown_load_threshold
-                    and abs(zdot) < c.touchdown_load_speed_tol)
+                cue = float(wslip[1]) <= c.touchdown_max_height and (
+                    abs(zdot) < c.touchdown_speed_tol or (
+                        load > c.touchdown_load_threshold
+                        and abs(zdot) < c.touchdown_load_speed_tol))
                 s[_HOLD] = s[_HOLD] + 1 if cue else 0
                 if s[_HOLD] >= c.touchdown_hold_ticks:
                     s[_T_TOUCHDOWN] = t
