@@ -45,6 +45,8 @@ IMU_POSE = RigidTransform()
 STANDARD_GRAVITY = 9.80665
 #: Samples per noise block (one default_rng per block).
 NOISE_BLOCK = 1024
+#: The sampling devices' system names (:func:`add_sensor_devices`).
+SENSOR_DEVICES = ("imu", "joint_encoders")
 
 
 @dataclass

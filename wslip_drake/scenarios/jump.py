@@ -50,6 +50,7 @@ from wslip_drake.perturbations import (
 from wslip_drake.projection import StateProjection, WheelLoadEstimator, standing_leg_length
 from wslip_drake.robot_wslip import nezha_plant
 from wslip_drake.safety import SafetyMonitor
+from wslip_drake.sensors import SENSOR_DEVICES
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
 from wslip_drake.station import BASE_BODY, nezha_instance
 from wslip_drake.switching import (
@@ -608,7 +609,10 @@ def start_simulation(jump: JumpDiagram, config: JumpConfig, *, meshcat=None,
     apply_plant_perturbations(jump.diagram, context, config.perturbations)
     # The sensors' first samples (their initialization events), so the logs'
     # first estimate is a reading's; Initialize samples them again.
-    jump.diagram.ExecuteInitializationEvents(context)
+    for name in SENSOR_DEVICES:
+        if jump.diagram.HasSubsystemNamed(name):
+            device = jump.diagram.GetSubsystemByName(name)
+            device.ExecuteInitializationEvents(device.GetMyMutableContextFromRoot(context))
     seed_log_samples(jump.diagram, context)
     visualizer = find_meshcat_visualizer(jump.diagram) if meshcat is not None else None
     if visualizer is not None:
