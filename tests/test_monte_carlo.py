@@ -173,3 +173,25 @@ def test_same_seed_same_rows_different_seed_different_rows(tmp_path):
     for name in SAMPLED_FIELDS:
         assert float(row_a[name]) == pytest.approx(expected[name], rel=0, abs=0)
     assert np.isfinite(float(row_a["max_abs_tilt_deg"]))
+
+
+def test_the_sensors_condition_runs_on_the_estimate_with_drawn_imu_biases():
+    config = MonteCarloConfig(runs_per_condition=30)
+    (sensors,) = [c for c in config.conditions if c.name == "sensors"]
+    cases = [c for c in make_cases(config) if c["condition"] == "sensors"]
+    gyro, accel = [], []
+    for case in cases:
+        jump = jump_config_for(case)
+        assert jump.estimator.enabled
+        assert jump.sensors.seed == case["seed"]
+        gyro += jump.sensors.imu.gyro_bias
+        accel += jump.sensors.imu.accel_bias
+        assert jump.sensors.imu.gyro_bias == [case["values"][f"gyro_bias_{a}_deg_s"]
+                                              for a in "xyz"]
+    assert sensors.gyro_bias_deg_s.lo <= min(gyro) < -0.4 and 0.4 < max(gyro) <= 0.5
+    assert -0.05 <= min(accel) < -0.04 and 0.04 < max(accel) <= 0.05
+    # The other conditions keep the truth in the loop and unbiased sensors.
+    other = jump_config_for(make_cases(config)[0])
+    assert not other.estimator.enabled and other.sensors.imu.gyro_bias == [0.0, 0.0, 0.0]
+    with pytest.raises(ConfigError, match="gyro_bias_deg_s: an IMU bias needs estimator"):
+        ConditionConfig(name="x", gyro_bias_deg_s=Interval(-0.5, 0.5)).validate("")

@@ -50,8 +50,8 @@ from wslip_drake.perturbations import (
 from wslip_drake.projection import StateProjection, WheelLoadEstimator, standing_leg_length
 from wslip_drake.robot_wslip import nezha_plant
 from wslip_drake.safety import SafetyMonitor
-from wslip_drake.sensors import SENSOR_DEVICES
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
+from wslip_drake.sensors import SENSOR_DEVICES
 from wslip_drake.station import BASE_BODY, nezha_instance
 from wslip_drake.switching import (
     JumpRequest,

@@ -66,6 +66,10 @@ SAMPLED_FIELDS = ("torso_mass_scale", "torso_com_offset_x", "wheel_friction",
 #: Condition fields copied as they are into PerturbationConfig.
 FIXED_FIELDS = ("tilt_noise_deg", "tilt_rate_noise_deg_s", "speed_noise_m_s",
                 "push_duration")
+#: The IMU's constant biases per torso axis, each drawn from a condition interval
+#: (after SAMPLED_FIELDS): value name -> the ConditionConfig interval.
+IMU_BIAS_FIELDS = {f"gyro_bias_{a}_deg_s": "gyro_bias_deg_s" for a in "xyz"} | {
+    f"accel_bias_{a}_m_s2": "accel_bias_m_s2" for a in "xyz"}
 
 
 @dataclass
@@ -105,6 +109,13 @@ class ConditionConfig:
     # Actuation latency [s]: a fixed value (a whole number of plant steps) or {lo, hi},
     # each draw rounded to whole plant steps.
     latency: Interval = _fixed(0.0)
+    # Run on the IMU, the encoders and the state estimator (estimator.enabled).
+    estimator: bool = False
+    # The gyroscope's constant bias, each torso axis drawn from this [deg/s] (with the
+    # estimator; sensors.imu.gyro_bias).
+    gyro_bias_deg_s: Interval = _fixed(0.0)
+    # The accelerometer's constant bias, each axis drawn from this [m/s^2].
+    accel_bias_m_s2: Interval = _fixed(0.0)
 
     def validate(self, path: str) -> None:
         prefix = f"{path}." if path else ""
@@ -131,6 +142,16 @@ class ConditionConfig:
         if self.push_after_touchdown_s.lo >= 0.0 and self.push_after_takeoff_s.lo >= 0.0:
             raise ConfigError(f"{prefix}push_after_takeoff_s: give one push start, after the "
                               f"touchdown or after the take-off, not both")
+        for name, limit in (("gyro_bias_deg_s", 10.0), ("accel_bias_m_s2", 1.0)):
+            interval = getattr(self, name)
+            for end in ("lo", "hi"):
+                check_range(getattr(interval, end), f"{prefix}{name}.{end}", -limit, limit)
+            if interval.hi < interval.lo:
+                raise ConfigError(f"{prefix}{name}.hi: must be >= lo ({interval.lo:g}); "
+                                  f"got {interval.hi:g}")
+            if not self.estimator and (interval.lo != 0.0 or interval.hi != 0.0):
+                raise ConfigError(f"{prefix}{name}: an IMU bias needs estimator: true (without "
+                                  f"the estimator the controllers read no IMU)")
         # The steepest slope on the least friction of the intervals.
         steepest = max(self.slope_deg.lo, self.slope_deg.hi, key=abs)
         check_slope_friction(steepest, self.wheel_friction.lo, name=f"{prefix}slope_deg",
@@ -160,6 +181,9 @@ def default_conditions() -> list:
         ConditionConfig(name="slippery_and_late", **slippery_and_late),
         ConditionConfig(name="landing_push", torso_mass_scale=Interval(0.7, 1.3), **push),
         ConditionConfig(name="combined", **payload, **slippery_and_late, **push),
+        # The datasheet noise and the encoders' counts (the defaults) with biases.
+        ConditionConfig(name="sensors", estimator=True, gyro_bias_deg_s=Interval(-0.5, 0.5),
+                        accel_bias_m_s2=Interval(-0.05, 0.05)),
     ]
     return conditions
 
@@ -203,6 +227,9 @@ def sample_perturbations(condition: ConditionConfig, seed: int,
     values = {name: getattr(condition, name).sample(rng) for name in SAMPLED_FIELDS}
     values["latency"] = round(values["latency"] / time_step) * time_step
     values.update({name: float(getattr(condition, name)) for name in FIXED_FIELDS})
+    values.update({name: getattr(condition, interval).sample(rng)
+                   for name, interval in IMU_BIAS_FIELDS.items()})
+    values["estimator"] = bool(condition.estimator)
     return values
 
 
@@ -223,7 +250,7 @@ def make_cases(config: MonteCarloConfig) -> list[dict]:
 #: The CSV columns: identity, every perturbation value, then the outcome.
 RESULT_FIELDS = (
     ("run_id", "condition", "observers", "seed")
-    + SAMPLED_FIELDS + FIXED_FIELDS
+    + SAMPLED_FIELDS + FIXED_FIELDS + ("estimator",) + tuple(IMU_BIAS_FIELDS)
     + ("success", "fell", "achieved_apex_m", "apex_error_m", "takeoff_time_s",
        "flight_time_s", "max_abs_tilt_deg", "faults", "failure_reason")
 )
@@ -241,6 +268,11 @@ def jump_config_for(case: dict) -> JumpConfig:
         if name != "slope_deg":
             setattr(perturbations, name, values[name])
     perturbations.noise_seed = int(case["seed"])
+    if values.get("estimator"):
+        config.estimator.enabled = True
+        config.sensors.seed = int(case["seed"])
+        config.sensors.imu.gyro_bias = [values[f"gyro_bias_{a}_deg_s"] for a in "xyz"]
+        config.sensors.imu.accel_bias = [values[f"accel_bias_{a}_m_s2"] for a in "xyz"]
     if values["slope_deg"] != 0.0:
         place_slope(config, values["slope_deg"])
     return config
