@@ -47,9 +47,12 @@ def _standing_angles(plant):
                      for n in ACTUATOR_NAMES])
 
 
-def _fifo(sample, n=2):
-    """A FIFO of n equal samples (a reading held over the tick)."""
-    return np.tile(sample, n) if len(sample) == 6 else np.asarray(sample)
+def _fifo(sample, k, n=2):
+    """A FIFO of n samples of a reading held over tick k, with a 1e-12 dither
+    (a live IMU never repeats a sample exactly), or the FIFO itself."""
+    if len(sample) != 6:
+        return np.asarray(sample)
+    return np.tile(sample, n) + 1e-12 * ((k + np.arange(6 * n)) % 3)
 
 
 def _run(estimator, ticks):
@@ -59,8 +62,8 @@ def _run(estimator, ticks):
     out = []
     for k, (imu, angles, phase) in enumerate(ticks):
         context.SetTime(k * H)
-        estimator.get_imu_input_port().FixValue(context, _fifo(imu))
-        estimator.get_joint_angles_input_port().FixValue(context, _fifo(angles))
+        estimator.get_imu_input_port().FixValue(context, _fifo(imu, k))
+        estimator.get_joint_angles_input_port().FixValue(context, _fifo(angles, 0))
         estimator.get_phase_index_input_port().FixValue(context, [phase])
         out.append(estimator.get_estimated_state_output_port().Eval(context).copy())
         context.SetDiscreteState(estimator.EvalUniquePeriodicDiscreteUpdate(context))
@@ -247,3 +250,34 @@ def test_the_jump_app_writes_the_estimate_beside_the_truth(tmp_path):
     # The estimated plant state is laid out as the truth's q, v.
     assert log["estimated_state"].shape == (len(log["position_names"])
                                             + len(log["velocity_names"]), len(log["t"]))
+
+
+def _jump_with(fault):
+    from wslip_drake import simulate_jump
+    from wslip_drake.scenarios.jump_summary import summarize_jump
+
+    config = JumpConfig()
+    config.estimator.enabled = True
+    fault(config)
+    log = simulate_jump(config)
+    return summarize_jump(log, config, ACTUATOR_NAMES)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, fault, at", [
+    ("IMU_INVALID", lambda c: setattr(c.sensors.imu, "fault", "nan"), 1.0),
+    ("IMU_FROZEN", lambda c: setattr(c.sensors.imu, "fault", "freeze"), 1.0),
+    ("ENCODER_JUMP", lambda c: setattr(c.sensors.encoders, "jump_size", 0.5), 1.0),
+    # A 4 g range: the lift-off's 12 g spike saturates it.
+    ("ACCEL_SATURATED", lambda c: setattr(c.sensors.imu, "accel_range", 4.0), None),
+])
+def test_a_sensor_fault_is_recorded_and_the_jump_still_lands(name, fault, at):
+    summary = _jump_with(fault)
+    assert summary["success"], summary["failure_reasons"]
+    (entry,) = [f for f in summary["faults"] if f["what"] == name]
+    if at is not None:
+        # Within a tick and its samples' age of the injection.
+        assert at <= entry["time_s"] <= at + 0.01
+    else:
+        assert summary["jump_start_time_s"] < entry["time_s"] <= summary["touchdown_time_s"]
+    assert [f["what"] for f in summary["faults"]] == [name]

@@ -45,7 +45,7 @@ from wslip_drake.projection import (
     TiltFilterConfig,
     standing_leg_length,
 )
-from wslip_drake.sensors import SensorsConfig, add_sensor_devices
+from wslip_drake.sensors import STANDARD_GRAVITY, SensorsConfig, add_sensor_devices
 from wslip_drake.station import StationConfig, make_nezha_station
 from wslip_drake.switching.drive_command import DriveCommandConfig, DriveCommandReference
 from wslip_drake.switching.jump_gate import JumpGate, JumpGateConfig
@@ -163,7 +163,9 @@ def add_sensed_station(builder, station_config: StationConfig, sensors: SensorsC
     system = builder.AddNamedSystem("state_estimator",
                                     StateEstimator(plant, estimator, station_config,
                                                    imu_fifo=sensors.imu.fifo,
-                                                   encoder_fifo=sensors.encoders.fifo))
+                                                   encoder_fifo=sensors.encoders.fifo,
+                                                   accel_range=sensors.imu.accel_range
+                                                   * STANDARD_GRAVITY))
     builder.Connect(devices.imu, system.get_imu_input_port())
     builder.Connect(devices.joint_angles, system.get_joint_angles_input_port())
     state = system.get_estimated_state_output_port()

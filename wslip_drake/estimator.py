@@ -110,6 +110,12 @@ class StateEstimatorConfig:
     # Below this estimated wheel load [N] the wheels are off the ground (no odometry),
     # as the switcher's take-off threshold.
     unloaded_load: float = bounded(15.0, 0.0, 1000.0)
+    # Ticks of an IMU FIFO repeating its last sample exactly that make it frozen (0: never:
+    # for a noise-free IMU model).
+    frozen_ticks: int = bounded(3, 0, 1000)
+    # An encoder sample this much farther from the rate trackers' prediction than this
+    # rate over a sample allows is a jump [rad/s] (left out, up to 5 samples in a row).
+    max_joint_rate: float = bounded(150.0, 1.0, 10000.0)
     # Beyond this miss between the odometry and the IMU's prediction [m/s] (a slipping or
     # lifting wheel), the odometry's pull is capped at this miss's.
     odometry_gate: float = bounded(0.3, 0.0, 10.0, lo_open=True)
@@ -120,17 +126,23 @@ ESTIMATE = FlatLayout(
     ("quaternion", 4), ("position", 3), ("velocity", 3), ("gyro_bias", 3),
     ("joint_angles", 6), ("joint_rates", 6), ("joint_accelerations", 6),
     ("encoder_angles", 6), ("odometry_velocity", 3),
-    ("odometry_acceleration", 3), ("filtered_force", 3), ("unloaded", 1), ("time", 1),
-    ("valid", 1))
-(_Q, _P, _V, _B, _JA, _JR, _JD, _ENC, _VO, _AO, _FL, _UNLOADED, _T, _VALID,
- N_ESTIMATE) = ESTIMATE.offsets()
+    ("odometry_acceleration", 3), ("filtered_force", 3), ("unloaded", 1), ("last_imu", 6),
+    ("encoder_rejects", 6), ("imu_repeats", 1), ("sensor_faults", 1), ("sensor_fault_times", 4),
+    ("time", 1), ("valid", 1))
+(_Q, _P, _V, _B, _JA, _JR, _JD, _ENC, _VO, _AO, _FL, _UNLOADED, _LAST_IMU, _REJECTS, _REPEATS,
+ _FAULTS, _FAULT_T, _T, _VALID, N_ESTIMATE) = ESTIMATE.offsets()
+#: The sensor faults the estimator detects (bits of ``sensor_faults``), in the
+#: order of their first times.
+SENSOR_FAULTS = ("IMU_INVALID", "IMU_FROZEN", "ENCODER_JUMP", "ACCEL_SATURATED")
+#: A jump rejected this many samples in a row is taken (the encoder moved).
+_MAX_REJECTS = 5
 #: The kernel's gains and constants, in order.
 GAINS = FlatLayout(
     ("kp", 1), ("ki", 1), ("gate", 1), ("kv", 1), ("kz", 1), ("ka", 1), ("wn", 1),
     ("odometry_gate", 1), ("delay", 1), ("gravity", 1), ("radius", 1), ("x0", 1), ("y0", 1),
-    ("yaw0", 1))
+    ("yaw0", 1), ("accel_range", 1), ("max_joint_rate", 1), ("frozen_ticks", 1))
 (_KP, _KI, _GATE, _KV, _KZ, _KA, _WN, _ODO_GATE, _DELAY, _G, _RADIUS, _X0, _Y0, _YAW0,
- N_GAINS) = GAINS.offsets()
+ _ACCEL_RANGE, _MAX_JOINT_RATE, _FROZEN_TICKS, N_GAINS) = GAINS.offsets()
 #: The kernel's rows of the plant state: quaternion, base position, angular and
 #: translational velocity, then the six joints' angles and rates (actuator order).
 _ROW_QUAT, _ROW_POS, _ROW_W, _ROW_V, _ROW_ANGLES, _ROW_RATES = 0, 1, 2, 3, 4, 10
@@ -142,6 +154,16 @@ def _ground(segments, x):
     if segments.shape[0] == 0:
         return 0.0, 0.0
     return profile_height(segments, x), profile_slope(segments, x)
+
+
+@njit(cache=True, inline="always")
+def _record(new, kind, now):
+    """Sets fault bit ``kind`` of SENSOR_FAULTS in the state ``new``, with its
+    first time ``now``."""
+    bit = 1 << kind
+    if int(new[_FAULTS]) & bit == 0:
+        new[_FAULTS] = float(int(new[_FAULTS]) | bit)
+        new[_FAULT_T + kind] = now
 
 
 @njit(cache=True, inline="always")
@@ -198,15 +220,41 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     # over the tick, the mean specific force and rate (each sample holds for one
     # of its periods: a discrete plant's acceleration and rate hold over its step).
     n_samples = imu.shape[0] // 6
-    fx = fy = fz = gx_ = gy_ = gz_ = 0.0
-    for i in range(n_samples):
-        fx += imu[6 * i] / n_samples
-        fy += imu[6 * i + 1] / n_samples
-        fz += imu[6 * i + 2] / n_samples
-        gx_ += imu[6 * i + 3] / n_samples
-        gy_ += imu[6 * i + 4] / n_samples
-        gz_ += imu[6 * i + 5] / n_samples
     start = s[_VALID] == 0.0
+    now = s[_T] + h
+    # Faults: a non-finite sample; a FIFO repeating the last tick's newest sample
+    # for frozen_ticks ticks (a live IMU's noise never repeats); a reading at the
+    # accelerometer's range. An invalid or frozen IMU is replaced by its last good
+    # sample.
+    finite, repeated, saturated = True, not start, False
+    for i in range(6 * n_samples):
+        finite = finite and math.isfinite(imu[i])
+        repeated = repeated and imu[i] == s[_LAST_IMU + i % 6]
+        if i % 6 < 3 and abs(imu[i]) >= 0.999 * gains[_ACCEL_RANGE]:
+            saturated = True
+    new[_REPEATS] = s[_REPEATS] + 1.0 if repeated else 0.0
+    frozen = gains[_FROZEN_TICKS] > 0.0 and new[_REPEATS] >= gains[_FROZEN_TICKS]
+    imu_fault = not finite or frozen
+    if not finite:
+        _record(new, 0, now)
+    elif frozen:
+        _record(new, 1, now)
+    if saturated and finite:
+        _record(new, 3, now)
+    fx = fy = fz = gx_ = gy_ = gz_ = 0.0
+    if imu_fault:
+        fx, fy, fz = s[_LAST_IMU], s[_LAST_IMU + 1], s[_LAST_IMU + 2]
+        gx_, gy_, gz_ = s[_LAST_IMU + 3], s[_LAST_IMU + 4], s[_LAST_IMU + 5]
+    else:
+        for i in range(n_samples):
+            fx += imu[6 * i] / n_samples
+            fy += imu[6 * i + 1] / n_samples
+            fz += imu[6 * i + 2] / n_samples
+            gx_ += imu[6 * i + 3] / n_samples
+            gy_ += imu[6 * i + 4] / n_samples
+            gz_ += imu[6 * i + 5] / n_samples
+        for i in range(6):
+            new[_LAST_IMU + i] = imu[6 * (n_samples - 1) + i]
     # No odometry while the wheels are off the ground: in flight, or unloaded
     # (the wheel-load cue of the last tick: a wheel hopping after a landing).
     in_flight = phase == 2.0 or s[_UNLOADED] != 0.0
@@ -218,6 +266,10 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     hs = h / n_enc
     wnh = gains[_WN] * hs
     alpha, beta, gamma2 = 3.0 * wnh, 3.0 * wnh * wnh, wnh * wnh * wnh
+    # An encoder sample farther from the tracker's prediction than max_joint_rate
+    # allows over a sample is a jump: it is left out (the tracker predicts) for up
+    # to _MAX_REJECTS samples in a row; then it is taken (the encoder moved).
+    rejected = np.zeros(6, dtype=np.bool_)
     for j in range(6):
         if start:
             new[_JA + j], new[_JR + j], new[_JD + j] = angles[newest + j], 0.0, 0.0
@@ -226,10 +278,18 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
                 a = new[_JD + j]
                 predicted = new[_JA + j] + hs * new[_JR + j] + 0.5 * hs * hs * a
                 r = angles[6 * m + j] - predicted
+                if ((abs(r) > gains[_MAX_JOINT_RATE] * hs or not math.isfinite(r))
+                        and new[_REJECTS + j] < _MAX_REJECTS):
+                    rejected[j] = True
+                    new[_REJECTS + j] += 1.0
+                    _record(new, 2, now)
+                    r = 0.0
+                else:
+                    new[_REJECTS + j] = 0.0
                 new[_JA + j] = predicted + alpha * r
                 new[_JR + j] = new[_JR + j] + hs * a + beta / hs * r
                 new[_JD + j] = a + gamma2 / (hs * hs) * r
-        new[_ENC + j] = angles[newest + j]
+        new[_ENC + j] = new[_JA + j] if rejected[j] else angles[newest + j]
     if start:
         # The start's attitude: the torso level, heading yaw0 (as the station
         # stands the robot); the accelerometer corrects it from the next tick.
@@ -250,7 +310,7 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     # The gyro less its bias; the Mahony correction.
     wbx, wby, wbz = gx_ - new[_B], gy_ - new[_B + 1], gz_ - new[_B + 2]
     cx = cy_ = cz = 0.0
-    if not start and phase == 0.0 and not in_flight:
+    if not start and phase == 0.0 and not in_flight and not imu_fault and not saturated:
         r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
         r01 = 2.0 * (qx * qy - qw * qz)
         r02 = 2.0 * (qx * qz + qw * qy)
@@ -304,8 +364,8 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     # the trackers' rates (for the acceleration the attitude correction removes).
     raw = np.empty(6)
     for j in range(6):
-        raw[j] = ((angles[newest + j] - s[_ENC + j]) / h if h > 0.0 and not start
-                  else new[_JR + j])
+        raw[j] = ((angles[newest + j] - s[_ENC + j]) / h
+                  if h > 0.0 and not start and not rejected[j] else new[_JR + j])
     vox, voy, voz, z_kin = _odometry(R, axle, axle_J, raw, wx, wy, wz, new[_P], gains[_RADIUS],
                                      segments)
     vsx, vsy, vsz, _ = _odometry(R, axle, axle_J, new[_JR:_JR + 6], wx, wy, wz, new[_P],
@@ -332,6 +392,8 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
             miss = math.sqrt((vox - vx) ** 2 + (voy - vy) ** 2 + (voz - vz) ** 2)
             if miss > gains[_ODO_GATE]:
                 kv *= gains[_ODO_GATE] / miss
+            if imu_fault or saturated:
+                kv = 1.0  # the IMU's acceleration is not known: the odometry alone
             vx, vy, vz = vx + kv * (vox - vx), vy + kv * (voy - vy), vz + kv * (voz - vz)
             if h > 0.0:
                 for i, vo in ((0, vsx), (1, vsy), (2, vsz)):
@@ -375,6 +437,7 @@ class StateEstimator(LeafSystem):
         - wheel_load (optional)
         output_ports:
         - estimated_state
+        - sensor_faults
 
     - ``imu`` (6 ``imu_fifo``): ImuSensor's FIFO of (specific force [m/s^2],
       angular rate [rad/s]) samples in the torso frame, one per IMU period
@@ -385,10 +448,18 @@ class StateEstimator(LeafSystem):
     - ``wheel_load`` (1): the estimated wheel load [N], read at each update;
       below ``unloaded_load`` the next tick propagates as in flight.
     - ``estimated_state``: as the station's ``state``.
+    - ``sensor_faults`` (5): the bits of the :data:`SENSOR_FAULTS` seen so
+      far, then each one's first time [s] (meaningful where its bit is set).
+      An invalid (non-finite) or frozen IMU sample is replaced by the last
+      good one, without the accelerometer's corrections, and in stance the
+      velocity is the odometry's; so is it while the accelerometer reads at
+      its range (``accel_range``, e.g. at a touchdown). An encoder jump is
+      left out (see ``max_joint_rate``), and the odometry takes the
+      trackers' rates.
     """
 
     def __init__(self, plant, config: StateEstimatorConfig, station: StationConfig,
-                 imu_fifo: int = 2, encoder_fifo: int = 2):
+                 imu_fifo: int = 2, encoder_fifo: int = 2, accel_range: float = math.inf):
         super().__init__()
         instance = nezha_instance(plant)
         nq = plant.num_positions(instance)
@@ -422,6 +493,8 @@ class StateEstimator(LeafSystem):
         gains[_WN] = 2.0 * math.pi * config.rate_bandwidth
         gains[_ODO_GATE] = config.odometry_gate
         gains[_DELAY] = config.sample_age
+        gains[[_ACCEL_RANGE, _MAX_JOINT_RATE]] = accel_range, config.max_joint_rate
+        gains[_FROZEN_TICKS] = config.frozen_ticks
         gains[[_G, _RADIUS]] = -plant.gravity_field().gravity_vector()[2], WHEEL_RADIUS
         gains[[_X0, _Y0, _YAW0]] = station.x, station.y, station.yaw
         self._gains = gains
@@ -449,9 +522,18 @@ class StateEstimator(LeafSystem):
             lambda context, output: output.SetFromVector(
                 self._tick.Eval(context)[N_ESTIMATE:]),
             prerequisites_of_calc={self._tick.ticket()})
+        fault_slice = slice(_FAULTS, _FAULT_T + len(SENSOR_FAULTS))
+        self._sensor_faults = self.DeclareVectorOutputPort(
+            "sensor_faults", BasicVector(1 + len(SENSOR_FAULTS)),
+            lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._xd).get_value()[fault_slice]),
+            prerequisites_of_calc={self.xd_ticket()})
 
     def get_imu_input_port(self):
         return self._imu
+
+    def get_sensor_faults_output_port(self):
+        return self._sensor_faults
 
     def get_joint_angles_input_port(self):
         return self._angles

@@ -15,6 +15,8 @@ control side.
   angles (actuator order) at 1 kHz, quantised to ``bits`` per revolution
   (a multi-turn count on the wheels). Rates are the estimator's, derived
   from these angles.
+- Injected faults (for tests): a NaN or frozen IMU over a window, an
+  encoder jump.
 
 Noise: a white-noise density N [unit/sqrt(Hz)] sampled every dt is a
 Gaussian of sigma N / sqrt(dt) per sample (the discrete-time convention of
@@ -74,9 +76,19 @@ class ImuConfig:
     # Samples its FIFO holds and the estimator reads at each of its ticks (the estimator's
     # period over this one).
     fifo: int = bounded(2, 1, 10)
+    # An injected fault, for tests: "nan" (every reading NaN) or "freeze" (the last
+    # reading repeated) over [fault_time, fault_time + fault_duration); "": none.
+    fault: str = ""
+    # Its start [s] ...
+    fault_time: float = bounded(1.0, 0.0, 60.0)
+    # ... and duration [s].
+    fault_duration: float = bounded(0.05, 0.0, 10.0, lo_open=True)
 
     def validate(self, path: str = "") -> None:
         prefix = f"{path}." if path else ""
+        if self.fault not in ("", "nan", "freeze"):
+            raise ConfigError(f"{prefix}fault: one of \"\", \"nan\", \"freeze\"; got "
+                              f"{self.fault!r}")
         for name, limit in (("gyro_bias", 10.0), ("accel_bias", 1.0)):
             value = getattr(self, name)
             if len(value) != 3 or not all(math.isfinite(v) and abs(v) <= limit for v in value):
@@ -93,6 +105,12 @@ class EncoderConfig:
     # Samples its FIFO holds and the estimator reads at each of its ticks (the estimator's
     # period over this one).
     fifo: int = bounded(2, 1, 10)
+    # An injected jump, for tests: this many radians added to joint jump_joint (actuator
+    # order) over [jump_time, jump_time + jump_duration); 0: none.
+    jump_size: float = bounded(0.0, -10.0, 10.0)
+    jump_joint: int = bounded(1, 0, 5)
+    jump_time: float = bounded(1.0, 0.0, 60.0)
+    jump_duration: float = bounded(0.001, 0.0, 60.0, lo_open=True)
     # Resolution at the joint [bits per revolution]: a 14-bit magnetic encoder on the
     # motor behind a 16:1 reduction (14 or 16 bits at the joint set the task space's knee
     # loop chattering at 50-60 Hz: docs/design.md).
@@ -151,6 +169,8 @@ class ImuSensor(LeafSystem):
                                      np.asarray(config.accel_bias, dtype=float)])
         self._range = np.array([config.accel_range * STANDARD_GRAVITY] * 3
                                + [config.gyro_range * deg] * 3)
+        self._fault = config.fault
+        self._fault_window = (config.fault_time, config.fault_time + config.fault_duration)
         self._specific_force = self.DeclareVectorInputPort("specific_force", 3)
         self._angular_rate = self.DeclareVectorInputPort("angular_rate", 3)
         # (FIFO of samples: specific force, angular rate; walk: gyro, accel; count)
@@ -201,6 +221,8 @@ class ImuSensor(LeafSystem):
         reading[:3] += error[3:]
         reading[3:] += error[:3]
         np.clip(reading, -self._range, self._range, out=reading)
+        if self._fault and self._fault_window[0] <= context.get_time() < self._fault_window[1]:
+            reading[:] = math.nan if self._fault == "nan" else s[n - 6:n]
         new[n + 6] = k + 1
         discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
         return EventStatus.Succeeded()
@@ -233,6 +255,8 @@ class JointEncoders(LeafSystem):
         self._rows = np.array([int(np.flatnonzero(index == plant.GetJointByName(
             n, instance).position_start())[0]) for n in ACTUATOR_NAMES])
         self._step = 2.0 * math.pi / 2 ** int(config.bits)
+        self._jump = (config.jump_size, config.jump_joint, config.jump_time,
+                      config.jump_time + config.jump_duration)
         self._plant_state = self.DeclareVectorInputPort(
             "plant_state", plant.num_multibody_states(instance))
         self._n = len(ACTUATOR_NAMES) * int(config.fifo)
@@ -260,7 +284,10 @@ class JointEncoders(LeafSystem):
         return np.floor(np.asarray(angles) / self._step) * self._step
 
     def _reading(self, context) -> np.ndarray:
-        return self.quantise(self._plant_state.Eval(context)[self._rows])
+        reading = self.quantise(self._plant_state.Eval(context)[self._rows])
+        if self._jump[0] and self._jump[2] <= context.get_time() < self._jump[3]:
+            reading[self._jump[1]] += self._jump[0]
+        return reading
 
     def _sample(self, context, discrete_state):
         fifo = context.get_discrete_state(self._xd).get_value()

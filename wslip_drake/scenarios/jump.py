@@ -458,6 +458,9 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     for name in ("event_times", "faults", "takeoff_state", "fault_times", "fallback",
                  "safe_mode", "protective_stop", "jump"):
         builder.ExportOutput(switcher.GetOutputPort(name), name)
+    if sensing.estimator is not None:
+        builder.ExportOutput(sensing.estimator.get_sensor_faults_output_port(),
+                             "sensor_faults")
     builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
     builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
     builder.ExportOutput(flight.GetOutputPort("flight_plan"), "flight_plan")
@@ -552,6 +555,9 @@ class JumpLog:
     estimated_com: np.ndarray | None = None
     # The estimated plant state (rows as q then v), None: the truth in the loop.
     estimated_state: np.ndarray | None = None
+    # The estimator's sensor faults at the end: bits of estimator.SENSOR_FAULTS,
+    # then their first times [s] (None: no estimator).
+    sensor_faults: np.ndarray | None = None
     # Plant coordinate names.
     position_names: list = field(default_factory=list)
     velocity_names: list = field(default_factory=list)
@@ -649,6 +655,8 @@ def read_jump_log(jump: JumpDiagram, context, wall_time: float, *, meshcat=None)
         wall_time=wall_time, sim_time=float(context.get_time()),
         planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
         drive_log=logs["drive_command"].data() if "drive_command" in logs else None,
+        sensor_faults=(diagram.GetOutputPort("sensor_faults").Eval(context).copy()
+                       if diagram.HasOutputPort("sensor_faults") else None),
         **{f"estimated_{short}": logs[f"estimated_{name}"].data()
            for short, name in (("wslip", "wslip_state"), ("twip", "twip_state"),
                                ("com", "com_state"), ("state", "state"))

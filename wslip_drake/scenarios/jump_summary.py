@@ -14,6 +14,7 @@ import numpy as np
 
 from wslip_drake.clearance import TerrainClearance
 from wslip_drake.config import JumpConfig
+from wslip_drake.estimator import SENSOR_FAULTS
 from wslip_drake.logging import LOG_PERIOD
 from wslip_drake.safety import EstimateFault
 from wslip_drake.station import WHEEL_RADIUS
@@ -272,7 +273,8 @@ def takeoff_tracking(log) -> dict:
 def fault_list(log) -> list[dict]:
     """summary.json ``faults``: {"what": Fault name, "time_s": first time} per
     fault that happened, in time order (ESTIMATE_INVALID adds "detail", the
-    SafetyMonitor's reasons)."""
+    SafetyMonitor's reasons), and the state estimator's sensor faults
+    (estimator.SENSOR_FAULTS) with theirs."""
     faults = []
     for fault, t in zip(FAULT_ORDER, log.fault_times, strict=True):
         if not log.faults & fault:
@@ -282,6 +284,11 @@ def fault_list(log) -> list[dict]:
             entry["detail"] = [f.name for f in EstimateFault
                                if f and log.estimate_fault & f]
         faults.append(entry)
+    if log.sensor_faults is not None:
+        bits = int(log.sensor_faults[0])
+        for k, name in enumerate(SENSOR_FAULTS):
+            if bits & (1 << k):
+                faults.append(dict(what=name, time_s=float(log.sensor_faults[1 + k])))
     return sorted(faults, key=lambda f: math.inf if f["time_s"] is None else f["time_s"])
 
 
