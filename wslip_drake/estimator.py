@@ -15,10 +15,12 @@ and every controller read it in place of the plant's. Each tick (step h):
 - attitude: a Mahony complementary filter (Mahony et al., IEEE TAC 2008):
   the gyro's rate less its estimated bias, plus k_p e, integrated on the
   quaternion, with e = u x (R^T z) between the measured and the estimated
-  "up" in the torso frame, and the bias driven by -k_i e. u is the
-  specific force less the base acceleration the odometry shows (R^T a_odo);
-  the correction acts in BALANCE only, while |u| is within ``gravity_gate``
-  of g (a jump's stances and flight: the gyro alone). A Mahony filter rather
+  "up" in the torso frame, and the bias driven by -k_i e (k_i 0 by
+  default: an integral drifted after landings). u is the specific force
+  less the base acceleration the odometry shows (R^T a_odo), both through
+  the same low-pass; the correction acts in BALANCE only, while |u| is
+  within ``gravity_gate`` of g (a jump's stances and flight: the gyro
+  alone). A Mahony filter rather
   than an EKF: two gains with a plain meaning, a few dozen flops, and the
   attitude error a constant gyro bias b leaves is b / k_p (0.25 deg at
   0.5 deg/s);
@@ -39,20 +41,23 @@ and every controller read it in place of the plant's. Each tick (step h):
 
 The phase (the ``phase_index`` input, the phase switcher's, whose take-off
 and touchdown cues are the estimated wheel load) says stance or flight;
-unconnected, BALANCE. The first tick starts from the configured start (x,
-y, yaw, the torso level as the station stands it), the kinematic height and
-the odometry's velocity; the sensors take their first sample at the
-simulator's initialization.
+unconnected, BALANCE. A wheel load below ``unloaded_load`` (a wheel hopping)
+also stops the odometry. Sensor faults (``sensor_faults``) are detected,
+worked around and recorded (see :class:`StateEstimator`). The first tick
+starts from the configured start (x, y, yaw, the torso level as the station
+stands it), the kinematic height and the odometry's velocity; the sensors
+take their first sample at the simulator's initialization.
 
 The IMU is read as a FIFO: the samples since the last tick, whose mean
 over the tick integrates the velocity and the attitude exactly for a
 discrete plant (using one sample per 2 ms tick put the jump between two
 1 ms samples into the velocity: 0.18 m/s lost at the lift-off). The
 encoders' angles are one of their periods old at a tick (``sample_age``):
-the output carries the joints on by it with their rates and accelerations. The output at t_k is
-computed from the inputs at t_k and the state of t_{k-1} (no sample of delay
-added), and the update stores the estimate, as the tilt filter does. The
-per-tick arithmetic is one compiled kernel (numba).
+the output carries the joints on by it with their rates and accelerations.
+The output at t_k is computed from the inputs at t_k and the state of
+t_{k-1} (no sample of delay added), and the update stores the estimate, as
+the tilt filter does. The per-tick arithmetic is one compiled kernel
+(numba).
 """
 
 import math
