@@ -320,6 +320,13 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     (:func:`~wslip_drake.diagrams.add_live_commands`) instead of the plan's
     scripted requests ("jump_requests").
 
+    With ``config.estimator.enabled`` the robot senses itself: the station's
+    IMU and encoders feed the "state_estimator", whose estimate the
+    "projection" and every planner and controller read; the station's truth
+    feeds only the sensors, "truth_projection" (the loggers' wslip, twip and
+    com states), the "truth_torso_push" and "truth_contact_monitor"
+    (:func:`~wslip_drake.diagrams.add_sensed_station`).
+
     ``config.perturbations`` changes the simulation only: the wheels'
     friction, a "sensors" system between the projection and every consumer
     of the projected state (the loggers keep the projection's ground truth),
