@@ -70,7 +70,13 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, Valu
 
 from wslip_drake.compiled import FLOAT, INDICES, MATRIX, OUT_VECTOR, VECTOR, FlatLayout
 from wslip_drake.config_loader import bounded
-from wslip_drake.leg_kinematics import N_OUT, LegKinematics, leg_kinematics_kernel, leg_views
+from wslip_drake.leg_kinematics import (
+    N_OUT,
+    LegKinematics,
+    leg_kinematics_kernel,
+    leg_views,
+    rotation_from_quaternion,
+)
 from wslip_drake.station import (
     ACTUATOR_NAMES,
     BASE_BODY,
@@ -308,20 +314,12 @@ def estimator_kernel(s, imu, angles, h, phase, gains, rows, leg_rows, geometry, 
     ka = min(gains[_KA] * h, 1.0)
     for i, f in ((0, fx), (1, fy), (2, fz)):
         new[_FL + i] = f if start else s[_FL + i] + ka * (f - s[_FL + i])
-    # R_WB of the last estimate.
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
     # The gyro less its bias; the Mahony correction.
     wbx, wby, wbz = gx_ - new[_B], gy_ - new[_B + 1], gz_ - new[_B + 2]
     cx = cy_ = cz = 0.0
     if not start and phase == 0.0 and not in_flight and not imu_fault and not saturated:
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r01 = 2.0 * (qx * qy - qw * qz)
-        r02 = 2.0 * (qx * qz + qw * qy)
-        r10 = 2.0 * (qx * qy + qw * qz)
-        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r12 = 2.0 * (qy * qz - qw * qx)
+        # R_WB of the last estimate.
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_from_quaternion(qw, qx, qy, qz)
         # The specific force through the same low-pass as the odometry's acceleration.
         ax, ay, az = s[_AO], s[_AO + 1], s[_AO + 2]
         ux = s[_FL] - (r00 * ax + r10 * ay + r20 * az)
@@ -555,11 +553,10 @@ class StateEstimator(LeafSystem):
     def _calc_tick(self, context, value):
         s = context.get_discrete_state(self._xd).get_value()
         out = np.empty(N_ESTIMATE + self._n_state)
-        h = context.get_time() - float(s[_T]) if s[_VALID] else 0.0
+        # h = 0 at the first tick, and after a tick's update (e.g. a logger): the
+        # stored estimate.
+        h = max(context.get_time() - float(s[_T]), 0.0) if s[_VALID] else 0.0
         phase = float(self._phase.Eval(context)[0]) if self._phase.HasValue(context) else 0.0
-        if s[_VALID] and h <= 0.0:
-            # After this tick's update (e.g. a logger): the stored estimate.
-            h = 0.0
         estimator_kernel(s, self._imu.Eval(context), self._angles.Eval(context), h,
                          phase, self._gains, self._rows, self._legs.rows,
                          self._legs.geometry, self._segments, out[:N_ESTIMATE],

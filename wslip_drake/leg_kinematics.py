@@ -146,6 +146,15 @@ def heading(R_WB):
     return math.atan2(R_WB[1, 0], R_WB[0, 0])
 
 
+@njit(cache=True, inline="always")
+def rotation_from_quaternion(w, x, y, z):
+    """The rotation matrix of the unit quaternion (w, x, y, z), row by row
+    (r00, r01, ..., r22)."""
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 @njit(void(VECTOR, INDICES, VECTOR, OUT_VECTOR), cache=True)
 def leg_kinematics_kernel(x, rows, geometry, out):
     """LegState at the plant state ``x`` into ``out`` (layout :data:`LEGS`).
@@ -158,15 +167,7 @@ def leg_kinematics_kernel(x, rows, geometry, out):
     w, qx, qy, qz = x[qb], x[qb + 1], x[qb + 2], x[qb + 3]
     n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)  # (normalised, as Drake does)
     w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - w * qz)
-    r02 = 2.0 * (qx * qz + w * qy)
-    r10 = 2.0 * (qx * qy + w * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - w * qx)
-    r20 = 2.0 * (qx * qz - w * qy)
-    r21 = 2.0 * (qy * qz + w * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_from_quaternion(w, qx, qy, qz)
     out[0], out[1], out[2], out[3], out[4] = r00, r01, r02, r10, r11
     out[5], out[6], out[7], out[8] = r12, r20, r21, r22
     vrow = rows[1]

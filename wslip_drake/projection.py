@@ -405,7 +405,6 @@ class WheelLoadEstimator(LeafSystem):
         # The axles' Jacobians in the torso frame from the closed-form leg
         # kinematics (checked against this plant).
         self._legs = LegKinematics(plant)
-        self._scratch = np.empty(N_OUT)
         # Per leg: the actuation rows of its hip and knee.
         self._rows = [(ACTUATOR_NAMES.index(f"{side}_hip"), ACTUATOR_NAMES.index(f"{side}_knee"))
                       for side in ("left", "right")]
@@ -426,7 +425,7 @@ class WheelLoadEstimator(LeafSystem):
         return self._load
 
     def _calc_load(self, context, output):
-        legs = self._scratch
+        legs = np.empty(N_OUT)
         leg_kinematics_kernel(self._plant_state.Eval(context), self._legs.rows,
                               self._legs.geometry, legs)
         J = leg_views(legs)[2]  # axle Jacobians (2, 3, 4) on the leg joint rates, in T
