@@ -2,13 +2,13 @@
 
 - :func:`add_station`: the station ("station") and its state projection
   ("projection").
-- :func:`add_sensed_station`: the station, its IMU and encoders, the state
-  estimator and the projection of the estimate ("projection"); the truth's
-  projection ("truth_projection") is for logs and judges only.
+- :func:`add_state_estimator`: the state estimator on the IMU's and the
+  encoders' readings, and the projection of its estimate ("projection").
 - :func:`add_tilt_filter`: the estimator's tilt filter on the sensed ports.
 - :func:`add_stance_controllers`: the paper's 500 Hz controllers (TV-LQR,
   two super-twisting observers, task-space QP, actuation mux) wired between a
-  station, its state projection and a ``reference`` port.
+  state projection, a ``reference`` port and an actuation input
+  (:func:`station_wiring`: a station's own).
 - :func:`make_stance_control_diagram`: station -> projection -> controllers
   -> station, following a given :class:`TrackingReference`.
 - :func:`add_live_commands`: drive and jump commands (a person's or a
@@ -45,7 +45,7 @@ from wslip_drake.projection import (
     TiltFilterConfig,
     standing_leg_length,
 )
-from wslip_drake.sensors import STANDARD_GRAVITY, SensorsConfig, add_sensor_devices
+from wslip_drake.sensors import STANDARD_GRAVITY, SensorPorts, SensorsConfig
 from wslip_drake.station import StationConfig, make_nezha_station
 from wslip_drake.switching.drive_command import DriveCommandConfig, DriveCommandReference
 from wslip_drake.switching.jump_gate import JumpGate, JumpGateConfig
@@ -124,57 +124,24 @@ def add_station(builder, station_config: StationConfig, *, meshcat=None,
     return station, plant, projection
 
 
-@dataclass
-class SensedStation:
-    """The station and what the robot knows of it (:func:`add_sensed_station`)."""
-
-    station: Diagram
-    plant: object
-    # The plant state the controllers read: the estimate (the truth when the
-    # estimator is off).
-    state: object
-    # StateProjection of ``state`` ("projection").
-    projection: StateProjection
-    # StateProjection of the station's true state ("truth_projection"; the
-    # projection itself when the estimator is off): for logs and judges only.
-    truth: StateProjection
-    # The StateEstimator (None when off).
-    estimator: StateEstimator | None
-
-
-def add_sensed_station(builder, station_config: StationConfig, sensors: SensorsConfig,
-                       estimator: StateEstimatorConfig, *, meshcat=None,
-                       wheel_friction: float | None = None) -> SensedStation:
-    """The station, its IMU and encoders (:func:`~wslip_drake.sensors.add_sensor_devices`),
-    the "state_estimator" on them and the "projection" of its estimate; the
-    station's ``state`` feeds only the encoders and "truth_projection". With
-    ``estimator.enabled`` False: :func:`add_station` (the truth in the loop).
-    The estimator's ``phase_index`` input is left to the caller."""
-    if not estimator.enabled:
-        station, plant, projection = add_station(builder, station_config, meshcat=meshcat,
-                                                 wheel_friction=wheel_friction)
-        return SensedStation(station=station, plant=plant, state=station.GetOutputPort("state"),
-                             projection=projection, truth=projection, estimator=None)
-    station = builder.AddNamedSystem(
-        "station", make_nezha_station(station_config, meshcat=meshcat,
-                                      wheel_friction=wheel_friction))
-    plant = station.GetSubsystemByName("plant")
-    devices = add_sensor_devices(builder, station, sensors)
+def add_state_estimator(builder, plant, station_config: StationConfig, sensors: SensorsConfig,
+                        estimator: StateEstimatorConfig, readings: SensorPorts):
+    """The "state_estimator" on the devices' ``readings`` and the "projection"
+    of its estimate; returns (estimator, its ``estimated_state`` port,
+    projection). ``plant``: the robot's model (a station's plant). The
+    estimator's ``phase_index`` and ``wheel_load`` inputs are left to the caller."""
     system = builder.AddNamedSystem("state_estimator",
                                     StateEstimator(plant, estimator, station_config,
                                                    imu_fifo=sensors.imu.fifo,
                                                    encoder_fifo=sensors.encoders.fifo,
                                                    accel_range=sensors.imu.accel_range
                                                    * STANDARD_GRAVITY))
-    builder.Connect(devices.imu, system.get_imu_input_port())
-    builder.Connect(devices.joint_angles, system.get_joint_angles_input_port())
+    builder.Connect(readings.imu, system.get_imu_input_port())
+    builder.Connect(readings.joint_angles, system.get_joint_angles_input_port())
     state = system.get_estimated_state_output_port()
     projection = builder.AddNamedSystem("projection", StateProjection(plant, station_config))
     builder.Connect(state, projection.get_plant_state_input_port())
-    truth = builder.AddNamedSystem("truth_projection", StateProjection(plant, station_config))
-    builder.Connect(station.GetOutputPort("state"), truth.get_plant_state_input_port())
-    return SensedStation(station=station, plant=plant, state=state, projection=projection,
-                         truth=truth, estimator=system)
+    return system, state, projection
 
 
 def add_tilt_filter(builder, sensed: SensedState, config: TiltFilterConfig) -> SensedState:
@@ -190,33 +157,40 @@ def add_tilt_filter(builder, sensed: SensedState, config: TiltFilterConfig) -> S
                        wheel_slip=sensed.wheel_slip)
 
 
-def add_stance_controllers(builder, station, projection, reference_port,
-                           config: ControllerConfig, *,
-                           actuation_input=None, plant_state=None) -> StanceControllers:
+def station_wiring(station) -> dict:
+    """:func:`add_stance_controllers`' keywords for a station's own ports."""
+    return dict(actuation_input=station.GetInputPort("actuation"),
+                plant_state=station.GetOutputPort("state"),
+                applied_actuation=station.GetOutputPort("net_actuation"))
+
+
+def add_stance_controllers(builder, plant, projection, reference_port,
+                           config: ControllerConfig, *, actuation_input, plant_state,
+                           applied_actuation=None) -> StanceControllers:
     """Add and wire the tracking controllers of Sec. V (see the module docstring).
 
-    ``projection`` is the state projection system, or a
-    ``perturbations.SensedState`` of the (sensed) ``wslip_state`` and
-    ``twip_state`` ports the controllers read. The mux drives
-    ``actuation_input`` (default: the station's ``actuation``; e.g. an
-    actuation delay's input). The task space reads ``plant_state`` (default:
-    the station's ``state``; e.g. an estimate).
+    ``plant``: the robot's model. ``projection`` is the state projection
+    system, or a ``perturbations.SensedState`` of the (sensed) ``wslip_state``
+    and ``twip_state`` ports the controllers read. The mux drives
+    ``actuation_input`` (e.g. the station's ``actuation``, or a protective
+    stop's input). The task space reads ``plant_state`` (the station's
+    ``state``, or an estimate). With ``config.observers_use_applied_torque``
+    the controllers' ``applied_actuation`` inputs read ``applied_actuation``
+    (the station's ``net_actuation``: :func:`station_wiring`), or are left to
+    the caller when it is None.
 
     Data path: projection.twip_state (and wheel_slip, with traction control)
     -> tvlqr -> (stance) task_space.wheel_torque;
-    task_space.joint_torque, task_space.wheel_torque -> mux -> station.actuation.
+    task_space.joint_torque, task_space.wheel_torque -> mux -> actuation_input.
     The observers read the controllers' ``twip_error`` / ``observer_measured``
     and ``observer_model_rate`` and feed D_w, D_c back; they freeze in flight
     (task_space.flight_mode). Their outputs depend only on their discrete
     state, so these loops are not algebraic.
     """
-    plant = station.GetSubsystemByName("plant")
     sensed = projection if isinstance(projection, SensedState) else SensedState(
         wslip_state=projection.GetOutputPort("wslip_state"),
         twip_state=projection.GetOutputPort("twip_state"),
         wheel_slip=projection.GetOutputPort("wheel_slip"))
-    if actuation_input is None:
-        actuation_input = station.GetInputPort("actuation")
     tvlqr = builder.AddNamedSystem("tvlqr", TvlqrWheelController(plant, config.tvlqr))
     task = builder.AddNamedSystem("task_space", TaskSpaceController(plant, config.task_space))
     mux = builder.AddNamedSystem("actuation_mux", ActuationMux())
@@ -225,15 +199,12 @@ def add_stance_controllers(builder, station, projection, reference_port,
         builder.Connect(sensed.wheel_slip, tvlqr.GetInputPort("wheel_slip"))
     builder.Connect(reference_port, tvlqr.GetInputPort("reference"))
     builder.Connect(reference_port, task.GetInputPort("reference"))
-    if plant_state is None:
-        plant_state = station.GetOutputPort("state")
     builder.Connect(plant_state, task.GetInputPort("plant_state"))
     builder.Connect(sensed.wslip_state, task.GetInputPort("wslip_state"))
     builder.Connect(tvlqr.GetOutputPort("wheel_torque"), task.GetInputPort("stance_wheel_torque"))
-    if config.observers_use_applied_torque:
+    if config.observers_use_applied_torque and applied_actuation is not None:
         for ctrl in (tvlqr, task):
-            builder.Connect(station.GetOutputPort("net_actuation"),
-                            ctrl.GetInputPort("applied_actuation"))
+            builder.Connect(applied_actuation, ctrl.GetInputPort("applied_actuation"))
     builder.Connect(task.GetOutputPort("joint_torque"), mux.GetInputPort("joint_torque"))
     builder.Connect(task.GetOutputPort("wheel_torque"), mux.GetInputPort("wheel_torque"))
     builder.Connect(mux.GetOutputPort("actuation"), actuation_input)
@@ -278,8 +249,8 @@ def make_stance_control_diagram(
     if reference is None:
         reference = constant_reference(leg_length=standing_leg_length(station_config))
     source = builder.AddNamedSystem("reference", ReferenceSource(reference))
-    controllers = add_stance_controllers(builder, station, projection,
-                                         source.get_output_port(), controller_config)
+    controllers = add_stance_controllers(builder, plant, projection, source.get_output_port(),
+                                         controller_config, **station_wiring(station))
     builder.ExportOutput(station.GetOutputPort("state"), "state")
     builder.ExportOutput(projection.GetOutputPort("twip_state"), "twip_state")
     builder.ExportOutput(projection.GetOutputPort("wslip_state"), "wslip_state")

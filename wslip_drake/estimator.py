@@ -130,6 +130,10 @@ class StateEstimatorConfig:
     # Beyond this miss between the odometry and the IMU's prediction [m/s] (a slipping or
     # lifting wheel), the odometry's pull is capped at this miss's.
     odometry_gate: float = bounded(0.3, 0.0, 10.0, lo_open=True)
+    # The estimate is consistent (``estimate_ready``: a jump may start) after this long
+    # [s] of ticks with valid readings: no non-finite or frozen IMU sample, no encoder
+    # jump. 0.5 s is 1 / attitude_gain, the attitude filter's time constant.
+    settle_time: float = bounded(0.5, 0.0, 60.0)
 
 
 #: The estimator's discrete state.
@@ -139,9 +143,9 @@ ESTIMATE = FlatLayout(
     ("encoder_angles", 6), ("odometry_velocity", 3),
     ("odometry_acceleration", 3), ("filtered_force", 3), ("unloaded", 1), ("last_imu", 6),
     ("encoder_rejects", 6), ("imu_repeats", 1), ("sensor_faults", 1), ("sensor_fault_times", 4),
-    ("time", 1), ("valid", 1))
+    ("time", 1), ("valid", 1), ("ready_from", 1))
 (_Q, _P, _V, _B, _JA, _JR, _JD, _ENC, _VO, _AO, _FL, _UNLOADED, _LAST_IMU, _REJECTS, _REPEATS,
- _FAULTS, _FAULT_T, _T, _VALID, N_ESTIMATE) = ESTIMATE.offsets()
+ _FAULTS, _FAULT_T, _T, _VALID, _READY_FROM, N_ESTIMATE) = ESTIMATE.offsets()
 #: The sensor faults the estimator detects (bits of ``sensor_faults``), in the
 #: order of their first times.
 SENSOR_FAULTS = ("IMU_INVALID", "IMU_FROZEN", "ENCODER_JUMP", "ACCEL_SATURATED")
@@ -441,6 +445,7 @@ class StateEstimator(LeafSystem):
         output_ports:
         - estimated_state
         - sensor_faults
+        - estimate_ready
 
     - ``imu`` (6 ``imu_fifo``): ImuSensor's FIFO of (specific force [m/s^2],
       angular rate [rad/s]) samples in the torso frame, one per IMU period
@@ -451,6 +456,8 @@ class StateEstimator(LeafSystem):
     - ``wheel_load`` (1): the estimated wheel load [N], read at each update;
       below ``unloaded_load`` the next tick propagates as in flight.
     - ``estimated_state``: as the station's ``state``.
+    - ``estimate_ready`` (1): 1 once ``settle_time`` of ticks with valid
+      readings has passed (since the start or the last reading left out).
     - ``sensor_faults`` (5): the bits of the :data:`SENSOR_FAULTS` seen so
       far, then each one's first time [s] (meaningful where its bit is set).
       An invalid (non-finite) or frozen IMU sample is replaced by the last
@@ -509,7 +516,11 @@ class StateEstimator(LeafSystem):
         self._phase = self.DeclareVectorInputPort("phase_index", 1)
         self._wheel_load = self.DeclareVectorInputPort("wheel_load", 1)
         self._unloaded_load = float(config.unloaded_load)
-        self._xd = self.DeclareDiscreteState(N_ESTIMATE)
+        self._settle_time = float(config.settle_time)
+        self._frozen_ticks = int(config.frozen_ticks)
+        initial = np.zeros(N_ESTIMATE)
+        initial[_READY_FROM] = self._settle_time
+        self._xd = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
         # (Not the wheel load: it is read at the update, for the next tick, so the
         # estimate does not depend on the load it feeds.)
@@ -531,6 +542,11 @@ class StateEstimator(LeafSystem):
             lambda context, output: output.SetFromVector(
                 context.get_discrete_state(self._xd).get_value()[fault_slice]),
             prerequisites_of_calc={self.xd_ticket()})
+        self._estimate_ready = self.DeclareVectorOutputPort(
+            "estimate_ready", BasicVector(1),
+            lambda context, output: output.SetAtIndex(0, float(
+                context.get_time() >= context.get_discrete_state(self._xd)[_READY_FROM])),
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
 
     def get_imu_input_port(self):
         return self._imu
@@ -549,6 +565,9 @@ class StateEstimator(LeafSystem):
 
     def get_estimated_state_output_port(self):
         return self._estimated_state
+
+    def get_estimate_ready_output_port(self):
+        return self._estimate_ready
 
     def _calc_tick(self, context, value):
         s = context.get_discrete_state(self._xd).get_value()
@@ -569,5 +588,10 @@ class StateEstimator(LeafSystem):
         if self._wheel_load.HasValue(context):
             load = float(self._wheel_load.Eval(context)[0])
             new[_UNLOADED] = 1.0 if load < self._unloaded_load else 0.0
+        # A reading left out or replaced restarts the settling.
+        frozen = self._frozen_ticks > 0 and new[_REPEATS] >= self._frozen_ticks
+        if (frozen or new[_REJECTS:_REJECTS + 6].any()
+                or not np.isfinite(self._imu.Eval(context)).all()):
+            new[_READY_FROM] = context.get_time() + self._settle_time
         discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
         return EventStatus.Succeeded()

@@ -48,10 +48,11 @@ def log_name(port: str) -> str:
 
 
 def add_loggers(builder, ports: dict, period: float = LOG_PERIOD) -> None:
-    """A sampled logger every ``period`` for each of :data:`LOGGED` and those of
-    :data:`OPTIONAL_LOGGED` in ``ports`` (name -> output port); the plans every
-    ``PLAN_LOG_PERIOD``."""
-    for name in LOGGED + tuple(n for n in OPTIONAL_LOGGED if n in ports):
+    """A sampled logger every ``period`` for each of :data:`LOGGED` and
+    :data:`OPTIONAL_LOGGED` in ``ports`` (name -> output port: all of
+    LOGGED for a jump; a side's share of them for one side of it); the plans
+    every ``PLAN_LOG_PERIOD``."""
+    for name in tuple(n for n in LOGGED + OPTIONAL_LOGGED if n in ports):
         period_n = max(PLAN_LOG_PERIOD, period) if name == "plans" else period
         hold = builder.AddNamedSystem(sample_name(name),
                                       ZeroOrderHold(period_n, ports[name].size()))
@@ -61,7 +62,7 @@ def add_loggers(builder, ports: dict, period: float = LOG_PERIOD) -> None:
 
 
 def _logged(diagram) -> tuple[str, ...]:
-    return LOGGED + tuple(n for n in OPTIONAL_LOGGED if diagram.HasSubsystemNamed(log_name(n)))
+    return tuple(n for n in LOGGED + OPTIONAL_LOGGED if diagram.HasSubsystemNamed(log_name(n)))
 
 
 def read_logs(diagram, context) -> dict:

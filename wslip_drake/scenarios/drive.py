@@ -68,7 +68,7 @@ from wslip_drake.control.references import (
     TrackingReference,
     reference_from_samples,
 )
-from wslip_drake.diagrams import add_stance_controllers, add_station
+from wslip_drake.diagrams import add_stance_controllers, add_station, station_wiring
 from wslip_drake.perturbations import TorsoPush, perturb_torso
 from wslip_drake.projection import standing_leg_length
 from wslip_drake.station import (
@@ -286,8 +286,9 @@ def make_drive_diagram(config: DriveConfig, reference: TrackingReference, *, mes
     builder = DiagramBuilder()
     station, plant, projection = add_station(builder, config.station, meshcat=meshcat)
     source = builder.AddNamedSystem("reference", ReferenceSource(reference))
-    controllers = add_stance_controllers(builder, station, projection,
-                                         source.GetOutputPort("reference"), config.controllers)
+    controllers = add_stance_controllers(builder, plant, projection,
+                                         source.GetOutputPort("reference"), config.controllers,
+                                         **station_wiring(station))
     push = builder.AddNamedSystem("torso_push", TorsoPush(
         plant, newtons=config.push_newtons, start=config.push_time,
         duration=config.push_duration))

@@ -18,56 +18,36 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from wslip_drake.config import JumpConfig
 from wslip_drake.config_loader import validate as validate_config
-from wslip_drake.control.protective import ProtectiveStop
 from wslip_drake.control.references import (
     TrackingReference,
     constant_reference,
     reference_from_samples,
 )
-from wslip_drake.diagrams import (
-    LiveCommands,
-    add_live_commands,
-    add_sensed_station,
-    add_stance_controllers,
-    add_tilt_filter,
-)
+from wslip_drake.diagrams import LiveCommands
 from wslip_drake.logging import (
     LOG_PERIOD,
-    ContactMonitor,
-    PlanRecord,
-    ReferenceSampler,
     add_loggers,
     read_logs,
     seed_log_samples,
 )
-from wslip_drake.payload import PayloadEstimator, nominal_standing_load
+from wslip_drake.payload import nominal_standing_load
 from wslip_drake.perturbations import (
-    add_actuation_delay,
-    add_sensors,
-    add_torso_push,
     apply_plant_perturbations,
 )
-from wslip_drake.projection import StateProjection, WheelLoadEstimator, standing_leg_length
+from wslip_drake.projection import standing_leg_length
 from wslip_drake.robot_wslip import nezha_plant
-from wslip_drake.safety import SafetyMonitor
+from wslip_drake.scenarios.jump_parts import add_jump_controller, add_jump_robot
 from wslip_drake.scenarios.jump_summary import FALL_TILT_DEG
 from wslip_drake.sensors import SENSOR_DEVICES
 from wslip_drake.station import BASE_BODY, nezha_instance
 from wslip_drake.switching import (
     JumpRequest,
-    JumpRequestSchedule,
-    PhaseSwitcher,
     PhaseSwitcherConfig,
-    ReferenceSelector,
-    StanceTargetSelector,
 )
-from wslip_drake.terrain import terrain_height
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
-from wslip_drake.wslip.flight_planner import FlightPlannerSystem
 from wslip_drake.wslip.model import WslipParams
-from wslip_drake.wslip.plans import StancePlan, StanceTarget
+from wslip_drake.wslip.plans import StanceTarget
 from wslip_drake.wslip.stance_planner import StancePlanner, StancePlannerConfig
-from wslip_drake.wslip.stance_planner_system import StancePlannerSystem
 from wslip_drake.wslip.targets import (
     TakeoffRule,
     landing_target,
@@ -296,21 +276,13 @@ class JumpDiagram:
         return self.plan.cap_note(requested_apex)
 
 
-def _one_step_after(period: float, time_step: float) -> tuple[float | None, float]:
-    """(period, offset) of a check one plant step after each tick of a
-    ``period`` system; (None, 0) (every step) unless ``period`` is a whole
-    number of steps."""
-    steps = period / time_step
-    if abs(steps - round(steps)) > 1e-9 * steps:
-        return None, 0.0
-    return period, time_step if round(steps) > 1 else 0.0
-
-
 def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
                       plan: JumpPlan | None = None, commands: LiveCommands | None = None,
                       log_period: float = LOG_PERIOD) -> JumpDiagram:
     """station -> projection -> phase switcher, stance planner (25 Hz), flight
-    planner (once) -> reference selector -> controllers (500 Hz) -> station.
+    planner (once) -> reference selector -> controllers (500 Hz) -> station:
+    the robot's side (:func:`~.jump_parts.add_jump_robot`) and the
+    controller's (:func:`~.jump_parts.add_jump_controller`), connected.
 
     ``plan``: :func:`plan_jump`'s result for ``config`` (computed here if
     None). With ``log``, adds the loggers of :mod:`wslip_drake.logging`
@@ -324,8 +296,9 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     IMU and encoders feed the "state_estimator", whose estimate the
     "projection" and every planner and controller read; the station's truth
     feeds only the sensors, "truth_projection" (the loggers' wslip, twip and
-    com states), the "truth_torso_push" and "truth_contact_monitor"
-    (:func:`~wslip_drake.diagrams.add_sensed_station`).
+    com states), the "truth_torso_push" and "truth_contact_monitor". The
+    drives' applied torques (the station's ``net_actuation``) feed the
+    observers (``controllers.observers_use_applied_torque``).
 
     ``config.perturbations`` changes the simulation only: the wheels'
     friction, a "sensors" system between the projection and every consumer
@@ -341,154 +314,21 @@ def make_jump_diagram(config: JumpConfig, *, meshcat=None, log: bool = False,
     reference selector, the controllers and the observers' ``reset``.
     """
     plan = plan if plan is not None else plan_jump(config)
-    c, perturbations = config, config.perturbations
     builder = DiagramBuilder()
-    sensing = add_sensed_station(builder, c.station, c.sensors, c.estimator, meshcat=meshcat,
-                                 wheel_friction=perturbations.wheel_friction)
-    station, plant, projection = sensing.station, sensing.plant, sensing.projection
-    switcher = builder.AddNamedSystem("phase_switcher", PhaseSwitcher(plan.switcher_config))
-    if sensing.estimator is not None:
-        builder.Connect(switcher.get_phase_index_output_port(),
-                        sensing.estimator.get_phase_index_input_port())
-    load = builder.AddNamedSystem("wheel_load_estimator", WheelLoadEstimator(plant))
-    targets = builder.AddNamedSystem(
-        "stance_target_selector", StanceTargetSelector(plan.takeoff_target_for,
-                                                       plan.landing_target))
-    # The planners' inputs come from the switcher's state, which changes only
-    # at its ticks: they check for a change one plant step after each tick.
-    check = _one_step_after(plan.switcher_config.period, c.station.time_step)
-    window = c.faults.planner_failure_window  # (injected failures, for tests)
-    stance = builder.AddNamedSystem("stance_planner", StancePlannerSystem(
-        plan.params, plan.stance_config, fail_from=window[0] if window else None,
-        fail_until=window[1] if window else math.inf, publish_failed_attempts=False,
-        target_check_period=check[0], target_check_offset=check[1]))
-    flight = builder.AddNamedSystem("flight_planner", FlightPlannerSystem(
-        plan.params, c.flight_planner, terrain=lambda x: terrain_height(c.station, x),
-        latch_period=check[0], latch_offset=check[1]))
-    selector = builder.AddNamedSystem("reference_selector", ReferenceSelector(
-        plan.approach, plan.after, math.radians(c.landing_tilt_deg),
-        standing_leg_length=plan.standing_leg_length,
-        fallback_duration=plan.switcher_config.fallback_duration))
-    safety = builder.AddNamedSystem("safety_monitor", SafetyMonitor(c.faults))
-
-    # What the planners, switcher and controllers sense: the projection's
-    # ports (with the weighed torso mass, when estimated), through the sensor
-    # perturbations and the tilt filter.
-    measured = projection
-    if c.payload_estimator.enabled:
-        measured = builder.AddNamedSystem("estimated_projection", StateProjection(plant, c.station))
-        builder.Connect(sensing.state, measured.GetInputPort("plant_state"))
-        # The window ends at the first jump's start: its time when it is scheduled,
-        # else the switcher's record of it (a jump requested by position).
-        t_first = plan.requests[0].at_time if plan.requests else math.nan
-        payload = builder.AddNamedSystem("payload_estimator", PayloadEstimator(
-            plant, c.payload_estimator, t_end=t_first if math.isfinite(t_first) else None,
-            nominal_load=plan.nominal_load))
-        if not math.isfinite(t_first):
-            builder.Connect(switcher.get_event_times_output_port(),
-                            payload.get_event_times_input_port())
-        builder.Connect(load.GetOutputPort("wheel_load"), payload.get_wheel_load_input_port())
-        builder.Connect(payload.get_torso_mass_output_port(),
-                        measured.get_torso_mass_input_port())
-    sensed = add_tilt_filter(builder, add_sensors(builder, measured, perturbations),
-                             c.tilt_filter)
-    builder.Connect(sensed.wslip_state, switcher.GetInputPort("wslip_state"))
-    live_ports = {}
-    # The estimate's projection, logged beside the truth's.
-    estimate_ports = {} if sensing.estimator is None else {
-        "estimated_state": sensing.state, **{
-            f"estimated_{name}": projection.GetOutputPort(name)
-            for name in ("wslip_state", "twip_state", "com_state")}}
-    if commands is None:
-        requests = builder.AddNamedSystem("jump_requests", JumpRequestSchedule(
-            plan.requests, period=plan.switcher_config.period))
-        builder.Connect(sensed.wslip_state, requests.get_wslip_state_input_port())
-        builder.Connect(requests.get_jump_request_output_port(),
-                        switcher.get_jump_request_input_port())
-    else:
-        live_ports = add_live_commands(
-            builder, commands, leg_length=plan.standing_leg_length, switcher=switcher,
-            selector=selector, targets=targets, sensed=sensed,
-            heading=projection.GetOutputPort("heading"))
-    builder.Connect(switcher.get_jump_output_port(), targets.get_jump_input_port())
-    builder.Connect(sensed.wslip_state, stance.GetInputPort("wslip_state"))
-    builder.Connect(sensed.wslip_state, safety.GetInputPort("wslip_state"))
-    builder.Connect(sensed.twip_state, safety.GetInputPort("twip_state"))
-    builder.Connect(sensing.state, load.GetInputPort("plant_state"))
-    builder.Connect(load.GetOutputPort("wheel_load"), switcher.GetInputPort("wheel_load"))
-    if sensing.estimator is not None:
-        builder.Connect(load.GetOutputPort("wheel_load"),
-                        sensing.estimator.get_wheel_load_input_port())
-    for port in ("phase", "event_times"):
-        builder.Connect(switcher.GetOutputPort(port), targets.GetInputPort(port))
-        builder.Connect(switcher.GetOutputPort(port), selector.GetInputPort(port))
-    builder.Connect(targets.GetOutputPort("stance_target"), stance.GetInputPort("stance_target"))
-    builder.Connect(switcher.GetOutputPort("takeoff_state"), flight.GetInputPort("takeoff_state"))
-    builder.Connect(stance.GetOutputPort("stance_plan"), selector.GetInputPort("stance_plan"))
-    builder.Connect(flight.GetOutputPort("flight_plan"), selector.GetInputPort("flight_plan"))
-    builder.Connect(stance.GetOutputPort("status"), switcher.GetInputPort("planner_status"))
-    builder.Connect(switcher.GetOutputPort("fallback"), selector.GetInputPort("fallback"))
-    builder.Connect(safety.GetOutputPort("estimate_fault"),
-                    switcher.GetInputPort("estimate_fault"))
-    # The actuation path: mux -> protective stop -> (latency) -> station.
-    stop = builder.AddNamedSystem("protective_stop", ProtectiveStop(plant, c.protective_stop))
-    builder.Connect(stop.get_actuation_output_port(), add_actuation_delay(
-        builder, station, perturbations, c.station.time_step))
-    builder.Connect(sensing.state, stop.get_plant_state_input_port())
-    builder.Connect(switcher.GetOutputPort("protective_stop"),
-                    stop.get_protective_stop_input_port())
-    controllers = add_stance_controllers(
-        builder, station, sensed, selector.GetOutputPort("reference"), c.controllers,
-        actuation_input=stop.get_actuation_input_port(), plant_state=sensing.state)
-    actuation = stop.get_actuation_output_port()
-    builder.Connect(actuation, load.GetInputPort("actuation"))
-    safe_mode = switcher.GetOutputPort("safe_mode")
-    for ctrl in (controllers.tvlqr, controllers.task_space):
-        builder.Connect(safe_mode, ctrl.GetInputPort("safe_mode"))
-    for name, obs in (("wheel_disturbance", controllers.twip_observer),
-                      ("upper_body_disturbance", controllers.upper_body_observer)):
-        if obs is not None:
-            builder.Connect(safe_mode, obs.GetInputPort("reset"))
-            builder.Connect(obs.GetOutputPort("disturbance"), safety.GetInputPort(name))
-
-    # Ground truth (the truth projection's ports) and the switcher's records.
-    truth = dict(
-        state=station.GetOutputPort("state"),
-        wslip_state=sensing.truth.GetOutputPort("wslip_state"),
-        twip_state=sensing.truth.GetOutputPort("twip_state"),
-        com_state=sensing.truth.GetOutputPort("com_state"),
-        wheel_heights=sensing.truth.GetOutputPort("wheel_heights"),
-        actuation=actuation, phase=switcher.GetOutputPort("phase_index"),
-        wheel_load=load.GetOutputPort("wheel_load"))
-    for name, port in truth.items():
+    robot = add_jump_robot(builder, config, meshcat=meshcat, log=log)
+    station = robot.station
+    controller = add_jump_controller(
+        builder, config, plan, plant=robot.plant, sensors=robot.sensors,
+        state=station.GetOutputPort("state"), projection=robot.truth,
+        applied_actuation=station.GetOutputPort("net_actuation"), commands=commands, log=log)
+    builder.Connect(controller.actuation, robot.actuation)
+    # Ground truth (the truth projection's ports) and the controller's records.
+    for name in ("state", "wslip_state", "twip_state", "com_state", "wheel_heights"):
+        builder.ExportOutput(robot.logged[name], name)
+    for name, port in controller.outputs.items():
         builder.ExportOutput(port, name)
-    for name in ("event_times", "faults", "takeoff_state", "fault_times", "fallback",
-                 "safe_mode", "protective_stop", "jump"):
-        builder.ExportOutput(switcher.GetOutputPort(name), name)
-    if sensing.estimator is not None:
-        builder.ExportOutput(sensing.estimator.get_sensor_faults_output_port(),
-                             "sensor_faults")
-    builder.ExportOutput(selector.GetOutputPort("reference"), "reference")
-    builder.ExportOutput(stance.GetOutputPort("stance_plan"), "stance_plan")
-    builder.ExportOutput(flight.GetOutputPort("flight_plan"), "flight_plan")
-    if add_torso_push(builder, station, perturbations) is None:
-        builder.ExportInput(station.GetInputPort("applied_spatial_force"),
-                            "applied_spatial_force")
     if log:
-        sampler = builder.AddNamedSystem("reference_sampler", ReferenceSampler())
-        builder.Connect(selector.GetOutputPort("reference"), sampler.get_input_port())
-        record = builder.AddNamedSystem(
-            "plan_record", PlanRecord(StancePlan.placeholder(plan.params)))
-        builder.Connect(stance.GetOutputPort("stance_plan"), record.get_input_port())
-        monitor = builder.AddNamedSystem("truth_contact_monitor", ContactMonitor(plant))
-        builder.Connect(station.GetOutputPort("contact_results"), monitor.get_input_port())
-        add_loggers(builder, dict(truth, reference=sampler.get_output_port(),
-                                  contacts=monitor.get_output_port(),
-                                  plans=record.get_output_port(),
-                                  event_times=switcher.get_event_times_output_port(),
-                                  jump=switcher.get_jump_output_port(), **live_ports,
-                                  **estimate_ports),
-                    log_period)
+        add_loggers(builder, {**robot.logged, **controller.logged}, log_period)
     diagram = builder.Build()
     diagram.set_name("jump")
     return JumpDiagram(diagram=diagram, plan=plan)
@@ -640,39 +480,76 @@ def read_jump_log(jump: JumpDiagram, context, wall_time: float, *, meshcat=None)
     visualizer = find_meshcat_visualizer(diagram) if meshcat is not None else None
     if visualizer is not None:
         publish_recording(visualizer)
-    events_port = diagram.GetOutputPort("event_times")
-    jump_port = diagram.GetOutputPort("jump")
-    logs = read_logs(diagram, context)
     plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+    return assemble_jump_log(jump.plan, run_record(diagram, context), plant,
+                             plant.GetMyContextFromRoot(context), wall_time)
+
+
+#: The controller's records at the end of a run (diagram outputs of that name).
+END_RECORDS = ("event_times", "jump", "faults", "fault_times", "fallback", "safe_mode",
+               "sensor_faults")
+
+
+def run_record(diagram, context) -> dict:
+    """What a jump diagram (or one side of it: the simulator's or the
+    controller's) recorded by ``context``'s time: ``logs`` (name -> (sample
+    times, data) of each logger), the outputs of :data:`END_RECORDS` it has,
+    the switcher's ``estimate_fault`` and ``protective_stop`` (with a
+    "phase_switcher"), the simulated time, and the plant's coordinate names
+    (with a "station"). Plain values: it pickles across processes."""
+    record = dict(logs={name: (log.sample_times().copy(), log.data().copy())
+                        for name, log in read_logs(diagram, context).items()},
+                  sim_time=float(context.get_time()))
+    for name in END_RECORDS:
+        if diagram.HasOutputPort(name):
+            record[name] = diagram.GetOutputPort(name).Eval(context).copy()
+    if diagram.HasSubsystemNamed("phase_switcher"):
+        switcher = diagram.GetSubsystemByName("phase_switcher")
+        switcher_context = switcher.GetMyContextFromRoot(context)
+        record.update(estimate_fault=switcher.estimate_fault_code(switcher_context),
+                      protective_stop=switcher.protective_stop(switcher_context))
+    if diagram.HasSubsystemNamed("station"):
+        plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+        record.update(
+            position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),
+            velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)))
+    return record
+
+
+def assemble_jump_log(plan: JumpPlan, record: dict, plant, plant_context,
+                      wall_time: float) -> JumpLog:
+    """The :class:`JumpLog` of a run's :func:`run_record` (both sides' merged:
+    their ``logs`` joined), with the pitch momentum from ``plant`` with the
+    simulated robot's parameters in ``plant_context``."""
+    logs = record["logs"]
     nq = plant.num_positions()
-    state = logs["state"].data()
+    t, state = logs["state"]
+    jump = record["jump"]
+    events = record["event_times"]
+    fields = {f"estimated_{short}": logs[f"estimated_{name}"][1]
+              for short, name in (("wslip", "wslip_state"), ("twip", "twip_state"),
+                                  ("com", "com_state"), ("state", "state"))
+              if f"estimated_{name}" in logs}
     return JumpLog(
-        t=logs["state"].sample_times(), q=state[:nq], v=state[nq:],
-        u=logs["actuation"].data(), phase=logs["phase"].data()[0],
-        wslip=logs["wslip_state"].data(), twip=logs["twip_state"].data(),
-        com=logs["com_state"].data(), wheel_heights=logs["wheel_heights"].data(),
-        wheel_load=logs["wheel_load"].data()[0], reference=logs["reference"].data(),
-        contacts=logs["contacts"].data(), plans=logs["plans"].data(),
-        event_times=events_port.Eval(context).copy(),
-        event_log=logs["event_times"].data(), jump_log=logs["jump"].data(),
-        requests=tuple(int(n) for n in jump_port.Eval(context)[:2]),
-        faults=int(diagram.GetOutputPort("faults").Eval(context)[0]),
-        position_names=list(plant.GetPositionNames(add_model_instance_prefix=False)),
-        velocity_names=list(plant.GetVelocityNames(add_model_instance_prefix=False)),
-        wall_time=wall_time, sim_time=float(context.get_time()),
-        planned_apex=jump.planned_apex, apex_capped_by=jump.capped_by,
-        drive_log=logs["drive_command"].data() if "drive_command" in logs else None,
-        sensor_faults=(diagram.GetOutputPort("sensor_faults").Eval(context).copy()
-                       if diagram.HasOutputPort("sensor_faults") else None),
-        **{f"estimated_{short}": logs[f"estimated_{name}"].data()
-           for short, name in (("wslip", "wslip_state"), ("twip", "twip_state"),
-                               ("com", "com_state"), ("state", "state"))
-           if f"estimated_{name}" in logs},
-        **_takeoff_plan_record(jump.plan),
-        **_fault_record(diagram, context),
-        pitch_momentum=_pitch_momentum(plant, plant.GetMyContextFromRoot(context),
-                                       logs["state"].sample_times(), state,
-                                       events_port.Eval(context)[1:3]),
+        t=t, q=state[:nq], v=state[nq:],
+        u=logs["actuation"][1], phase=logs["phase"][1][0],
+        wslip=logs["wslip_state"][1], twip=logs["twip_state"][1],
+        com=logs["com_state"][1], wheel_heights=logs["wheel_heights"][1],
+        wheel_load=logs["wheel_load"][1][0], reference=logs["reference"][1],
+        contacts=logs["contacts"][1], plans=logs["plans"][1],
+        event_times=events, event_log=logs["event_times"][1], jump_log=logs["jump"][1],
+        requests=tuple(int(n) for n in jump[:2]),
+        faults=int(record["faults"][0]),
+        position_names=record["position_names"], velocity_names=record["velocity_names"],
+        wall_time=wall_time, sim_time=record["sim_time"],
+        planned_apex=plan.planned_apex, apex_capped_by=plan.capped_by,
+        drive_log=logs["drive_command"][1] if "drive_command" in logs else None,
+        sensor_faults=record.get("sensor_faults"),
+        fault_times=record["fault_times"], fallback=record["fallback"],
+        safe_mode=bool(record["safe_mode"][0]), estimate_fault=record["estimate_fault"],
+        protective_stop=record["protective_stop"],
+        **fields, **_takeoff_plan_record(plan),
+        pitch_momentum=_pitch_momentum(plant, plant_context, t, state, events[1:3]),
     )
 
 
@@ -708,18 +585,6 @@ def _takeoff_plan_record(plan: JumpPlan) -> dict:
         planned_takeoff_com_vz=template_com_vz(p, target.L, target.Ld, target.theta,
                                                target.thetad),
         params=p)
-
-
-def _fault_record(diagram, context) -> dict:
-    """The JumpLog fields of the switcher's fault record at the end of a run."""
-    switcher = diagram.GetSubsystemByName("phase_switcher")
-    return dict(
-        fault_times=diagram.GetOutputPort("fault_times").Eval(context).copy(),
-        fallback=diagram.GetOutputPort("fallback").Eval(context).copy(),
-        safe_mode=bool(diagram.GetOutputPort("safe_mode").Eval(context)[0]),
-        estimate_fault=switcher.estimate_fault_code(switcher.GetMyContextFromRoot(context)),
-        protective_stop=switcher.protective_stop(switcher.GetMyContextFromRoot(context)))
-
 
 
 #: The landing slopes the jump is made for [deg] (apps/jump.py --slope-deg): downhill

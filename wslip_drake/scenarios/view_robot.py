@@ -12,7 +12,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from wslip_drake.config import ViewRobotConfig
 from wslip_drake.control.references import ReferenceSource, reference_from_samples
-from wslip_drake.diagrams import add_stance_controllers, add_station
+from wslip_drake.diagrams import add_stance_controllers, add_station, station_wiring
 from wslip_drake.logging import log_name
 from wslip_drake.projection import standing_leg_length
 from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
@@ -55,8 +55,9 @@ def make_view_robot_diagram(config: ViewRobotConfig | None = None, *, meshcat=No
     # A ConstantValueSource would deep-copy this plan at every time step;
     # ReferenceSource computes its output once.
     source = builder.AddNamedSystem("reference", ReferenceSource(reference))
-    controllers = add_stance_controllers(builder, station, projection,
-                                         source.get_output_port(), config.controllers)
+    controllers = add_stance_controllers(builder, plant, projection,
+                                         source.get_output_port(), config.controllers,
+                                         **station_wiring(station))
     actuation = controllers.mux.GetOutputPort("actuation")
     for name, port in (("twip", projection.GetOutputPort("twip_state")),
                        ("actuation", actuation)):

@@ -7,7 +7,8 @@ contact results:
 - **jump start**: a new request on ``jump_request`` while balancing (or,
   with that input unconnected, one request at ``jump_start_time``) starts
   the take-off stance. A request in any other phase, in safe mode, after a
-  fallback or after the protective stop is refused (counted, nothing moves).
+  fallback, after the protective stop or before the state estimate is
+  consistent is refused (counted, nothing moves).
 - **take-off**: at the planned take-off time, ``takeoff_horizon`` after the
   jump start (within ``takeoff_early`` before it) *and* the estimated wheel load has dropped below
   ``takeoff_load_threshold`` (the leg no longer pushes on the ground) or the
@@ -192,6 +193,7 @@ class PhaseSwitcher(LeafSystem):
         - planner_status (optional)
         - estimate_fault (optional)
         - jump_request (optional)
+        - estimate_ready (optional)
         output_ports:
         - phase
         - phase_index
@@ -217,6 +219,8 @@ class PhaseSwitcher(LeafSystem):
       latest request above the take-off ground, NaN: the planned apex); a
       rise of the count is a request. Unconnected: (1, NaN) from
       ``jump_start_time`` on, (0, NaN) before.
+    - ``estimate_ready`` (1): nonzero once the state estimate is consistent
+      (a StateEstimator's); a request before is refused. Unconnected: always.
     - ``phase``: the :class:`Phase` (abstract); ``phase_index`` (1) the same
       as a number, for loggers.
     - ``event_times`` (3): (take-off stance start, take-off, touchdown) times
@@ -245,6 +249,7 @@ class PhaseSwitcher(LeafSystem):
         self._planner_status = self.DeclareVectorInputPort(
             "planner_status", _PLANNER_STATUS_SIZE)
         self._estimate_fault = self.DeclareVectorInputPort("estimate_fault", 1)
+        self._estimate_ready = self.DeclareVectorInputPort("estimate_ready", 1)
         self._jump_request = self.DeclareVectorInputPort("jump_request", 2)
         self._phase_state = self.DeclareAbstractState(AbstractValue.Make(Phase.BALANCE))
         initial = np.full(_N_STATE, np.nan)
@@ -301,6 +306,9 @@ class PhaseSwitcher(LeafSystem):
 
     def get_jump_request_input_port(self):
         return self._jump_request
+
+    def get_estimate_ready_input_port(self):
+        return self._estimate_ready
 
     def get_jump_output_port(self):
         return self._jump
@@ -364,6 +372,8 @@ class PhaseSwitcher(LeafSystem):
         abort = self._abort.HasValue(context) and self._abort.Eval(context)[0] != 0.0
         estimate_fault = (float(self._estimate_fault.Eval(context)[0])
                           if self._estimate_fault.HasValue(context) else 0.0)
+        ready = (not self._estimate_ready.HasValue(context)
+                 or self._estimate_ready.Eval(context)[0] != 0.0)
         new_phase = phase
 
         def record(fault: Fault):
@@ -398,7 +408,7 @@ class PhaseSwitcher(LeafSystem):
             if phase != Phase.FLIGHT:  # in flight: balance from the touchdown on
                 new_phase = fall_back(None)
         elif phase == Phase.BALANCE and requested and not (s[_NO_JUMPS] or s[_SAFE]
-                                                           or s[_STOP]):
+                                                           or s[_STOP]) and ready:
             new_phase, s[_T_JUMP], s[_JUMPS], s[_APEX] = (
                 Phase.TAKEOFF_STANCE, t, s[_JUMPS] + 1, apex)
             s[_T_TAKEOFF] = s[_T_TOUCHDOWN] = np.nan
