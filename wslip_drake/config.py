@@ -29,6 +29,7 @@ from wslip_drake.safety import FaultConfig
 from wslip_drake.sensors import SensorsConfig
 from wslip_drake.station import StationConfig
 from wslip_drake.switching import PhaseSwitcherConfig
+from wslip_drake.transport.config import LcmConfig
 from wslip_drake.wslip.flight_planner import FlightPlannerConfig
 from wslip_drake.wslip.model import WslipParams
 from wslip_drake.wslip.stance_planner import StancePlannerConfig
@@ -182,6 +183,9 @@ class JumpConfig:
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     # The state estimator on them, which every planner and controller reads.
     estimator: StateEstimatorConfig = field(default_factory=StateEstimatorConfig)
+    # The controller and the simulator as two processes (apps/jump.py --lcm,
+    # apps/sim_lcm.py, apps/controller_lcm.py): the LCM URL, channels and timing.
+    lcm: LcmConfig = field(default_factory=LcmConfig)
     # A complementary filter on the sensed tilt after the estimate (projection.TiltFilter).
     tilt_filter: TiltFilterConfig = field(default_factory=TiltFilterConfig)
     # Runtime faults: the plausible estimates' ranges (beyond them: safe balance

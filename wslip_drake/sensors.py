@@ -15,6 +15,9 @@ control side.
   angles (actuator order) at 1 kHz, quantised to ``bits`` per revolution
   (a multi-turn count on the wheels). Rates are the estimator's, derived
   from these angles.
+- Drives: "drive_torque_sensor" samples the torque each joint's drive
+  applies (its current sense) with the encoders, for the observers; each
+  sample is the torque of the step before it.
 - Injected faults (for tests): a NaN or frozen IMU over a window, an
   encoder jump.
 
@@ -36,6 +39,7 @@ from functools import lru_cache
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from wslip_drake.config_loader import ConfigError, bounded
@@ -178,7 +182,7 @@ class ImuSensor(LeafSystem):
         self._xd = self.DeclareDiscreteState(self._n + 7)
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._sample)
         # The first sample in every slot at initialization, so the output at t = 0 is
-        # a reading.
+        # a reading; once only: the device samples before the controllers initialize.
         self.DeclareInitializationDiscreteUpdateEvent(self._fill)
         self._imu = self.DeclareVectorOutputPort(
             "imu", BasicVector(self._n), self._calc_imu,
@@ -197,6 +201,8 @@ class ImuSensor(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:self._n])
 
     def _fill(self, context, discrete_state):
+        if context.get_discrete_state(self._xd).get_value()[self._n + 6] > 0:
+            return EventStatus.DidNothing()  # filled before (start_simulation's first sample)
         self._sample(context, discrete_state)
         new = discrete_state.get_vector(self._xd).get_value().copy()
         new[:self._n] = np.tile(new[self._n - 6:self._n], self._n // 6)
@@ -309,6 +315,9 @@ class SensorPorts:
     imu: object
     # JointEncoders.joint_angles.
     joint_angles: object
+    # The drives' applied torques (actuator order), sampled with the encoders:
+    # each sample is the torque of the step before it (zero at t = 0).
+    drive_torque: object = None
 
 
 def add_sensor_devices(builder, station, config: SensorsConfig) -> SensorPorts:
@@ -328,5 +337,10 @@ def add_sensor_devices(builder, station, config: SensorsConfig) -> SensorPorts:
     builder.Connect(gyro.get_output_port(), imu.get_angular_rate_input_port())
     encoders = builder.AddNamedSystem("joint_encoders", JointEncoders(plant, config.encoders))
     builder.Connect(station.GetOutputPort("state"), encoders.get_plant_state_input_port())
+    # The drives' current sense, read with the encoders.
+    torque = builder.AddNamedSystem("drive_torque_sensor", ZeroOrderHold(
+        config.encoders.period, len(ACTUATOR_NAMES)))
+    builder.Connect(station.GetOutputPort("net_actuation"), torque.get_input_port())
     return SensorPorts(imu=imu.get_imu_output_port(),
-                       joint_angles=encoders.get_joint_angles_output_port())
+                       joint_angles=encoders.get_joint_angles_output_port(),
+                       drive_torque=torque.get_output_port())

@@ -414,6 +414,10 @@ class JumpLog:
     sim_time: float = 0.0
 
 
+#: How often a run checks whether it is done (or fallen) [s].
+CHECK_PERIOD = 0.05
+
+
 def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.0,
                   max_time: float | None = None, jump=None) -> JumpLog:
     """Build and run the jump; stop ``balance_after`` after touchdown, at a fall,
@@ -431,9 +435,10 @@ def simulate_jump(config: JumpConfig, *, meshcat=None, realtime_rate: float = 0.
     jump_port = diagram.GetOutputPort("jump")
     n_requests = len(jump.plan.requests)
     wall = time.perf_counter()
-    t = 0.0
+    t, k = 0.0, 0
     while t < t_max - 1e-9:
-        t = min(t + 0.05, t_max)
+        k += 1
+        t = min(k * CHECK_PERIOD, t_max)
         simulator.AdvanceTo(t)
         # Every request handled (jumped or refused), and the last jump balanced on.
         started, refused, _ = jump_port.Eval(context)

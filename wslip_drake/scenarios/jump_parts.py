@@ -110,9 +110,6 @@ class JumpController:
     # What the loggers record of it (actuation, phase, wheel_load, reference,
     # plans, event_times, jump; live commands and the estimate when present).
     logged: dict
-    # The observers' applied_actuation inputs left unconnected (the drives'
-    # torques are to be fed to them).
-    applied_actuation_inputs: tuple = ()
 
 
 def add_jump_controller(builder, config: JumpConfig, plan, *, plant, sensors=None,
@@ -127,9 +124,9 @@ def add_jump_controller(builder, config: JumpConfig, plan, *, plant, sensors=Non
     ``sensors``: the devices' readings (:class:`~wslip_drake.sensors.SensorPorts`),
     read by the "state_estimator" (:func:`~wslip_drake.diagrams.add_state_estimator`);
     or, with the truth in the loop, the station's ``state`` port and its
-    "projection". ``applied_actuation``: the torques the drives apply, for the
-    observers (``config.controllers.observers_use_applied_torque``); None
-    leaves those inputs to the caller (:attr:`JumpController.applied_actuation_inputs`).
+    "projection". The observers (``config.controllers.observers_use_applied_torque``)
+    read the drives' torques: ``sensors.drive_torque``, or with the truth in
+    the loop ``applied_actuation`` (the station's ``net_actuation``).
     ``commands``: live drive and jump commands instead of the plan's
     scripted requests ("jump_requests"). With ``log``, the systems that turn
     the reference and the stance plans into logged vectors.
@@ -139,6 +136,7 @@ def add_jump_controller(builder, config: JumpConfig, plan, *, plant, sensors=Non
     if sensors is not None:
         estimator, state, projection = add_state_estimator(
             builder, plant, c.station, c.sensors, c.estimator, sensors)
+        applied_actuation = sensors.drive_torque
     switcher = builder.AddNamedSystem("phase_switcher", PhaseSwitcher(plan.switcher_config))
     if estimator is not None:
         builder.Connect(switcher.get_phase_index_output_port(),
@@ -264,11 +262,7 @@ def add_jump_controller(builder, config: JumpConfig, plan, *, plant, sensors=Non
             "plan_record", PlanRecord(StancePlan.placeholder(plan.params)))
         builder.Connect(outputs["stance_plan"], record.get_input_port())
         logged.update(reference=sampler.get_output_port(), plans=record.get_output_port())
-    unfed = () if applied_actuation is not None or not c.controllers.observers_use_applied_torque \
-        else tuple(ctrl.GetInputPort("applied_actuation")
-                   for ctrl in (controllers.tvlqr, controllers.task_space))
-    return JumpController(actuation=actuation, outputs=outputs, logged=logged,
-                          applied_actuation_inputs=unfed)
+    return JumpController(actuation=actuation, outputs=outputs, logged=logged)
 
 
 def _one_step_after(period: float, time_step: float) -> tuple[float | None, float]:
