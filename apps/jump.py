@@ -4,6 +4,12 @@
     python apps/jump.py                          # 1.0 m apex at 0.5 m/s into runs/jump-<time>/
     python apps/jump.py --apex 0.9 --speed 0 --out DIR
     python apps/jump.py --slope-deg 5 --meshcat  # land on a 5 deg upward slope, watch live
+    python apps/jump.py --lcm                    # controller and simulator: two processes
+
+--lcm runs apps/controller_lcm.py and apps/sim_lcm.py as two processes
+exchanging only the devices' samples and the torque commands over LCM (a
+loopback hub on 127.0.0.1, lockstep), with the state estimator in the loop;
+summary.json says "transport": "lcm" (else "in_process").
 
 Writes into the output folder:
   jump.html          the Meshcat recording, one self-contained file (plays offline)
@@ -42,6 +48,8 @@ from wslip_drake.scenarios.terrain_jump import (
     place_obstacle,
 )
 from wslip_drake.station import ACTUATOR_NAMES
+from wslip_drake.transport.launch import lcm_summary, simulate_jump_lcm
+from wslip_drake.transport.sim_process import check_process_line
 from wslip_drake.visualization import (
     add_live_view_arguments,
     check_live_view_arguments,
@@ -72,6 +80,9 @@ def main(argv=None) -> int:
     parser.add_argument("--edge-at", type=float, default=None,
                         help="world x of the step's or gap's (near) edge [m] (default: placed "
                              "from the plan)")
+    parser.add_argument("--lcm", action="store_true",
+                        help="run the controller and the simulator as two processes over LCM "
+                             "(lockstep, loopback), on the robot's sensors")
     add_live_view_arguments(parser)
     parser.add_argument("--out", default=None, help="output folder (default: a new runs/ folder)")
     add_config_arguments(parser)
@@ -79,6 +90,12 @@ def main(argv=None) -> int:
     check_live_view_arguments(args)
 
     config = load_app_config(JumpConfig, args)
+    if args.lcm:
+        if args.meshcat:
+            raise UsageError("--meshcat: not with --lcm (watch apps/sim_lcm.py --meshcat, "
+                             "driven by apps/controller_lcm.py)")
+        config.estimator.enabled = True  # only the devices' samples cross the process line
+        check_process_line(config)
     if args.speed is not None:
         config.speed = check_flag(args.speed, "--speed")  # finite; the range below
     if args.apex is not None:
@@ -121,8 +138,23 @@ def main(argv=None) -> int:
             edge_name="--edge-at" if args.edge_at is not None else "station.terrain.start_x",
             size_name=("--gap-width" if args.gap_width is not None else "--step-height"
                        if args.step_height is not None else "station.terrain"))
+    if args.lcm and obstacle is not None:
+        raise UsageError("--lcm: flat ground or --slope-deg (a step's or gap's jump is "
+                         "requested by position, planned here)")
     plan = plan_jump(config, requests=obstacle.requests if obstacle else None)
     out = prepare_out_dir(args.out, "jump")  # all input checked: now write
+    if args.lcm:
+        note = plan.cap_note(config.apex)
+        if note:
+            print(note, flush=True)  # before anything moves
+        run = simulate_jump_lcm(config, html=out / "jump.html")
+        summary = summarize_jump(run.log, config, ACTUATOR_NAMES)
+        summary["transport"] = "lcm"
+        summary["lcm"] = lcm_summary(run)
+        if slope_at is not None:
+            summary["slope"] = dict(angle_deg=args.slope_deg, start_x_m=slope_at)
+        write_jump_outputs(out, None, run.log, summary, config)
+        return _report(summary, config, args, out, slope_at)
 
     meshcat = start_meshcat()
     set_default_camera(meshcat, target=(config.speed * 2.0, 0.0, 0.6), distance=3.2)
@@ -141,10 +173,18 @@ def main(argv=None) -> int:
     log = simulate_jump(config, meshcat=meshcat, realtime_rate=1.0 if args.meshcat else 0.0,
                         jump=jump)
     summary = summarize_jump(log, config, ACTUATOR_NAMES)
+    summary["transport"] = "in_process"
     if slope_at is not None:
         summary["slope"] = dict(angle_deg=args.slope_deg, start_x_m=slope_at)
 
     write_jump_outputs(out, meshcat, log, summary, config)
+    status = _report(summary, config, args, out, slope_at)
+    close_live_view(meshcat, args)
+    return status
+
+
+def _report(summary: dict, config, args, out, slope_at) -> int:
+    """Print the run's lines; the exit status."""
     verdict = "success" if summary["success"] else "FAILED: " + "; ".join(
         summary["failure_reasons"])
     print(f"apex {summary['achieved_com_apex_m']:.3f} m (desired {config.apex:g} m), flight "
@@ -152,7 +192,6 @@ def main(argv=None) -> int:
     if slope_at is not None:
         print(f"slope of {args.slope_deg:g} deg starts at x = {slope_at:.2f} m")
     print(f"wrote {out}/jump.html, trajectories.png, log.npz, summary.json")
-    close_live_view(meshcat, args)
     return 0 if summary["success"] else 1
 
 

@@ -119,8 +119,10 @@ def write_jump_outputs(out, meshcat, log, summary: dict, config, *,
                        title: str | None = None) -> None:
     """Write the four outputs into ``out`` (each replaced whole), and
     ``estimation.png`` when the estimator ran; ``title``: the plot's
-    (default: the jump's apex and verdict)."""
-    save_recording(meshcat, out / "jump.html")
+    (default: the jump's apex and verdict). Without ``meshcat``, jump.html
+    is left to whoever holds the scene (the simulator's process)."""
+    if meshcat is not None:
+        save_recording(meshcat, out / "jump.html")
     plot_jump(log, summary, config, out / "trajectories.png", title=title)
     estimated = {} if log.estimated_twip is None else dict(
         estimated_state=log.estimated_state, estimated_wslip=log.estimated_wslip,

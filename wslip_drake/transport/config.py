@@ -56,7 +56,7 @@ class LcmConfig:
     # (realtime), or without the command it waits for (lockstep: lockstep_timeout),
     # and the drives stop following commands and damp the joints, for the rest of
     # the run.
-    watchdog_timeout: float = bounded(0.05, 0.001, 60.0)
+    watchdog_timeout: float = bounded(0.25, 0.001, 60.0)
     # The watchdog's time in lockstep [s, wall clock]: a controller tick that
     # re-plans (TV-LQR gains, a stance plan) may take a few tenths of a second on a
     # loaded machine, and lockstep waits for it.

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
 from wslip_drake.config import JumpConfig
@@ -42,6 +43,25 @@ class LcmRun:
     log: JumpLog
     # The simulator's and the controller's process-line figures, and the URL.
     transport: dict
+
+
+def lcm_summary(run: LcmRun) -> dict:
+    """``summary.json``'s ``lcm``: the URL, the timing mode, the messages
+    each side counted, the watchdog, the round trips (median, 99th
+    percentile [ms]) and the lockstep's wall time per simulated second."""
+    sim, controller = run.transport["sim"], run.transport["controller"]
+    trips = sim["round_trip_ms"]
+    return dict(
+        url=run.transport["url"], mode=sim["mode"],
+        samples_published=sim["samples_published"], commands_received=sim["commands_received"],
+        commands_published=controller["commands_published"],
+        samples_received=controller["samples_received"],
+        malformed=dict(simulator=sim["malformed"], controller=controller["malformed"]),
+        stale=dict(simulator=sim["stale"], controller=controller["stale"]),
+        watchdog=sim["watchdog"],
+        round_trip_ms=dict(median=float(np.median(trips)) if len(trips) else None,
+                           p99=float(np.percentile(trips, 99)) if len(trips) else None),
+        wall_per_sim_s=sim["wall_time_s"] / max(run.log.sim_time, 1e-9))
 
 
 def start_hub(timeout: float = 30.0) -> tuple[subprocess.Popen, str]:

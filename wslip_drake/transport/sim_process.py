@@ -127,7 +127,9 @@ class SimRun:
     record: dict
     # The process line's figures: mode, steps, samples published, commands
     # received, malformed, stale, late steps (realtime), the watchdog (None:
-    # it did not act; else its simulated time, the wall-clock gap and why).
+    # it did not act; else its simulated time, the wall-clock gap and why),
+    # the round trips (lockstep: from each awaited sample's publication to its
+    # command's arrival [ms]) and the wall time of the steps [s].
     transport: dict = field(default_factory=dict)
 
 
@@ -178,11 +180,15 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
     lockstep = lc.mode == "lockstep"
     n_requests = len(plan.requests)
     published = late = 0
+    sent = math.nan
+    # Wall-clock time from a sample's publication to its command's arrival [s] (lockstep).
+    round_trips = []
     watchdog = None
     t_end = math.inf
 
     def publish(t: float) -> None:
-        nonlocal published  # (samples published, a re-sent first one included)
+        nonlocal published, sent  # (samples published, a re-sent first one included)
+        sent = time.perf_counter()
         lcm.Publish(channels.imu, encode_imu(t, ports["imu"].Eval(context)[-6:]))
         lcm.Publish(channels.joints, encode_joints(
             t, ports["joint_angles"].Eval(context)[-len(ACTUATOR_NAMES):],
@@ -218,9 +224,10 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
         t = n * dt
         if watchdog is None:
             if lockstep and (n == 0 or n % 2 == 1):
-                waited = time.perf_counter()
                 if not wait_for(utime(t), lc.lockstep_timeout):
-                    watchdog = trip(t, "no command", time.perf_counter() - waited)
+                    watchdog = trip(t, "no command", time.perf_counter() - sent)
+                else:
+                    round_trips.append(inbox.arrived - sent)
             elif not lockstep:
                 lcm.HandleSubscriptions(0)
                 gap = time.perf_counter() - inbox.arrived
@@ -256,5 +263,6 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
     transport = dict(mode=lc.mode, steps=n, samples_published=published,
                      commands_received=inbox.received, malformed=inbox.malformed,
                      stale=inbox.stale, late_steps=late if not lockstep else 0,
-                     watchdog=watchdog)
+                     watchdog=watchdog, round_trip_ms=1e3 * np.array(round_trips),
+                     wall_time_s=time.perf_counter() - wall_start)
     return SimRun(record=run_record(diagram, context), transport=transport)
