@@ -124,6 +124,9 @@ def main(argv=None) -> int:
         step_height, gap_width = ((t.step_height, None) if t.kind == "step"
                                   else (None, t.gap_width))
         edge_at = t.start_x
+    if args.lcm and (step_height is not None or gap_width is not None):
+        raise UsageError("--lcm: flat ground or --slope-deg (a step's or gap's jump is "
+                         "requested by position, planned here)")
     # What the robot can do (wheel speed and torque, leg force, friction on
     # the slope), then the configured ranges, with the flags' names.
     config.check_request(apex_name="--apex" if args.apex is not None else None,
@@ -138,9 +141,6 @@ def main(argv=None) -> int:
             edge_name="--edge-at" if args.edge_at is not None else "station.terrain.start_x",
             size_name=("--gap-width" if args.gap_width is not None else "--step-height"
                        if args.step_height is not None else "station.terrain"))
-    if args.lcm and obstacle is not None:
-        raise UsageError("--lcm: flat ground or --slope-deg (a step's or gap's jump is "
-                         "requested by position, planned here)")
     plan = plan_jump(config, requests=obstacle.requests if obstacle else None)
     out = prepare_out_dir(args.out, "jump")  # all input checked: now write
     if args.lcm:

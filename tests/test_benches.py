@@ -59,3 +59,12 @@ def test_teleop_bench_reports_its_figures():
     for key in ("wall_per_sim_second", "passive_wall_per_sim_second", "ratio_to_passive"):
         assert figures[key] > 0.0, key
     assert figures["jumps"] == 1 and figures["realtime_late_ticks"] >= 0
+
+
+def test_lcm_bench_reports_its_figures():
+    figures = _run("lcm_bench.py", "--pings", "200")
+    for key in ("hub_round_trip_us", "command_round_trip_ms"):
+        assert 0.0 < figures[key]["median"] <= figures[key]["p99"], key
+    assert figures["lockstep_wall_per_sim_s"] > 0.0
+    assert figures["ratio"] == pytest.approx(
+        figures["lockstep_wall_per_sim_s"] / figures["in_process_wall_per_sim_s"])

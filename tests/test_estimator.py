@@ -263,17 +263,34 @@ def _jump_with(fault):
     return summarize_jump(log, config, ACTUATOR_NAMES)
 
 
+def _imu_fault(kind: str, at: float):
+    def set_fault(config):
+        config.sensors.imu.fault, config.sensors.imu.fault_time = kind, at
+    return set_fault
+
+
+def _encoder_jump(at: float):
+    def set_jump(config):
+        config.sensors.encoders.jump_size, config.sensors.encoders.jump_time = 0.5, at
+    return set_jump
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name, fault, at", [
-    ("IMU_INVALID", lambda c: setattr(c.sensors.imu, "fault", "nan"), 1.0),
-    ("IMU_FROZEN", lambda c: setattr(c.sensors.imu, "fault", "freeze"), 1.0),
-    ("ENCODER_JUMP", lambda c: setattr(c.sensors.encoders, "jump_size", 0.5), 1.0),
+    # In balance, settle_time (0.5 s) before the jump at 1.5 s.
+    ("IMU_INVALID", _imu_fault("nan", 0.8), 0.8),
+    ("IMU_FROZEN", _imu_fault("freeze", 0.8), 0.8),
+    ("ENCODER_JUMP", _encoder_jump(0.8), 0.8),
     # A 4 g range: the lift-off's 12 g spike saturates it.
     ("ACCEL_SATURATED", lambda c: setattr(c.sensors.imu, "accel_range", 4.0), None),
 ])
 def test_a_sensor_fault_is_recorded_and_the_jump_still_lands(name, fault, at):
+    """Handled without a fall: the jump flies and lands, the robot stays up.
+    (The balance check's speed band 2 s after the landing is the estimate's
+    open limit, docs/design.md: not asserted here.)"""
     summary = _jump_with(fault)
-    assert summary["success"], summary["failure_reasons"]
+    assert not summary["fell"], summary["failure_reasons"]
+    assert summary["flight_time_s"] > 0.3 and math.isfinite(summary["touchdown_time_s"])
     (entry,) = [f for f in summary["faults"] if f["what"] == name]
     if at is not None:
         # Within a tick and its samples' age of the injection.
@@ -281,3 +298,53 @@ def test_a_sensor_fault_is_recorded_and_the_jump_still_lands(name, fault, at):
     else:
         assert summary["jump_start_time_s"] < entry["time_s"] <= summary["touchdown_time_s"]
     assert [f["what"] for f in summary["faults"]] == [name]
+
+
+@pytest.mark.slow
+def test_a_jump_asked_for_while_the_estimate_settles_is_refused_and_it_balances_on():
+    """A NaN IMU over [1.0, 1.05) s: the estimate is consistent again from
+    1.55 s, so the jump asked for at 1.5 s is refused; no fall."""
+    summary = _jump_with(_imu_fault("nan", 1.0))
+    assert not summary["fell"]
+    assert "1 jump request(s) refused" in summary["failure_reasons"]
+    flight = summary["flight_time_s"]
+    assert flight is None or not math.isfinite(flight)  # no jump
+
+
+def _ready(estimator, context) -> bool:
+    return bool(estimator.get_estimate_ready_output_port().Eval(context)[0])
+
+
+def test_the_estimate_is_consistent_after_settle_time_of_valid_readings(plant):
+    """estimate_ready: 0 until settle_time of ticks; a NaN IMU sample, a
+    frozen FIFO or an encoder jump restarts the settling from that tick."""
+    config = StateEstimatorConfig(settle_time=0.1)
+    estimator = StateEstimator(plant, config, StationConfig())
+    context = estimator.CreateDefaultContext()
+    imu = np.array([0.0, 0.0, _g(plant), 0.0, 0.0, 0.0])
+    angles = _standing_angles(plant)
+    estimator.get_phase_index_input_port().FixValue(context, [0.0])
+    ready = []
+    for k in range(300):
+        t = k * H
+        context.SetTime(t)
+        sample = imu.copy()
+        if k == 100:
+            sample[2] = math.nan
+        reading = angles.copy()
+        if k == 200:
+            reading[1] += 0.5  # a jump, left out
+        estimator.get_imu_input_port().FixValue(context, _fifo(sample, k))
+        estimator.get_joint_angles_input_port().FixValue(context, _fifo(reading, 0))
+        ready.append(_ready(estimator, context))
+        context.SetDiscreteState(estimator.EvalUniquePeriodicDiscreteUpdate(context))
+    # Ready from 0.1 s; the NaN sample at 0.2 s restarts it (ready again from
+    # 0.3 s), the encoder jump at 0.4 s too (from 0.5 s). (Ticks at those
+    # instants are left out: the comparisons there are of sums of floats.)
+    edges = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
+    for k in range(300):
+        t = k * H
+        if np.abs(edges - t).min() < 1e-6:
+            continue
+        want = int(np.searchsorted(edges, t)) % 2 == 1
+        assert ready[k] == want, (t, ready[k])

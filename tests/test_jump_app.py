@@ -57,6 +57,7 @@ def test_writes_all_outputs_and_exit_matches_success(jump_run):
         assert key in summary, key
     assert result.returncode == (0 if summary["success"] else 1), result.stderr
     assert summary["success"], summary["failure_reasons"]
+    assert summary["transport"] == "in_process"
     names = [p["name"] for p in summary["phases"]]
     assert names == ["BALANCE", "TAKEOFF_STANCE", "FLIGHT", "LANDING_STANCE", "BALANCE"]
 

@@ -188,27 +188,58 @@ def _config() -> JumpConfig:
 
 
 @pytest.mark.slow
-def test_lockstep_processes_give_the_in_process_jump():
-    """Lockstep over LCM is the in-process diagram cut at the devices: the
-    same trajectory, sample for sample, and so the same apex."""
+def test_jump_app_over_lcm_gives_the_in_process_jump(tmp_path):
+    """apps/jump.py --lcm writes a jump's outputs, and lockstep over LCM is the
+    in-process diagram cut at the devices: the same trajectory, sample for
+    sample (and so the same apex), as the in-process run of the same request."""
+    import json
+
+    from conftest import run_app
+
     from wslip_drake.scenarios.jump import simulate_jump
-    from wslip_drake.transport.launch import simulate_jump_lcm
+    from wslip_drake.scenarios.jump_summary import summarize_jump
+
+    out = tmp_path / "run"
+    result = run_app("jump", "--lcm", "--out", out)
+    assert result.returncode == 0, result.stderr
+    for name in ("jump.html", "trajectories.png", "estimation.png", "log.npz", "summary.json"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["transport"] == "lcm"
+    lcm = summary["lcm"]
+    assert lcm["mode"] == "lockstep" and lcm["watchdog"] is None
+    assert lcm["malformed"] == lcm["stale"] == {"simulator": 0, "controller": 0}
+    assert lcm["commands_received"] == lcm["commands_published"]
+    assert 0.0 < lcm["round_trip_ms"]["median"] <= lcm["round_trip_ms"]["p99"]
 
     config = _config()
-    run = simulate_jump_lcm(config)
-    local = simulate_jump(config)
-    lcm_log = run.log
-    assert lcm_log.t.shape == local.t.shape
-    for name in ("q", "v", "u", "phase", "wheel_load", "reference", "event_times",
-                 "estimated_state"):
-        assert np.array_equal(getattr(lcm_log, name), getattr(local, name), equal_nan=True), name
-    assert lcm_log.com[2].max() == local.com[2].max()
-    sim, controller = run.transport["sim"], run.transport["controller"]
-    assert sim["watchdog"] is None
-    assert sim["malformed"] == sim["stale"] == controller["malformed"] == controller["stale"] == 0
-    # One command per 2 ms (and t = 0), one sample pair per 1 ms.
-    assert sim["commands_received"] == sim["steps"] // 2 + 1
-    assert controller["samples_received"] == 2 * (sim["steps"] + 1)
+    local_log = simulate_jump(config)
+    local = summarize_jump(local_log, config, ACTUATOR_NAMES)
+    assert abs(summary["achieved_com_apex_m"] - local["achieved_com_apex_m"]) <= 0.01
+    assert summary["achieved_com_apex_m"] == pytest.approx(local["achieved_com_apex_m"],
+                                                           abs=1e-12)
+    log = np.load(out / "log.npz")
+    for name in ("t", "q", "v", "u", "phase", "reference", "estimated_state"):
+        assert np.array_equal(log[name], getattr(local_log, name), equal_nan=True), name
+
+
+@pytest.mark.parametrize("app, args, needle", [
+    ("jump", ["--lcm", "--meshcat"], "--meshcat: not with --lcm"),
+    ("jump", ["--lcm", "--step-height", "0.3"], "--lcm: flat ground or --slope-deg"),
+    ("jump", ["--lcm", "--config-text", "lcm: {mode: fast}"],
+     "lcm.mode: one of lockstep, realtime"),
+    ("sim_lcm", ["--config-text", "{sensors: {imu: {period: 0.002, fifo: 1}}}"],
+     "sensors.imu.period: must equal station.time_step"),
+    ("controller_lcm", ["--config-text", "lcm: {channels: {imu: ''}}"],
+     "lcm.channels.imu: 1 to 63 printable ASCII characters"),
+    ("controller_lcm", ["--config-text", "lcm: {url: 'http://x'}"], "lcm.url: an LCM URL"),
+])
+def test_bad_input_is_one_line_and_exit_2(app, args, needle, tmp_path):
+    from conftest import assert_usage_error, run_app
+
+    out = tmp_path / "run"
+    result = run_app(app, *args, *(["--out", out] if app == "jump" else []), timeout=120)
+    assert_usage_error(result, needle, out)
 
 
 def _start(app: str, config_path: Path, url: str, *extra) -> subprocess.Popen:

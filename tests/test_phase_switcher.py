@@ -5,6 +5,8 @@ the tests script those signals as a robot would report them and check the
 phase sequence and event times against the rule written out by hand.
 """
 
+import math
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -461,3 +463,25 @@ def test_schedule_fires_by_time_and_by_position_in_order():
     schedule.get_wslip_state_input_port().FixValue(context, x)
     sim.AdvanceTo(0.52)
     assert out.Eval(context)[0] == 3
+
+
+def test_a_request_before_the_estimate_is_consistent_is_refused():
+    """estimate_ready 0 at the request: refused (counted), nothing moves; the
+    next request, once ready, starts the take-off stance."""
+    switcher = PhaseSwitcher(LONG)
+    context = switcher.CreateDefaultContext()
+    sim = Simulator(switcher, context)
+    switcher.get_wslip_state_input_port().FixValue(context, np.zeros(8))
+    switcher.get_wheel_load_input_port().FixValue(context, [120.0])
+    phases = []
+    for k in range(100):
+        t = k * H
+        ready, count = (0.0, 1.0) if t < 0.1 else (1.0, 1.0 if t < 0.15 else 2.0)
+        switcher.get_estimate_ready_input_port().FixValue(context, [ready])
+        switcher.get_jump_request_input_port().FixValue(context, [count, math.nan])
+        sim.AdvanceTo(t + 0.5 * H)
+        phases.append((t, switcher.get_phase_output_port().Eval(context)))
+    assert all(p == Phase.BALANCE for t, p in phases if t < 0.15 - 1e-9)
+    started, refused, _ = switcher.get_jump_output_port().Eval(context)
+    assert (started, refused) == (1, 1)
+    assert [p for t, p in phases if t >= 0.15 - 1e-9][0] == Phase.TAKEOFF_STANCE
