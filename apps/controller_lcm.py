@@ -9,8 +9,10 @@ NEZHA_IMU, lcmtypes.nezha_joints_t on NEZHA_JOINTS), runs the state
 estimator, the phase switcher, the stance and flight planners and the
 controllers on them, and publishes the torque command (lcmtypes.nezha_command_t
 on NEZHA_COMMAND) and its status (lcmtypes.nezha_controller_status_t on
-NEZHA_STATUS) at 500 Hz. It jumps as the config asks (as apps/jump.py), once
-its estimate is consistent. Without ``lcm.url`` (and --lcm-url) it joins the
+NEZHA_STATUS) at 500 Hz. It jumps as the config asks (as apps/jump.py), or,
+with --requests, drives and jumps on the request channel's messages
+(lcmtypes.nezha_request_t on NEZHA_REQUEST: speed, yaw rate, a jump per rise
+of the count), once its estimate is consistent. Without ``lcm.url`` (and --lcm-url) it joins the
 loopback hub at tcpq://127.0.0.1:7700.
 
 It runs until Ctrl-C or until no sample has come for ``lcm.sensor_timeout``.
@@ -34,6 +36,9 @@ DEFAULT_URL = "tcpq://127.0.0.1:7700"
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lcm-url", default=None, help="LCM URL (overrides lcm.url)")
+    parser.add_argument("--requests", action="store_true",
+                        help="drive and jump on the request channel's messages "
+                             "(lcmtypes.nezha_request_t) instead of the config's jump")
     parser.add_argument("--record", default=None,
                         help="write the run's record (a pickle, for apps/jump.py --lcm) here")
     add_config_arguments(parser)
@@ -46,7 +51,7 @@ def main(argv=None) -> int:
     config.lcm.validate("lcm")
     stop = StopRequested()
     lcm = DrakeLcm(config.lcm.url or DEFAULT_URL)
-    run = run_controller(config, lcm, stop=stop)
+    run = run_controller(config, lcm, stop=stop, requests=args.requests)
     t = run.transport
     print(f"controller: {t['commands_published']} commands, {t['samples_received']} "
           f"samples, {t['malformed']} malformed, {t['stale']} stale; {t['stopped']}",

@@ -52,7 +52,8 @@ def main(argv=None) -> int:
     parser.add_argument("--lcm-url", default=None, help="LCM URL (overrides lcm.url)")
     parser.add_argument("--mode", choices=MODES, default=None, help="timing (overrides lcm.mode)")
     parser.add_argument("--until", type=float, default=None,
-                        help="stop at this simulated time [s] (default: the jump's end)")
+                        help="run to this simulated time [s] (default: the jump's end, as "
+                             "the controller's status says)")
     parser.add_argument("--html", default=None,
                         help="save the Meshcat recording to this file at the end")
     parser.add_argument("--record", default=None,

@@ -2,7 +2,7 @@
 
 import pytest
 
-from wslip_drake.scenarios.catalog import diagram_builders
+from wslip_drake.catalog import diagram_builders
 
 
 def _system_names(diagram):

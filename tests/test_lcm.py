@@ -335,3 +335,53 @@ def test_garbage_on_every_channel_is_counted_and_ignored(hub, tmp_path):
     assert sim_run.transport["malformed"] >= 4  # command (and status) garbage
     assert controller_run.transport["malformed"] >= 8  # imu and joints garbage
     assert sim_run.record["sim_time"] == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+def test_the_controller_drives_and_jumps_on_requests(hub, tmp_path):
+    """apps/controller_lcm.py --requests: a jump request on the request
+    channel (standing, the estimate settled) is a jump: take-off stance,
+    flight, landing, balance; the status reports it started, none refused."""
+    import pickle
+
+    from wslip_drake.transport.messages import encode_request
+
+    config = _config()
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml_dump_typed(config))
+    record = tmp_path / "controller.pkl"
+    controller = _start("controller_lcm", path, hub, "--requests", "--record", record)
+    sim = _start("sim_lcm", path, hub, "--until", 3.6)
+    client = DrakeLcm(hub)
+    phases, statuses = set(), []
+
+    def on_status(data):
+        status = nezha_controller_status_t.decode(data)
+        statuses.append(status)
+        phases.add(status.phase)
+
+    client.Subscribe("NEZHA_STATUS", on_status)
+    try:
+        deadline = time.monotonic() + 300
+        while not (statuses and statuses[-1].utime >= 1_000_000):
+            assert time.monotonic() < deadline and sim.poll() is None
+            client.HandleSubscriptions(50)
+        client.Publish("NEZHA_REQUEST", encode_request(1.0, jump_count=1, jump_apex=0.8))
+        while sim.poll() is None:
+            client.HandleSubscriptions(50)
+        output, _ = sim.communicate(timeout=60)
+        assert sim.returncode == 0, output
+        controller.send_signal(signal.SIGINT)
+        controller.communicate(timeout=60)
+    finally:
+        for process in (controller, sim):
+            if process.poll() is None:
+                process.kill()
+    run = pickle.loads(record.read_bytes())
+    assert run.transport["requests_received"] == 1
+    assert phases == {0, 1, 2, 3}  # balance, take-off stance, flight, landing stance
+    last = statuses[-1]
+    assert (last.jumps_started, last.jumps_refused) == (1, 0)
+    assert math.isfinite(last.touchdown_time)
+    started, _, apex = run.record["jump"]
+    assert started == 1 and apex == pytest.approx(0.8)

@@ -14,6 +14,11 @@ than the last one taken (stale) or one that does not decode (malformed) is
 counted and ignored; in ``realtime`` mode, samples that arrive together are
 taken together (the controller catches up to the newest).
 
+With ``requests`` (``apps/controller_lcm.py --requests``) it is driven and
+jumped by the request channel's messages (``lcmtypes.nezha_request_t``), as
+``apps/teleop.py`` by a person: a speed and yaw-rate command, and a jump per
+rise of the request's count.
+
 A jump starts only once the estimate is consistent (the estimator's
 ``estimate_ready``, :class:`~wslip_drake.estimator.StateEstimatorConfig`
 ``settle_time``): a request before is refused.
@@ -26,10 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import PassThrough
 
 from wslip_drake.config import JumpConfig
+from wslip_drake.diagrams import LiveCommands
 from wslip_drake.logging import add_loggers, seed_log_samples
 from wslip_drake.scenarios.jump import JumpPlan, plan_jump, run_record
 from wslip_drake.scenarios.jump_parts import add_jump_controller
@@ -40,6 +46,7 @@ from wslip_drake.transport.messages import (
     SampleFifo,
     decode_imu,
     decode_joints,
+    decode_request,
     encode_command,
     encode_status,
 )
@@ -56,18 +63,55 @@ def robot_model(config: JumpConfig):
     return station, station.GetSubsystemByName("plant")
 
 
-def make_controller_diagram(config: JumpConfig, plan: JumpPlan | None = None):
+class CommandInputs(LeafSystem):
+    """Drive and jump commands from outside the diagram (the request channel),
+    as the outputs a live command source has (:class:`~wslip_drake.diagrams.LiveCommands`).
+
+    .. pydrake_system::
+
+        name: CommandInputs
+        input_ports:
+        - drive_command
+        - jump_request
+        output_ports:
+        - drive_command
+        - jump_request
+
+    ``drive_command`` (speed [m/s], yaw rate [rad/s]); ``jump_request``
+    (jumps requested so far, the latest one's apex [m]): passed through.
+    """
+
+    def __init__(self):
+        super().__init__()
+        for name in ("drive_command", "jump_request"):
+            port = self.DeclareVectorInputPort(name, 2)
+            self.DeclareVectorOutputPort(
+                name, 2, lambda context, output, port=port: output.SetFromVector(
+                    port.Eval(context)),
+                prerequisites_of_calc={self.input_port_ticket(port.get_index())})
+
+
+def make_controller_diagram(config: JumpConfig, plan: JumpPlan | None = None, *,
+                            requests: bool = False):
     """The controller's side of the jump with its loggers, named
     "nezha_controller" (the plan: :func:`plan_jump`'s, computed if None).
+    With ``requests``, the jumps and the drive come from its ``drive_command``
+    and ``jump_request`` inputs (:class:`CommandInputs`, the request channel;
+    the teleop app's drive reference and jump gate, default configuration)
+    instead of the config's scheduled jump.
     Inputs ``imu``, ``joint_angles`` (the devices' FIFOs, as
     :mod:`wslip_drake.sensors` lays them out) and ``drive_torque`` (the
     drives' newest torques);
     outputs ``actuation``, ``estimate_ready`` and the jump's records
     (``event_times``, ``jump``, ``phase``, ``sensor_faults``, ...)."""
     check_process_line(config)
-    plan = plan if plan is not None else plan_jump(config)
+    if plan is None:
+        plan = plan_jump(config, requests=() if requests else None)
     station, plant = robot_model(config)
     builder = DiagramBuilder()
+    commands = None
+    if requests:
+        commands = LiveCommands(source=CommandInputs())
     # The samples as they arrive, in the layout of the devices' outputs.
     receivers = {}
     for name, size in (("imu", 6 * config.sensors.imu.fifo),
@@ -78,7 +122,10 @@ def make_controller_diagram(config: JumpConfig, plan: JumpPlan | None = None):
     controller = add_jump_controller(
         builder, config, plan, plant=plant,
         sensors=SensorPorts(**{name: r.get_output_port() for name, r in receivers.items()}),
-        log=True)
+        commands=commands, log=True)
+    if commands is not None:
+        for name in ("drive_command", "jump_request"):
+            builder.ExportInput(commands.source.GetInputPort(name), name)
     for name, port in controller.outputs.items():
         builder.ExportOutput(port, name)
     builder.ExportOutput(builder.GetSubsystemByName("state_estimator")
@@ -168,13 +215,38 @@ class StopRequested:
         self.requested = True
 
 
+@dataclass
+class RequestInbox:
+    """The newest drive and jump request (none yet: stand still, no jump)."""
+
+    drive: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    jump: np.ndarray = field(default_factory=lambda: np.array([0.0, np.nan]))
+    stamp: int = -1
+    received: int = 0
+    malformed: int = 0
+    stale: int = 0
+
+    def on_request(self, data: bytes) -> None:
+        try:
+            stamp, drive, jump = decode_request(data)
+        except MalformedMessage:
+            self.malformed += 1
+            return
+        if stamp <= self.stamp:
+            self.stale += 1
+            return
+        self.received += 1
+        self.stamp, self.drive, self.jump = stamp, drive, jump
+
+
 def run_controller(config: JumpConfig, lcm: DrakeLcm, *, stop: StopRequested | None = None,
-                   log=print) -> ControllerRun:
+                   requests: bool = False, log=print) -> ControllerRun:
     """Control the robot of ``config`` over ``lcm`` (see the module doc) until
-    ``stop`` is requested or no sample has come for ``lcm.sensor_timeout``."""
+    ``stop`` is requested or no sample has come for ``lcm.sensor_timeout``.
+    With ``requests``: driven and jumped by the request channel's messages
+    (:func:`make_controller_diagram`)."""
     lc, channels = config.lcm, config.lcm.channels
-    plan = plan_jump(config)
-    diagram = make_controller_diagram(config, plan)
+    diagram = make_controller_diagram(config, requests=requests)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     inputs = {name: diagram.GetInputPort(name) for name in ("imu", "joint_angles")}
@@ -187,6 +259,9 @@ def run_controller(config: JumpConfig, lcm: DrakeLcm, *, stop: StopRequested | N
     inbox = SampleInbox(counts_per_revolution=2 ** int(config.sensors.encoders.bits))
     lcm.Subscribe(channels.imu, inbox.on_imu)
     lcm.Subscribe(channels.joints, inbox.on_joints)
+    orders = RequestInbox()
+    if requests:
+        lcm.Subscribe(channels.request, orders.on_request)
     stop = stop or StopRequested()
     dt = config.station.time_step
     published = skipped = 0
@@ -211,6 +286,9 @@ def run_controller(config: JumpConfig, lcm: DrakeLcm, *, stop: StopRequested | N
         for name, port in inputs.items():
             port.FixValue(context, fifos[name].values)
         applied.FixValue(context, torques)
+        if requests:
+            diagram.GetInputPort("drive_command").FixValue(context, orders.drive)
+            diagram.GetInputPort("jump_request").FixValue(context, orders.jump)
 
     def publish(t: float) -> None:
         nonlocal published
@@ -254,7 +332,8 @@ def run_controller(config: JumpConfig, lcm: DrakeLcm, *, stop: StopRequested | N
             last_published = n
         simulator.AdvancePendingEvents()
     transport = dict(mode=lc.mode, ticks=n, commands_published=published,
-                     samples_received=inbox.received, malformed=inbox.malformed,
-                     stale=inbox.stale, samples_skipped=skipped, stopped=reason)
+                     samples_received=inbox.received, malformed=inbox.malformed + orders.malformed,
+                     stale=inbox.stale + orders.stale, samples_skipped=skipped,
+                     requests_received=orders.received, stopped=reason)
     return ControllerRun(record=run_record(diagram, context), transport=transport)
 

@@ -23,6 +23,7 @@ from wslip_drake.lcmtypes import (
     nezha_controller_status_t,
     nezha_imu_t,
     nezha_joints_t,
+    nezha_request_t,
 )
 from wslip_drake.station import ACTUATOR_NAMES
 
@@ -124,6 +125,27 @@ def encode_status(t: float, *, phase: int, jumps_started: int, jumps_refused: in
 
 def decode_status(data: bytes) -> nezha_controller_status_t:
     return _decode(nezha_controller_status_t, data)
+
+
+def encode_request(t: float, *, speed: float = 0.0, yaw_rate: float = 0.0,
+                   jump_count: int = 0, jump_apex: float = math.nan) -> bytes:
+    """A drive and jump request (a rise of ``jump_count`` asks for a jump to
+    ``jump_apex``; NaN: the controller's planned apex)."""
+    message = nezha_request_t()
+    message.utime = utime(t)
+    message.speed, message.yaw_rate = float(speed), float(yaw_rate)
+    message.jump_count, message.jump_apex = int(jump_count), float(jump_apex)
+    return message.encode()
+
+
+def decode_request(data: bytes) -> tuple[int, np.ndarray, np.ndarray]:
+    """(utime, drive command (speed, yaw rate), jump request (count, apex));
+    a non-finite speed or yaw rate is malformed."""
+    message = _decode(nezha_request_t, data)
+    drive = np.array([message.speed, message.yaw_rate])
+    if not np.isfinite(drive).all():
+        raise MalformedMessage(f"speed, yaw_rate: not finite: {list(drive)}")
+    return message.utime, drive, np.array([float(message.jump_count), message.jump_apex])
 
 
 class SampleFifo:

@@ -147,8 +147,9 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
     """Simulate the jump of ``config`` against a controller process on
     ``lcm`` (see the module doc); stop as :func:`~wslip_drake.scenarios.jump.simulate_jump`
     does (the controller's status: every request handled and balanced
-    ``balance_after`` past the touchdown; a fall; ``max_time``, default the
-    plan's duration), or ``watchdog_run_on`` after the watchdog acted."""
+    ``balance_after`` past the touchdown; a fall; the plan's duration), or
+    at ``max_time`` if given (then on past the jump), or ``watchdog_run_on``
+    after the watchdog acted."""
     lc, channels = config.lcm, config.lcm.channels
     plan = plan_jump(config)
     diagram = make_sim_diagram(config, meshcat=meshcat)
@@ -252,7 +253,7 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
         publish(t)
         if n % check_every == 0 or t >= t_max - 1e-9 or t >= t_end - 1e-9:
             status = inbox.status
-            done = status is not None and (
+            done = max_time is None and status is not None and (
                 status.jumps_started + status.jumps_refused >= n_requests
                 and not math.isnan(status.touchdown_time)
                 and t >= status.touchdown_time + config.balance_after + 0.1)
