@@ -10,8 +10,8 @@ Needs Graphviz's ``dot`` (Debian package ``graphviz``).
 
 from pathlib import Path
 
-from wslip_drake.cli import ArgumentParser, UsageError, run_app
 from wslip_drake.catalog import diagram_builders
+from wslip_drake.cli import ArgumentParser, UsageError, run_app
 from wslip_drake.visualization import write_diagram_graph
 
 

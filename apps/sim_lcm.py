@@ -88,7 +88,7 @@ def main(argv=None) -> int:
               f"controller", flush=True)
         run = run_sim(config, lcm, meshcat=meshcat, max_time=args.until)
         t = run.transport
-        print(f"simulated {t['steps'] * config.station.time_step:.3f} s: "
+        print(f"simulated {t['steps'] * config.station.time_step:.3f} s, to {t['ended']}: "
               f"{t['samples_published']} samples published, {t['commands_received']} "
               f"commands, {t['malformed']} malformed, {t['stale']} stale"
               + (f", {t['late_steps']} late steps" if config.lcm.mode == "realtime" else ""),

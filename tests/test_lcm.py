@@ -385,3 +385,20 @@ def test_the_controller_drives_and_jumps_on_requests(hub, tmp_path):
     assert math.isfinite(last.touchdown_time)
     started, _, apex = run.record["jump"]
     assert started == 1 and apex == pytest.approx(0.8)
+
+
+def test_the_shipped_types_are_lcm_gens_output(tmp_path):
+    """wslip_drake/lcmtypes/*.py are what lcm-gen (the test extra's lcm)
+    generates from the .lcm files beside them."""
+    import shutil
+
+    lcm_gen = shutil.which("lcm-gen") or str(Path(sys.executable).with_name("lcm-gen"))
+    sources = sorted((REPO / "wslip_drake" / "lcmtypes").glob("*.lcm"))
+    assert len(sources) == 5
+    subprocess.run([lcm_gen, "--python", "--ppath", str(tmp_path), *map(str, sources)],
+                   check=True)
+    shipped = REPO / "wslip_drake" / "lcmtypes"
+    generated = sorted((tmp_path / "lcmtypes").glob("*.py"))
+    assert [p.name for p in generated] == sorted(p.name for p in shipped.glob("*.py"))
+    for path in generated:
+        assert path.read_text() == (shipped / path.name).read_text(), path.name

@@ -126,7 +126,8 @@ class SimRun:
     # run_record of the simulator's diagram (its logs: the truth).
     record: dict
     # The process line's figures: mode, steps, samples published, commands
-    # received, malformed, stale, late steps (realtime), the watchdog (None:
+    # received, malformed, stale, late steps (realtime), why it ended (the
+    # jump's end, a fall, the watchdog, the time limit), the watchdog (None:
     # it did not act; else its simulated time, the wall-clock gap and why),
     # the round trips (lockstep: from each awaited sample's publication to its
     # command's arrival [ms]) and the wall time of the steps [s].
@@ -257,13 +258,16 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
                 status.jumps_started + status.jumps_refused >= n_requests
                 and not math.isnan(status.touchdown_time)
                 and t >= status.touchdown_time + config.balance_after + 0.1)
-            if done or fallen(diagram, context) or t >= t_max - 1e-9 or t >= t_end - 1e-9:
+            ended = ("the jump's end" if done else "a fall" if fallen(diagram, context)
+                     else "the watchdog" if t >= t_end - 1e-9
+                     else "the time limit" if t >= t_max - 1e-9 else None)
+            if ended:
                 break
     if visualizer is not None:
         publish_recording(visualizer)
     transport = dict(mode=lc.mode, steps=n, samples_published=published,
                      commands_received=inbox.received, malformed=inbox.malformed,
                      stale=inbox.stale, late_steps=late if not lockstep else 0,
-                     watchdog=watchdog, round_trip_ms=1e3 * np.array(round_trips),
+                     watchdog=watchdog, ended=ended, round_trip_ms=1e3 * np.array(round_trips),
                      wall_time_s=time.perf_counter() - wall_start)
     return SimRun(record=run_record(diagram, context), transport=transport)
