@@ -2,7 +2,7 @@
 """Benchmark: the process line's cost. The hub's round trip of one sample,
 and the lockstep jump over LCM beside the same jump in one process.
 
-    python bench/lcm_bench.py [--pings 2000] [--repeats 1]
+    python bench/lcm_bench.py [--pings 2000] [--repeats 1] [--max-time S]
 
 - ``hub_round_trip_us``: a 72-byte message (an IMU sample's size) from one
   DrakeLcm process through the loopback hub to another and back (median,
@@ -11,9 +11,10 @@ and the lockstep jump over LCM beside the same jump in one process.
   publication of each awaited sample to the arrival of its command (median,
   99th percentile): transport plus the controller's work on that tick.
 - ``lockstep_wall_per_sim_s`` and ``in_process_wall_per_sim_s``: wall time
-  per simulated second of the default jump (estimator on), each the median
-  of ``--repeats`` runs, alternated; ``ratio``: their quotient, measured
-  side by side (this machine's speed drifts).
+  per simulated second of the default jump (estimator on; or its first
+  ``--max-time`` seconds), each the median of ``--repeats`` runs,
+  alternated; ``ratio``: their quotient, measured side by side (this
+  machine's speed drifts).
 
 The last line is one JSON object.
 """
@@ -71,20 +72,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pings", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--max-time", type=float, default=None,
+                        help="simulate this long [s] instead of the whole jump")
     args = parser.parse_args()
     trips = hub_round_trip(args.pings)
     print(f"hub round trip: median {np.median(trips):.0f} us, "
           f"p99 {np.percentile(trips, 99):.0f} us", flush=True)
     config = JumpConfig()
     config.estimator.enabled = True
-    simulate_jump(config)  # warm the caches (compiled kernels) for both
+    simulate_jump(config, max_time=0.1)  # the compiled kernels' caches, for both
     lockstep, local, commands = [], [], []
     for _ in range(args.repeats):
-        run = simulate_jump_lcm(config)
+        run = simulate_jump_lcm(config, max_time=args.max_time)
         summary = lcm_summary(run)
         lockstep.append(summary["wall_per_sim_s"])
         commands.append(run.transport["sim"]["round_trip_ms"])
-        log = simulate_jump(config)
+        log = simulate_jump(config, max_time=args.max_time)
         local.append(log.wall_time / log.sim_time)
         print(f"lockstep {lockstep[-1]:.2f} s, in process {local[-1]:.2f} s per simulated s",
               flush=True)

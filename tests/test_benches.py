@@ -62,7 +62,7 @@ def test_teleop_bench_reports_its_figures():
 
 
 def test_lcm_bench_reports_its_figures():
-    figures = _run("lcm_bench.py", "--pings", "200")
+    figures = _run("lcm_bench.py", "--pings", "200", "--max-time", "0.5")
     for key in ("hub_round_trip_us", "command_round_trip_ms"):
         assert 0.0 < figures[key]["median"] <= figures[key]["p99"], key
     assert figures["lockstep_wall_per_sim_s"] > 0.0

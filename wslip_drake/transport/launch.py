@@ -93,11 +93,12 @@ def _stop(process: subprocess.Popen | None, timeout: float) -> None:
 
 
 def simulate_jump_lcm(config: JumpConfig, *, html: Path | None = None,
-                      timeout: float = 1800.0) -> LcmRun:
+                      max_time: float | None = None, timeout: float = 1800.0) -> LcmRun:
     """Run the jump of ``config`` as a controller process and a simulator
     process over LCM (``config.lcm``); ``html``: where the simulator saves
-    its Meshcat recording. Raises :class:`ProcessFailed` if either exits
-    without its record."""
+    its Meshcat recording; ``max_time``: run to this simulated time instead
+    (``apps/sim_lcm.py --until``). Raises :class:`ProcessFailed` if either
+    exits without its record."""
     plan = plan_jump(config)
     wall = time.perf_counter()
     hub = None
@@ -118,7 +119,8 @@ def simulate_jump_lcm(config: JumpConfig, *, html: Path | None = None,
             sim = subprocess.Popen(
                 [sys.executable, str(APPS / "sim_lcm.py"), *common,
                  "--record", str(tmp / "sim.pkl"),
-                 *(["--html", str(html)] if html is not None else [])], env=env)
+                 *(["--html", str(html)] if html is not None else []),
+                 *(["--until", repr(max_time)] if max_time is not None else [])], env=env)
             processes.append(sim)
             sim.wait(timeout)
             _stop(controller, 60.0)
