@@ -224,10 +224,6 @@ def test_jump_app_over_lcm_gives_the_in_process_jump(tmp_path):
 
 
 @pytest.mark.parametrize("app, args, needle", [
-    ("jump", ["--lcm", "--meshcat"], "--meshcat: not with --lcm"),
-    ("jump", ["--lcm", "--step-height", "0.3"], "--lcm: flat ground or --slope-deg"),
-    ("jump", ["--lcm", "--config-text", "lcm: {mode: fast}"],
-     "lcm.mode: one of lockstep, realtime"),
     ("sim_lcm", ["--config-text", "{sensors: {imu: {period: 0.002, fifo: 1}}}"],
      "sensors.imu.period: must equal station.time_step"),
     ("controller_lcm", ["--config-text", "lcm: {channels: {imu: ''}}"],
@@ -235,10 +231,11 @@ def test_jump_app_over_lcm_gives_the_in_process_jump(tmp_path):
     ("controller_lcm", ["--config-text", "lcm: {url: 'http://x'}"], "lcm.url: an LCM URL"),
 ])
 def test_bad_input_is_one_line_and_exit_2(app, args, needle, tmp_path):
+    """(apps/jump.py --lcm's are rows of docs/cli-errors.md.)"""
     from conftest import assert_usage_error, run_app
 
     out = tmp_path / "run"
-    result = run_app(app, *args, *(["--out", out] if app == "jump" else []), timeout=120)
+    result = run_app(app, *args, timeout=120)
     assert_usage_error(result, needle, out)
 
 
@@ -250,8 +247,10 @@ def _start(app: str, config_path: Path, url: str, *extra) -> subprocess.Popen:
         env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
 
-def _status_time(lcm: DrakeLcm, at_least: float, timeout: float = 300.0) -> float:
-    """Wait for a controller status at or after ``at_least`` [s]; its time."""
+def _status_time(lcm: DrakeLcm, at_least: float, sim: subprocess.Popen,
+                 timeout: float = 300.0) -> float:
+    """Wait for a controller status at or after ``at_least`` [s] while the
+    simulator runs; its time."""
     seen = []
 
     def on_status(data):
@@ -259,11 +258,12 @@ def _status_time(lcm: DrakeLcm, at_least: float, timeout: float = 300.0) -> floa
 
     lcm.Subscribe("NEZHA_STATUS", on_status)
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and sim.poll() is None:
         lcm.HandleSubscriptions(50)
         if seen and seen[-1] >= at_least:
             return seen[-1]
-    raise TimeoutError(f"no controller status past {at_least} s")
+    output = sim.communicate(timeout=60)[0] if sim.poll() is not None else ""
+    raise AssertionError(f"no controller status past {at_least} s: {output}")
 
 
 @pytest.mark.slow
@@ -273,6 +273,9 @@ def test_watchdog_damps_the_joints_when_the_controller_dies(hub, tmp_path, mode)
 
     config = _config()
     config.lcm.mode = mode
+    # At half real time: a wall-clock loop on a shared 2-core machine (three
+    # processes) with a margin.
+    config.lcm.realtime_rate = 0.5
     config.lcm.lockstep_timeout = 0.5
     config.lcm.watchdog_run_on = 0.3
     path = tmp_path / "config.yaml"
@@ -281,7 +284,7 @@ def test_watchdog_damps_the_joints_when_the_controller_dies(hub, tmp_path, mode)
     controller = _start("controller_lcm", path, hub)
     sim = _start("sim_lcm", path, hub, "--record", record)
     try:
-        t_kill = _status_time(DrakeLcm(hub), 0.8)  # balancing
+        t_kill = _status_time(DrakeLcm(hub), 0.8, sim)  # balancing
         controller.send_signal(signal.SIGKILL)
         output, _ = sim.communicate(timeout=120)
     finally:
@@ -314,7 +317,7 @@ def test_garbage_on_every_channel_is_counted_and_ignored(hub, tmp_path):
     sim = _start("sim_lcm", path, hub, "--record", records["sim"], "--until", 1.0)
     noise = DrakeLcm(hub)
     try:
-        _status_time(noise, 0.2)
+        _status_time(noise, 0.2, sim)
         channels = config.lcm.channels
         for channel in (channels.imu, channels.joints, channels.command, channels.status):
             truncated = encode_command(99.0, np.ones(6))[:-1]

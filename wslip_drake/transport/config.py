@@ -52,6 +52,9 @@ class LcmConfig:
     # arrived (deterministic); "realtime": it runs at the wall clock and applies
     # the newest command (a hardware driver's shape).
     mode: str = "lockstep"
+    # Realtime: simulated seconds per wall-clock second (1: real time; below 1 for
+    # a machine that cannot keep up).
+    realtime_rate: float = bounded(1.0, 0.01, 10.0)
     # The simulator's watchdog: this long [s, wall clock] without a new command
     # (realtime), or without the command it waits for (lockstep: lockstep_timeout),
     # and the drives stop following commands and damp the joints, for the rest of

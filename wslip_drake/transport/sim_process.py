@@ -11,8 +11,8 @@ controllers' torque also changes one step after their tick.
 
 - ``lockstep``: before the steps at t = 0 and at each odd millisecond the
   simulator waits for the command answering that sample: deterministic.
-- ``realtime``: the steps keep to the wall clock; each applies the newest
-  command (late steps are counted).
+- ``realtime``: the steps keep to the wall clock (at ``realtime_rate``);
+  each applies the newest command (late steps are counted).
 
 The watchdog: when the awaited command (lockstep: ``lockstep_timeout``) or
 any new command (realtime: ``watchdog_timeout``) has not come in time, the
@@ -243,10 +243,10 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
             # The drives' own damping on their own velocities.
             actuation.FixValue(context, -lc.watchdog_damping * ports["state"].Eval(context)[rates])
         if not lockstep:
-            ahead = wall_start + (n + 1) * dt - time.perf_counter()
+            ahead = wall_start + (n + 1) * dt / lc.realtime_rate - time.perf_counter()
             if ahead > 0.0:
                 time.sleep(ahead)
-            elif ahead < -dt:
+            elif ahead < -dt / lc.realtime_rate:
                 late += 1
         simulator.AdvanceTo((n + 1) * dt)
         n += 1
