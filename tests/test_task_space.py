@@ -45,6 +45,7 @@ from wslip_drake.control.task_space import (
     TaskSpaceController,
     TaskSpaceQp,
 )
+from wslip_drake.control.task_space.joint_model import MODES
 from wslip_drake.projection import StateProjection
 from wslip_drake.station import (
     ACTUATOR_NAMES,
@@ -237,9 +238,11 @@ def test_gravity_torques_match_inverse_dynamics_in_static_balance(plant, knee_of
 def test_full_joint_model_is_the_plants_constrained_dynamics(plant):
     """H_c^-1 (tau_c - G_c) is the plant's joint acceleration for any tau_c, at a
     moving state: in stance with both axles held (KKT with Drake's point
-    Jacobians and bias accelerations), in flight from M, C(q, v) v and tau_g."""
+    Jacobians and bias accelerations), in flight from M, C(q, v) v and tau_g
+    (every mode pinned in stance: see test_pinned_modes_blend_the_free_mobility)."""
     rng = np.random.default_rng(11)
-    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model="full"))
+    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model="full",
+                                                     pinned_modes=[1.0, 1.0, 1.0, 1.0]))
     _, v_idx = _indices(plant)
     n = plant.num_velocities()
     ctx = plant.CreateDefaultContext()
@@ -271,6 +274,21 @@ def test_full_joint_model_is_the_plants_constrained_dynamics(plant):
                                        atol=1e-9)
 
 
+def test_pinned_modes_blend_the_free_mobility(plant):
+    """In stance, mirror mode k's mobility v_k^T H_c^-1 v_k is pinned_modes[k] of
+    the pinned one plus the rest of the free legs' (flight's); the others hold."""
+    x = _random_state(plant, np.random.default_rng(5), speed=0.5)
+    pinned = TaskSpaceController(plant, TaskSpaceConfig(pinned_modes=[1.0, 1.0, 1.0, 1.0]))
+    blended = TaskSpaceController(plant, TaskSpaceConfig(pinned_modes=[1.0, 0.5, 1.0, 0.9]))
+    A_p = pinned.CalcJointModel(x, ControlMode.STANCE).inertia_inverse
+    A_f = pinned.CalcJointModel(x, ControlMode.FLIGHT).inertia_inverse
+    A_b = blended.CalcJointModel(x, ControlMode.STANCE).inertia_inverse
+    for k, share in enumerate([1.0, 0.5, 1.0, 0.9]):
+        v = MODES[:, k]
+        assert v @ A_b @ v == pytest.approx(share * (v @ A_p @ v) + (1 - share) * (v @ A_f @ v),
+                                            rel=1e-9)
+
+
 def test_mode_inertias_match_constrained_dynamics(plant):
     x = _random_state(plant, np.random.default_rng(3), speed=0.0)
     ctx = plant.CreateDefaultContext()
@@ -288,7 +306,8 @@ def test_mode_inertias_match_constrained_dynamics(plant):
     K = np.block([[M, J.T], [J, np.zeros((5, 5))]])
     _, v_idx = _indices(plant)
     modes = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [1, 0, -1, 0], [0, 1, 0, -1]]).T / math.sqrt(2)
-    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model="mirror_modes"))
+    tsc = TaskSpaceController(plant, TaskSpaceConfig(inertia_model="mirror_modes",
+                                                     pinned_modes=[1.0, 1.0, 1.0, 1.0]))
     for mode, constrained in ((ControlMode.STANCE, True), (ControlMode.FLIGHT, False)):
         model = tsc.CalcJointModel(x, mode)
         for k in range(4):

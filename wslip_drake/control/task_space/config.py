@@ -33,6 +33,12 @@ class TaskSpaceConfig:
     # Share of the observer's D_c compensated in each mirror mode (MODE_NAMES), 0 to 1; by
     # default the common modes only: the differential ones' inertia varies (docs/design.md).
     disturbance_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.0, 0.0])
+    # Share of the stance model's pinned-wheel mobility in each mirror mode (MODE_NAMES), 0 to
+    # 1, the rest the free legs' (the least inertia the mode has: a wheel unloaded; see
+    # joint_model.py). The opposed knees' pinned inertia is 43x their free one: 0.9 puts
+    # their model at 1/5 of the pinned (8x the free), which ends their limit cycle with the
+    # estimator in the loop; 0 leaves the roll too soft.
+    pinned_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 0.9])
     # Flight wheel speed loop gain k_w [N m s/rad].
     wheel_speed_gain: float = bounded(0.2, 0.0, None)
     # Flight wheel torque bound [N m] (the wheel motors' 10 N m).
@@ -56,12 +62,14 @@ class TaskSpaceConfig:
         if self.inertia_model not in INERTIA_MODELS:
             raise ConfigError(f"{prefix}inertia_model: {self.inertia_model!r} is not one of "
                               f"{', '.join(INERTIA_MODELS)}")
-        if len(self.disturbance_modes) != len(MODE_NAMES):
-            raise ConfigError(f"{prefix}disturbance_modes: needs {len(MODE_NAMES)} entries "
-                              f"({', '.join(MODE_NAMES)}), got {len(self.disturbance_modes)}")
-        for i, v in enumerate(self.disturbance_modes):
-            if not 0.0 <= v <= 1.0:
-                raise ConfigError(f"{prefix}disturbance_modes[{i}]: {v:g} is outside [0, 1]")
+        for name in ("disturbance_modes", "pinned_modes"):
+            values = getattr(self, name)
+            if len(values) != len(MODE_NAMES):
+                raise ConfigError(f"{prefix}{name}: needs {len(MODE_NAMES)} entries "
+                                  f"({', '.join(MODE_NAMES)}), got {len(values)}")
+            for i, v in enumerate(values):
+                if not 0.0 <= v <= 1.0:
+                    raise ConfigError(f"{prefix}{name}[{i}]: {v:g} is outside [0, 1]")
         for name in ("kp", "kd", "q_weights"):
             values = getattr(self, name)
             if len(values) != len(TASK_NAMES):

@@ -303,7 +303,7 @@ class TaskSpaceController(LeafSystem):
                                *self._hip_rows], dtype=np.int64)
         self._params = np.array([*self._kp, *self._kd, *self._w, config.torque_regularization,
                                  *self._torso_com, self._torso_mass, self._gravity,
-                                 self._half_weight, WHEEL_RADIUS])
+                                 self._half_weight, WHEEL_RADIUS, *config.pinned_modes])
         assert len(self._ints) == _N_INTS and len(self._params) == _N_PARAMS
 
         # Ports.

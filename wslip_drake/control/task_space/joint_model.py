@@ -69,6 +69,17 @@ The paper's diagonal form, with the rest left to D_c:
   a disturbance observer whose nominal inertia exceeds the true one
   destabilises the loop (seen: the opposed knees chatter to the torque
   bounds with them on).
+- The pinned wheels (every model): the stance mobility of mirror mode k is
+  ``pinned_modes[k]`` of A's (the axles held) plus the rest of the free
+  legs' (S M^-1 S^T, as in flight). In the opposed knees the pinned
+  inertia (4.3 kg m^2) is 43x the free one, which the legs have above the
+  contacts' bandwidth or with a wheel unloaded: that mode's loop gain there
+  is 43x the design's, which the encoders' rate trackers' phase lag (65 deg
+  at their 50 Hz) tips into a limit cycle after a landing (the opposed
+  knees at the torque bounds, 45 N m std). The free inertia ends it, but
+  the roll is then too soft to hold (the knees drift apart after a 1.2 m
+  jump at 1 m/s); by default 0.9 of the pinned mobility, 1/5 of the pinned
+  inertia (0.83 kg m^2 standing), ends it and holds the roll.
 
 """
 
@@ -113,12 +124,14 @@ INTS = FlatLayout(("inertia_model", 1), ("nq", 1), ("w_col", 1), ("vb_col", 1), 
                   ("hips", 2))
 _I_MODEL, _I_NQ, _I_W_COL, _I_VB_COL, _I_V_IDX, _I_HIPS, _N_INTS = INTS.offsets()
 #: Its float parameters: K_P (4), K_D (4), diag(Q) (4), eps, the torso's CoM
-#: in T (3) and mass, |g|, m g / 2 (each wheel's load in the statics) and
-#: the wheel radius.
+#: in T (3) and mass, |g|, m g / 2 (each wheel's load in the statics), the
+#: wheel radius and the share of the pinned mobility in each mirror mode (4,
+#: MODE_NAMES; TaskSpaceConfig.pinned_modes).
 PARAMS = FlatLayout(("kp", 4), ("kd", 4), ("q_weights", 4), ("eps", 1), ("torso_com", 3),
-                    ("torso_mass", 1), ("g", 1), ("half_weight", 1), ("wheel_radius", 1))
+                    ("torso_mass", 1), ("g", 1), ("half_weight", 1), ("wheel_radius", 1),
+                    ("pinned_modes", 4))
 (_P_KP, _P_KD, _P_W, _P_EPS, _P_TORSO_COM, _P_TORSO_MASS, _P_G, _P_HALF_WEIGHT, _P_RADIUS,
- _N_PARAMS) = PARAMS.offsets()
+ _P_PINNED, _N_PARAMS) = PARAMS.offsets()
 
 
 @njit(cache=True)
@@ -196,6 +209,34 @@ def _mirror_into(out, at, hip_common, knee_common, hip_opposed, knee_opposed):
     H[0, 2] = H[2, 0] = h_
     H[1, 1] = H[3, 3] = k  # knees: joints 1 and 3
     H[1, 3] = H[3, 1] = k_
+
+
+@njit(cache=True)
+def _unpin_modes(A, M, rhs_flight, v_idx, pinned):
+    """The stance joint block A (wheels pinned) with each mirror mode k's
+    mobility v_k^T A v_k moved to s_k of it plus 1 - s_k of the free legs'
+    (v_k^T S M^-1 S^T v_k), s_k = ``pinned[k]``: A += sum_k (1 - s_k)
+    (m_free,k - m_pinned,k) v_k v_k^T."""
+    if pinned[0] + pinned[1] + pinned[2] + pinned[3] == 4.0:
+        return
+    n = M.shape[0]
+    a = np.empty((n, n))
+    a[:, :] = M
+    X = np.empty(rhs_flight.shape)
+    X[:, :] = rhs_flight
+    lu_solve_in_place(a, X)
+    for k in range(4):
+        if pinned[k] == 1.0:
+            continue
+        m_free = m_pinned = 0.0
+        for i in range(4):
+            for j in range(4):
+                m_free += MODES[i, k] * X[v_idx[i], j] * MODES[j, k]
+                m_pinned += MODES[i, k] * A[i, j] * MODES[j, k]
+        dm = (1.0 - pinned[k]) * (m_free - m_pinned)
+        for i in range(4):
+            for j in range(4):
+                A[i, j] += dm * MODES[i, k] * MODES[j, k]
 
 
 @njit(cache=True)
@@ -292,6 +333,8 @@ def joint_model_kernel(x, M, h, legs, stance, ints, params, Tb, J, kkt, kkt_rhs,
     for i in range(4):
         for j in range(4):
             A[i, j] = X[v_idx[i], j]
+    if stance:
+        _unpin_modes(A, M, rhs_flight, v_idx, params[_P_PINNED:_P_PINNED + 4])
     m_hc = max(0.5 * (A[0, 0] + A[2, 2] + A[0, 2] + A[2, 0]), 1e-9)
     m_kc = max(0.5 * (A[1, 1] + A[3, 3] + A[1, 3] + A[3, 1]), 1e-9)
     m_hd = max(0.5 * (A[0, 0] + A[2, 2] - A[0, 2] - A[2, 0]), 1e-9)
