@@ -35,10 +35,11 @@ class TaskSpaceConfig:
     disturbance_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.0, 0.0])
     # Share of the stance model's pinned-wheel mobility in each mirror mode (MODE_NAMES), 0 to
     # 1, the rest the free legs' (the least inertia the mode has: a wheel unloaded; see
-    # joint_model.py). The opposed knees' pinned inertia is 43x their free one: 0.9 puts
-    # their model at 1/5 of the pinned (8x the free), which ends their limit cycle with the
-    # estimator in the loop; 0 leaves the roll too soft.
-    pinned_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 0.9])
+    # joint_model.py). The opposed knees' pinned inertia is 43x their free one: 0.9 for them
+    # (1/5 of the pinned, 8x the free) ends their limit cycle with the estimator in the
+    # loop, but a turning jump at the teleop envelope's corner then falls; 0 leaves the
+    # roll too soft. Default: all pinned.
+    pinned_modes: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 1.0])
     # Flight wheel speed loop gain k_w [N m s/rad].
     wheel_speed_gain: float = bounded(0.2, 0.0, None)
     # Flight wheel torque bound [N m] (the wheel motors' 10 N m).

@@ -78,8 +78,9 @@ The paper's diagonal form, with the rest left to D_c:
   at their 50 Hz) tips into a limit cycle after a landing (the opposed
   knees at the torque bounds, 45 N m std). The free inertia ends it, but
   the roll is then too soft to hold (the knees drift apart after a 1.2 m
-  jump at 1 m/s); by default 0.9 of the pinned mobility, 1/5 of the pinned
-  inertia (0.83 kg m^2 standing), ends it and holds the roll.
+  jump at 1 m/s); 0.9 of the pinned mobility, 1/5 of the pinned inertia
+  (0.83 kg m^2 standing), ends it, but a 1.1 m jump at 1 m/s turning at
+  0.5 rad/s then falls. By default every mode is pinned.
 
 """
 
