@@ -16,7 +16,8 @@ of the count), once its estimate is consistent. Without ``lcm.url`` (and --lcm-u
 loopback hub at tcpq://127.0.0.1:7700.
 
 It runs until Ctrl-C or until no sample has come for ``lcm.sensor_timeout``.
-Exit status: 0, or 2 for bad input.
+Exit status: 0; 1 if no sample came within ``lcm.startup_timeout``; 2 for
+bad input.
 """
 
 import pickle
@@ -51,7 +52,11 @@ def main(argv=None) -> int:
     config.lcm.validate("lcm")
     stop = StopRequested()
     lcm = DrakeLcm(config.lcm.url or DEFAULT_URL)
-    run = run_controller(config, lcm, stop=stop, requests=args.requests)
+    try:
+        run = run_controller(config, lcm, stop=stop, requests=args.requests)
+    except TimeoutError as error:  # nothing to control: no simulator (or robot) answers
+        print(f"controller: {error}", flush=True)
+        return 1
     t = run.transport
     print(f"controller: {t['commands_published']} commands, {t['samples_received']} "
           f"samples, {t['malformed']} malformed, {t['stale']} stale; {t['stopped']}",

@@ -48,7 +48,7 @@ from wslip_drake.scenarios.terrain_jump import (
     place_obstacle,
 )
 from wslip_drake.station import ACTUATOR_NAMES
-from wslip_drake.transport.launch import lcm_summary, simulate_jump_lcm
+from wslip_drake.transport.launch import ProcessFailed, lcm_summary, simulate_jump_lcm
 from wslip_drake.transport.sim_process import check_process_line
 from wslip_drake.visualization import (
     add_live_view_arguments,
@@ -147,7 +147,11 @@ def main(argv=None) -> int:
         note = plan.cap_note(config.apex)
         if note:
             print(note, flush=True)  # before anything moves
-        run = simulate_jump_lcm(config, html=out / "jump.html")
+        try:
+            run = simulate_jump_lcm(config, html=out / "jump.html")
+        except ProcessFailed as error:  # recorded: the processes' own lines are above
+            print(f"FAILED: {error}", flush=True)
+            return 1
         summary = summarize_jump(run.log, config, ACTUATOR_NAMES)
         summary["transport"] = "lcm"
         summary["lcm"] = lcm_summary(run)

@@ -272,6 +272,9 @@ def run_controller(config: JumpConfig, lcm: DrakeLcm, *, stop: StopRequested | N
         waiting up to ``timeout``; None on a stop request or time-out."""
         deadline = time.perf_counter() + timeout
         while True:
+            if lc.mode != "lockstep":
+                while lcm.HandleSubscriptions(0):  # all that came: the newest is taken
+                    pass
             ready = inbox.complete()
             if ready:
                 return ready[0] if lc.mode == "lockstep" else ready[-1]

@@ -134,8 +134,10 @@ def simulate_jump_lcm(config: JumpConfig, *, html: Path | None = None,
         for name in ("sim", "controller"):
             path = tmp / f"{name}.pkl"
             if not path.is_file():
+                status = processes[1 if name == "sim" else 0].returncode \
+                    if len(processes) == 2 else None
                 raise ProcessFailed(f"the {name} process exited without its record "
-                                    f"(status {processes[name == 'sim'].returncode})")
+                                    f"(status {status})")
             records[name] = pickle.loads(path.read_bytes())
     sim_run, controller_run = records["sim"], records["controller"]
     record = {**controller_run.record, **sim_run.record,

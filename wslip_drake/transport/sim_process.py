@@ -231,7 +231,8 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
                 else:
                     round_trips.append(inbox.arrived - sent)
             elif not lockstep:
-                lcm.HandleSubscriptions(0)
+                while lcm.HandleSubscriptions(0):  # every message that came (one per call)
+                    pass
                 gap = time.perf_counter() - inbox.arrived
                 if gap > lc.watchdog_timeout:
                     watchdog = trip(t, "no new command", gap)
