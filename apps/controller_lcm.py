@@ -29,7 +29,7 @@ from wslip_drake.cli import ArgumentParser, run_app
 from wslip_drake.config import JumpConfig, load_app_config
 from wslip_drake.config_loader import add_config_arguments
 from wslip_drake.transport.controller_process import StopRequested, run_controller
-from wslip_drake.transport.sim_process import check_process_line
+from wslip_drake.transport.messages import check_process_line
 
 DEFAULT_URL = "tcpq://127.0.0.1:7700"
 

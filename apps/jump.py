@@ -49,7 +49,7 @@ from wslip_drake.scenarios.terrain_jump import (
 )
 from wslip_drake.station import ACTUATOR_NAMES
 from wslip_drake.transport.launch import ProcessFailed, lcm_summary, simulate_jump_lcm
-from wslip_drake.transport.sim_process import check_process_line
+from wslip_drake.transport.messages import check_process_line
 from wslip_drake.visualization import (
     add_live_view_arguments,
     check_live_view_arguments,

@@ -32,7 +32,8 @@ from wslip_drake.cli import ArgumentParser, check_flag, run_app
 from wslip_drake.config import JumpConfig, load_app_config
 from wslip_drake.config_loader import add_config_arguments
 from wslip_drake.transport.config import MODES
-from wslip_drake.transport.sim_process import check_process_line, run_sim
+from wslip_drake.transport.messages import check_process_line
+from wslip_drake.transport.sim_process import run_sim
 from wslip_drake.visualization import (
     add_live_view_arguments,
     check_live_view_arguments,

@@ -44,13 +44,13 @@ from wslip_drake.station import ACTUATOR_NAMES, make_nezha_station
 from wslip_drake.transport.messages import (
     MalformedMessage,
     SampleFifo,
+    check_process_line,
     decode_imu,
     decode_joints,
     decode_request,
     encode_command,
     encode_status,
 )
-from wslip_drake.transport.sim_process import check_process_line
 
 N_JOINTS = len(ACTUATOR_NAMES)
 

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from wslip_drake.config_loader import ConfigError
 from wslip_drake.lcmtypes import (
     nezha_command_t,
     nezha_controller_status_t,
@@ -26,6 +27,21 @@ from wslip_drake.lcmtypes import (
     nezha_request_t,
 )
 from wslip_drake.station import ACTUATOR_NAMES
+
+
+def check_process_line(config) -> None:
+    """ConfigError (one line) unless ``config`` (a JumpConfig) has the devices
+    sample once per plant step, as the messages carry them, and the estimator
+    on (only the devices' samples cross the line)."""
+    dt = config.station.time_step
+    for name, period in (("sensors.imu.period", config.sensors.imu.period),
+                         ("sensors.encoders.period", config.sensors.encoders.period)):
+        if abs(period - dt) > 1e-12:
+            raise ConfigError(f"{name}: must equal station.time_step ({dt:g} s) across the "
+                              f"process line (one sample per step); got {period:g}")
+    if not config.estimator.enabled:
+        raise ConfigError("estimator.enabled: must be true across the process line "
+                          "(only the devices' samples cross it)")
 
 
 class MalformedMessage(ValueError):

@@ -30,7 +30,6 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from wslip_drake.config import JumpConfig
-from wslip_drake.config_loader import ConfigError
 from wslip_drake.logging import add_loggers, seed_log_samples
 from wslip_drake.perturbations import apply_plant_perturbations
 from wslip_drake.scenarios.jump import CHECK_PERIOD, fallen, plan_jump, run_record
@@ -39,6 +38,7 @@ from wslip_drake.sensors import SENSOR_DEVICES
 from wslip_drake.station import ACTUATOR_NAMES, nezha_instance
 from wslip_drake.transport.messages import (
     MalformedMessage,
+    check_process_line,
     decode_command,
     decode_status,
     encode_imu,
@@ -50,20 +50,6 @@ from wslip_drake.visualization import find_meshcat_visualizer, publish_recording
 #: While waiting for the controller's first command, the first samples are sent
 #: again this often [s].
 RESEND_PERIOD = 0.2
-
-
-def check_process_line(config: JumpConfig) -> None:
-    """ConfigError (one line) unless the devices sample once per plant step,
-    as the process line carries them."""
-    dt = config.station.time_step
-    for name, period in (("sensors.imu.period", config.sensors.imu.period),
-                         ("sensors.encoders.period", config.sensors.encoders.period)):
-        if abs(period - dt) > 1e-12:
-            raise ConfigError(f"{name}: must equal station.time_step ({dt:g} s) across the "
-                              f"process line (one sample per step); got {period:g}")
-    if not config.estimator.enabled:
-        raise ConfigError("estimator.enabled: must be true across the process line "
-                          "(only the devices' samples cross it)")
 
 
 def make_sim_diagram(config: JumpConfig, *, meshcat=None):
@@ -268,7 +254,7 @@ def run_sim(config: JumpConfig, lcm: DrakeLcm, *, meshcat=None, max_time: float 
         publish_recording(visualizer)
     transport = dict(mode=lc.mode, steps=n, samples_published=published,
                      commands_received=inbox.received, malformed=inbox.malformed,
-                     stale=inbox.stale, late_steps=late if not lockstep else 0,
+                     stale=inbox.stale, late_steps=late,
                      watchdog=watchdog, ended=ended, round_trip_ms=1e3 * np.array(round_trips),
                      wall_time_s=time.perf_counter() - wall_start)
     return SimRun(record=run_record(diagram, context), transport=transport)
